@@ -25,14 +25,19 @@ def time_call(fn: Callable[[], Any], *, warmup: int = 2, repeats: int = 7) -> di
         start = time.perf_counter()
         fn()
         samples.append(time.perf_counter() - start)
-    samples.sort()
+    return summarize(samples)
+
+
+def summarize(samples: Sequence[float]) -> dict[str, float]:
+    """Median, min, max and interquartile spread of timed `samples` (seconds)."""
+    samples = sorted(samples)
     q = statistics.quantiles(samples, n=4) if len(samples) >= 2 else [samples[0]] * 3
     return {
         "median_s": statistics.median(samples),
         "min_s": samples[0],
         "max_s": samples[-1],
         "iqr_s": q[2] - q[0],
-        "repeats": repeats,
+        "repeats": len(samples),
     }
 
 

@@ -302,29 +302,32 @@ def make_train(config: DQNConfig, env) -> Agent:
         """obs [..., O] f32 -> [...] i32, the argmax action."""
         return jnp.argmax(q_net.apply_fn(params, obs), axis=-1).astype(jnp.int32)
 
-    def loss_fn(params, target_params, batch: returns.Transition, weights):
-        if config.double:
-            # One forward pass of the online net over obs and next obs together.
-            both = q_net.apply_fn(params, jnp.concatenate([batch.obs, batch.next_obs], axis=0))
-            q_tm1 = both[:batch_size]
-            q_next_online = jax.lax.stop_gradient(both[batch_size:])
-        else:
-            q_tm1 = q_net.apply_fn(params, batch.obs)
-            q_next_online = None
-        q_next_target = q_net.apply_fn(target_params, batch.next_obs)
-        target = td_targets(config, q_next_target, q_next_online, batch.reward, batch.discount)
+    def loss_fn(params, batch: returns.Transition, weights, target):
+        # Only the Q(s_t) pass is differentiated: forwarding next_obs through the
+        # online net inside the gradient (even under stop_gradient, as one concatenated
+        # batch) makes the backward matmuls run over 2B rows instead of B, about 40 %
+        # more FLOPs per update for nothing.
+        q_tm1 = q_net.apply_fn(params, batch.obs)
         loss, abs_td = losses.td_loss(
             q_tm1, batch.action, target, weights, config.loss, config.huber_delta
         )
-        finite = jnp.all(jnp.isfinite(q_tm1)) & jnp.all(jnp.isfinite(q_next_target))
-        return loss, (abs_td, finite)
+        return loss, (abs_td, jnp.all(jnp.isfinite(q_tm1)))
+
+    def bootstrap_targets(params, target_params, batch: returns.Transition):
+        """[B] TD targets from next_obs (no gradient) and whether they are finite."""
+        q_next_target = q_net.apply_fn(target_params, batch.next_obs)
+        q_next_online = q_net.apply_fn(params, batch.next_obs) if config.double else None
+        target = td_targets(config, q_next_target, q_next_online, batch.reward, batch.discount)
+        return target, jnp.all(jnp.isfinite(q_next_target))
 
     def gradient_update(carry, key):
         params, target_params, opt_state, buffer, beta = carry
         batch, indices, weights = replay.sample(buffer, key, batch_size, beta)
+        target, target_finite = bootstrap_targets(params, target_params, batch)
         (loss, (abs_td, finite)), grads = jax.value_and_grad(loss_fn, has_aux=True)(
-            params, target_params, batch, weights
+            params, batch, weights, target
         )
+        finite = finite & target_finite
         # optax's Adam raises a float to an i32 step count, which strict dtype
         # promotion rejects; standard promotion is what it is written for.
         with jax.numpy_dtype_promotion("standard"):
