@@ -28,6 +28,12 @@ def _register_grids() -> None:
             grid.default_config_fn(size, random_maps=True),
             description=f"random solvable {size}x{size} grid map per episode (pool), pure JAX",
         )
+    register(
+        "grid-file",
+        grid.make_file_env,
+        grid.default_config_fn(10, random_maps=False),
+        description="a grid map read from a text or PNG file (map_path=PATH), pure JAX",
+    )
 
 
 _register_grids()

@@ -20,7 +20,9 @@ inflated by the robot radius; see ``envs/planning.py``). Random mode (``grid10-r
 ...) draws, at every reset, one of ``num_maps`` layouts generated and checked solvable
 the same way when the env is built (cached on disk; ``map_seed`` picks the pool, so a
 different seed gives held-out maps). A pool is used because certifying a layout
-needs a search that does not fit inside a jitted step.
+needs a search that does not fit inside a jitted step. A user's map file (text or
+PNG, ``GridConfig.map_path``, env ``grid-file``) is read, validated and certified by
+``envs/map_files.py``, with its own start and target cells.
 
 Episodes and auto-reset: ``GridEnv`` follows ``brax.envs.base.Env`` (``reset(key)``,
 ``step(state, action)`` for one env; ``jax.vmap`` them for a batch). The time-out is
@@ -45,6 +47,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import os
 from functools import cached_property
 
 import jax
@@ -277,6 +280,9 @@ class GridConfig:
       robot, reward: the shared robot and reward configs (``envs/robot.py``).
       auto_reset: start a fresh episode inside ``step`` when one ends (module
         docstring); turn off to compose brax's wrappers instead.
+      map_path: a text or PNG map file to use instead of the committed layout
+        (``envs/map_files.py``; ``size`` is then ignored); env ``grid-file``.
+      map_start, map_target: ``(i, j)`` cells replacing the file's start/target marks.
     """
 
     size: int = 10
@@ -287,6 +293,9 @@ class GridConfig:
     robot: rb.RobotConfig = dataclasses.field(default_factory=lambda: _default_robot(10))
     reward: rb.RewardConfig = dataclasses.field(default_factory=rb.RewardConfig)
     auto_reset: bool = True
+    map_path: str | None = None
+    map_start: tuple[int, int] | None = None
+    map_target: tuple[int, int] | None = None
 
     def __post_init__(self):
         if not (isinstance(self.size, int) and self.size >= 5):
@@ -305,7 +314,12 @@ class GridConfig:
             raise ValueError(
                 f"robot.radius must be < 0.5 m to fit a 1 m grid cell, got {self.robot.radius}"
             )
-        if not self.random_maps:
+        if self.map_path is not None:
+            if not isinstance(self.map_path, str | os.PathLike) or not str(self.map_path):
+                raise ValueError(f"map_path must be a file path, got {self.map_path!r}")
+            if self.random_maps:
+                raise ValueError("map_path and random_maps=True cannot be combined")
+        elif not self.random_maps:
             from envs import maps
 
             if f"grid{self.size}" not in maps.committed_names():
@@ -313,6 +327,16 @@ class GridConfig:
                     f"no committed layout grid{self.size}; committed: "
                     f"{', '.join(maps.committed_names())} (or set random_maps=True)"
                 )
+        for name in ("map_start", "map_target"):
+            cell = getattr(self, name)
+            if cell is not None and not (
+                isinstance(cell, tuple)
+                and len(cell) == 2
+                and all(isinstance(v, int) and not isinstance(v, bool) for v in cell)
+            ):
+                raise ValueError(f"{name} must be None or a pair of ints (i, j), got {cell!r}")
+            if cell is not None and self.map_path is None:
+                raise ValueError(f"{name} needs map_path (it moves a file map's mark)")
 
 
 def default_config(size: int = 10, random_maps: bool = False) -> GridConfig:
@@ -344,13 +368,25 @@ class GridEnv(Env):
                 density=config.density,
                 robot=config.robot,
             )
+        elif config.map_path is not None:
+            from envs import map_files
+
+            pool = [
+                map_files.load_map(
+                    config.map_path, config.robot, start=config.map_start, target=config.map_target
+                )
+            ]
         else:
             pool = [maps.load_layout(f"grid{config.size}")]
         self.layouts_info = tuple(pool)
         self.layouts = np.stack([p.occupancy for p in pool]).astype(bool)  # [M, H, W]
         shape = self.layouts.shape[1:]
-        self.start_pose = start_pose(shape)
-        self.target = target_point(shape)
+        if config.map_path is not None:
+            self.start_pose = map_files.start_pose(pool[0].start, pool[0].target)
+            self.target = map_files.cell_centre(pool[0].target)
+        else:
+            self.start_pose = start_pose(shape)
+            self.target = target_point(shape)
         self._layouts = jnp.asarray(self.layouts)
         self._codes = vertex_codes(self._layouts)
         self._start_pose = jnp.asarray(self.start_pose)
@@ -535,4 +571,11 @@ _METRIC_NAMES = (
 
 def make_env(config: GridConfig) -> GridEnv:
     """Registry factory: ``GridConfig -> GridEnv``."""
+    return GridEnv(config)
+
+
+def make_file_env(config: GridConfig) -> GridEnv:
+    """Registry factory of ``grid-file``: needs ``map_path``."""
+    if config.map_path is None:
+        raise ValueError("env grid-file needs map_path=PATH (a text or PNG map file)")
     return GridEnv(config)

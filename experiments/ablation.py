@@ -285,11 +285,6 @@ def run_ablation(args) -> str:
         if value < 1:
             raise ValueError(f"{name} must be >= 1, got {value}")
 
-    env_overrides = {} if args.mode is None or args.env.startswith("grid") else {"mode": args.mode}
-    env = envs.make(args.env, **env_overrides, **dict(defaults.train_env_overrides))
-    eval_env = envs.make(args.env, **env_overrides, **dict(defaults.eval_env_overrides))
-    out = Path(args.out) if args.out else Path("runs") / "ablation" / time.strftime("%Y%m%d-%H%M%S")
-    out.mkdir(parents=True, exist_ok=True)
     # Every configuration trains the whole budget: final returns compare equal steps.
     run_config = train.RunConfig(
         total_env_steps=total,
@@ -299,6 +294,12 @@ def run_ablation(args) -> str:
         stop_at_threshold=False,
     )
     configs = {name: agent_config(defaults, name, total, num_envs, quick) for name in args.configs}
+    # The configs validate before the envs are built (an MJX scene takes a while).
+    env_overrides = {} if args.mode is None or args.env.startswith("grid") else {"mode": args.mode}
+    env = envs.make(args.env, **env_overrides, **dict(defaults.train_env_overrides))
+    eval_env = envs.make(args.env, **env_overrides, **dict(defaults.eval_env_overrides))
+    out = Path(args.out) if args.out else Path("runs") / "ablation" / time.strftime("%Y%m%d-%H%M%S")
+    out.mkdir(parents=True, exist_ok=True)
     (out / "config.json").write_text(
         json.dumps(
             {

@@ -113,6 +113,11 @@ def build_parser(defaults: ExperimentDefaults, description: str) -> argparse.Arg
     )
     p.add_argument("--env", default=defaults.env, help="registered env name")
     p.add_argument(
+        "--map",
+        default=None,
+        help="a text or PNG grid map file to train on (envs/map_files.py; grid envs only)",
+    )
+    p.add_argument(
         "--mode",
         default=None,
         choices=("kinematic", "dynamic"),
@@ -133,6 +138,18 @@ def build_parser(defaults: ExperimentDefaults, description: str) -> argparse.Arg
         default=None,
         help="host CPU devices to shard over (default: the number of cores)",
     )
+    p.add_argument(
+        "--coordinator",
+        default=None,
+        help="HOST:PORT of process 0 for a multi-process run (one process per host), or "
+        "'auto' to detect SLURM/Open MPI; default $NDDQN_COORDINATOR",
+    )
+    p.add_argument(
+        "--num-processes", type=int, default=None, help="processes in a multi-process run"
+    )
+    p.add_argument(
+        "--process-id", type=int, default=None, help="this process, 0 .. num-processes - 1"
+    )
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     return p
 
@@ -144,10 +161,15 @@ def _fail(message: str) -> int:
 
 def main(defaults: ExperimentDefaults, description: str, argv: list[str] | None = None) -> int:
     args = build_parser(defaults, description).parse_args(argv)
-    from nddqn_jax.runtime import enable_compilation_cache, set_host_device_count
+    from nddqn_jax.runtime import (
+        enable_compilation_cache,
+        init_distributed,
+        set_host_device_count,
+    )
 
     try:
         set_host_device_count(args.devices)
+        init_distributed(args.coordinator, args.num_processes, args.process_id)
     except (ValueError, RuntimeError) as err:
         return _fail(str(err))
     enable_compilation_cache()
@@ -165,6 +187,7 @@ def _run_all(defaults: ExperimentDefaults, args) -> int:
     Early stopping is off so that every algorithm trains the same env-step budget.
     """
     from experiments.ablation import write_comparison
+    from nddqn_jax.runtime import is_main_process
 
     out = (
         Path(args.out)
@@ -177,6 +200,8 @@ def _run_all(defaults: ExperimentDefaults, args) -> int:
         code = _run(equal_budget, sub_args)
         if code != 0:
             return code
+    if not is_main_process():
+        return 0
     print(write_comparison(out, list(COMPARED_ALGOS), args.env))
     print(f"comparison: {out / 'comparison.md'}")
     return 0
@@ -186,32 +211,29 @@ def _run(defaults: ExperimentDefaults, args) -> int:
     import envs
     from nddqn_jax import checkpoint, train
     from nddqn_jax.agents import dqn, ppo
+    from nddqn_jax.runtime import is_main_process
 
     if args.resume and not args.out:
         raise ValueError("--resume needs --out <run directory>")
+    if args.resume and checkpoint.latest(Path(args.out) / "checkpoints") is None:
+        raise ValueError(f"--resume: no checkpoint in {Path(args.out) / 'checkpoints'}")
+    # Explicit sizes are checked before --quick replaces them.
+    for name in ("total_steps", "num_envs", "eval_episodes", "seeds"):
+        if getattr(args, name) < 1:
+            raise ValueError(f"--{name.replace('_', '-')} must be >= 1, got {getattr(args, name)}")
+    if args.seed < 0:
+        raise ValueError(f"--seed must be >= 0, got {args.seed}")
+    if not 0 < args.threshold <= 1:
+        raise ValueError(f"--threshold must be in (0, 1], got {args.threshold}")
     sizes = dict(
         total_steps=args.total_steps, num_envs=args.num_envs, eval_episodes=args.eval_episodes
     )
     if args.quick:
         sizes.update({k: v for k, v in QUICK.items() if k in sizes})
-    for name in ("total_steps", "num_envs", "eval_episodes"):
-        if sizes[name] < 1:
-            raise ValueError(f"--{name.replace('_', '-')} must be >= 1, got {sizes[name]}")
-    if args.seeds < 1:
-        raise ValueError(f"--seeds must be >= 1, got {args.seeds}")
 
-    env_overrides = {}
-    if args.mode is not None and not args.env.startswith("grid"):
-        env_overrides["mode"] = args.mode
-    same_env = args.env == defaults.env  # the scene-specific task overrides apply
-    train_overrides = dict(defaults.train_env_overrides) if same_env else {}
-    eval_overrides = dict(defaults.eval_env_overrides) if same_env else {}
-    env = envs.make(args.env, **env_overrides, **train_overrides)
-    eval_env = envs.make(args.env, **env_overrides, **eval_overrides)
-
+    # Everything that validates cheaply comes before building the envs (MJX: slow).
     total = sizes["total_steps"]
     config = agent_config(defaults, args.algo, total, sizes["num_envs"], args.quick)
-    agent = (ppo if args.algo == "ppo" else dqn).make_train(config, env)
     run_config = train.RunConfig(
         total_env_steps=total,
         num_seeds=args.seeds,
@@ -219,13 +241,28 @@ def _run(defaults: ExperimentDefaults, args) -> int:
         success_threshold=args.threshold,
         stop_at_threshold=defaults.stop_at_threshold,
     )
+    env_overrides = {}
+    if args.mode is not None and not args.env.startswith("grid"):
+        env_overrides["mode"] = args.mode
+    if args.map is not None:
+        if not args.env.startswith("grid"):
+            raise ValueError(f"--map needs a grid env, got --env {args.env}")
+        env_overrides["map_path"] = args.map
+    same_env = args.env == defaults.env  # the scene-specific task overrides apply
+    train_overrides = dict(defaults.train_env_overrides) if same_env else {}
+    eval_overrides = dict(defaults.eval_env_overrides) if same_env else {}
+    env = envs.make(args.env, **env_overrides, **train_overrides)
+    eval_env = envs.make(args.env, **env_overrides, **eval_overrides)
+    agent = (ppo if args.algo == "ppo" else dqn).make_train(config, env)
     out = (
         Path(args.out)
         if args.out
         else Path("runs") / defaults.name / time.strftime("%Y%m%d-%H%M%S")
     )
-    out.mkdir(parents=True, exist_ok=True)
-    if not args.resume:
+    main_process = is_main_process()  # only process 0 of a multi-process run writes
+    if main_process:
+        out.mkdir(parents=True, exist_ok=True)
+    if main_process and not args.resume:
         (out / "config.json").write_text(
             json.dumps(
                 {
@@ -243,10 +280,11 @@ def _run(defaults: ExperimentDefaults, args) -> int:
                 indent=2,
             )
         )
-    print(
-        f"{defaults.name}: training {args.algo} on {args.env} ({args.seeds} seed(s), "
-        f"{sizes['num_envs']} envs, budget {total} steps/seed); outputs in {out}"
-    )
+    if main_process:
+        print(
+            f"{defaults.name}: training {args.algo} on {args.env} ({args.seeds} seed(s), "
+            f"{sizes['num_envs']} envs, budget {total} steps/seed); outputs in {out}"
+        )
     try:
         result = train.run(
             agent, run_config, out, resume=args.resume, progress=not args.no_progress
@@ -259,6 +297,8 @@ def _run(defaults: ExperimentDefaults, args) -> int:
         return 3
     except checkpoint.CheckpointError as err:
         return _fail(str(err))
+    if not main_process:
+        return 0
 
     from experiments import report
 

@@ -1,4 +1,4 @@
-"""Process-level JAX set-up: the persistent compilation cache and host device count.
+"""Process-level JAX set-up: compilation cache, host device count, multi-process runs.
 
 These touch global JAX state, so only entry points (experiments, the test conftest)
 call them, never library code.
@@ -10,6 +10,9 @@ import os
 from pathlib import Path
 
 CACHE_ENV_VAR = "NDDQN_JAX_CACHE_DIR"
+COORDINATOR_ENV_VAR = "NDDQN_COORDINATOR"
+NUM_PROCESSES_ENV_VAR = "NDDQN_NUM_PROCESSES"
+PROCESS_ID_ENV_VAR = "NDDQN_PROCESS_ID"
 
 
 def default_cache_dir() -> Path:
@@ -73,3 +76,78 @@ def set_host_device_count(count: int | None = None) -> int:
     )
     os.environ["XLA_FLAGS"] = f"{flags} --xla_force_host_platform_device_count={count}".strip()
     return count
+
+
+def init_distributed(
+    coordinator: str | None = None,
+    num_processes: int | None = None,
+    process_id: int | None = None,
+    *,
+    timeout_s: int = 300,
+) -> bool:
+    """Join a multi-process JAX run (one process per host); returns whether it did.
+
+    Each argument left None is read from `$NDDQN_COORDINATOR` (`HOST:PORT` of process
+    0, which runs the coordinator), `$NDDQN_NUM_PROCESSES` and `$NDDQN_PROCESS_ID`.
+    With no coordinator and at most one process this does nothing (returns False).
+    `coordinator="auto"` lets `jax.distributed.initialize` detect SLURM, Open MPI or
+    a TPU pod from the launcher's environment. On CPU, cross-process collectives use
+    gloo. Must run before the first JAX computation; raises RuntimeError otherwise.
+    """
+    coordinator = coordinator or os.environ.get(COORDINATOR_ENV_VAR) or None
+    num_processes = _int_setting("num_processes", num_processes, NUM_PROCESSES_ENV_VAR)
+    process_id = _int_setting("process_id", process_id, PROCESS_ID_ENV_VAR)
+    if coordinator is None:
+        if num_processes is not None and num_processes > 1:
+            raise ValueError(f"{num_processes} processes need a coordinator HOST:PORT")
+        return False
+    if coordinator != "auto":
+        host, _, port = coordinator.rpartition(":")
+        if not host or not port.isdigit():
+            raise ValueError(f"coordinator must be HOST:PORT or 'auto', got {coordinator!r}")
+        if num_processes is None or process_id is None:
+            raise ValueError("a coordinator needs both num_processes and process_id")
+    if num_processes is not None and num_processes < 1:
+        raise ValueError(f"num_processes must be >= 1, got {num_processes}")
+    if process_id is not None and (
+        process_id < 0 or (num_processes is not None and process_id >= num_processes)
+    ):
+        raise ValueError(f"process_id must be in [0, {num_processes}), got {process_id}")
+    import jax
+    from jax._src import xla_bridge
+
+    if xla_bridge.backends_are_initialized():
+        raise RuntimeError("JAX already started; call init_distributed before any JAX computation")
+    jax.config.update("jax_cpu_collectives_implementation", "gloo")
+    jax.distributed.initialize(
+        coordinator_address=None if coordinator == "auto" else coordinator,
+        num_processes=num_processes,
+        process_id=process_id,
+        initialization_timeout=timeout_s,
+    )
+    return True
+
+
+def _int_setting(name: str, value: int | None, env_var: str) -> int | None:
+    """`value`, else the integer in `$env_var`, else None; a one-line error if not an int."""
+    if value is None:
+        text = os.environ.get(env_var, "").strip()
+        if not text:
+            return None
+        try:
+            return int(text)
+        except ValueError:
+            raise ValueError(f"${env_var} must be an int, got {text!r}") from None
+    if not isinstance(value, int) or isinstance(value, bool):
+        raise ValueError(f"{name} must be an int, got {value!r}")
+    return value
+
+
+def is_main_process() -> bool:
+    """True in a single-process run and in process 0 of a multi-process one.
+
+    Only the main process writes files (logs, checkpoints, reports).
+    """
+    import jax
+
+    return jax.process_index() == 0

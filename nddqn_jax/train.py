@@ -15,8 +15,15 @@ and parameters as an uninterrupted run.
 
 Devices: the seed axis is sharded over `jax.devices()` when the number of seeds is a
 multiple of the device count; otherwise the run uses the default device. The same
-code runs on a GPU, on several, or across hosts after `jax.distributed.initialize()`
-(`jax.devices()` then lists every host's devices).
+code runs on a GPU, on several, or across processes (one per host) after
+`jax.distributed.initialize()` (`nddqn_jax.runtime.init_distributed`): `jax.devices()`
+then lists every process's devices, the seed count must be a multiple of their number,
+and each process holds only its own seeds' shards. Every process runs the same
+chunks and keeps the same host-side state (metrics are gathered to all of them after
+each chunk, and a stop signal on any process stops all at the same chunk); only
+process 0 writes files (logs, checkpoints) and draws the progress bar. On resume,
+process 0 reads the checkpoint and sends it to the others, so hosts need no shared
+filesystem.
 """
 
 from __future__ import annotations
@@ -25,8 +32,10 @@ import collections
 import dataclasses
 import json
 import math
+import pickle
 import signal
 import time
+import warnings
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any, NamedTuple
@@ -34,6 +43,7 @@ from typing import Any, NamedTuple
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jax.experimental import multihost_utils
 
 from nddqn_jax import checkpoint
 from nddqn_jax.agents.dqn import Agent
@@ -114,7 +124,7 @@ class NonFiniteError(RuntimeError):
 
 
 class RunResult(NamedTuple):
-    state: Any  # the stacked TrainState, [S, ...] leaves
+    state: Any  # the stacked TrainState, [S, ...] leaves (numpy on every process if several)
     history: list[dict[str, Any]]  # metrics.csv rows
     converged_at: list[dict[str, Any] | None]  # per seed: env_steps, episodes, wall_s
     wall_s: float
@@ -131,17 +141,106 @@ def _shardings(state_shape, num_seeds: int):
     """Per-leaf shardings of the stacked state: the seed axis over all devices.
 
     None (one device, no sharding) when there is one device or the seed count is
-    not a multiple of the device count. Sharding the env axis of a single seed was
+    not a multiple of the device count (an error with several processes, whose
+    devices cannot be used otherwise). Sharding the env axis of a single seed was
     measured slower than one device on a 2-core CPU (`experiments.bench train`:
     the learner, not the env, dominates, and the replay add gathers across devices),
     so seeds are the unit of parallelism.
     """
     devices = jax.devices()
-    if len(devices) == 1 or num_seeds % len(devices) != 0:
+    if jax.process_count() > 1 and num_seeds % len(devices) != 0:
+        raise ValueError(
+            f"num_seeds must be a multiple of the {len(devices)} devices of the "
+            f"{jax.process_count()} processes, got {num_seeds}"
+        )
+    if len(devices) == 1:
+        return None
+    if num_seeds % len(devices) != 0:
+        warnings.warn(
+            f"{num_seeds} seed(s) do not split over {len(devices)} devices; training on one "
+            f"device (use a multiple of {len(devices)} seeds to use them all)",
+            stacklevel=2,
+        )
         return None
     mesh = jax.sharding.Mesh(np.array(devices), ("d",))
     by_seed = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec("d"))
     return jax.tree_util.tree_map(lambda _: by_seed, state_shape)
+
+
+def _replicate_fn():
+    """A jitted identity whose outputs are whole on every device of every process."""
+    mesh = jax.sharding.Mesh(np.array(jax.devices()), ("d",))
+    whole = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec())
+    return jax.jit(lambda tree: tree, out_shardings=whole)
+
+
+def _to_host(tree, replicate_fn=None):
+    """Numpy copies of a pytree of device arrays, on every process.
+
+    One process: `jax.device_get`. Several: `replicate_fn` all-gathers the shards
+    across processes (a collective: every process must call it at the same point).
+    """
+    if replicate_fn is None:
+        return jax.device_get(tree)
+    whole = replicate_fn(tree)
+    return jax.tree_util.tree_map(lambda x: np.asarray(x.addressable_data(0)), whole)
+
+
+def _from_host(tree, shardings):
+    """Global arrays from host numpy copies held by every process (its own shards only)."""
+    return jax.tree_util.tree_map(
+        lambda x, sharding: jax.make_array_from_callback(x.shape, sharding, lambda i: x[i]),
+        tree,
+        shardings,
+    )
+
+
+def _from_main_process(fn: Callable[[], Any]) -> Any:
+    """`fn()` run on process 0 only; its result, or its exception, on every process.
+
+    The result goes to the other processes as pickled bytes (these are our own
+    processes, and pickling keeps every array bit-exact); a collective.
+    """
+    if jax.process_count() == 1:
+        return fn()
+    data = None
+    if jax.process_index() == 0:
+        try:
+            outcome = (True, fn())
+        except Exception as err:  # re-raised on every process below
+            outcome = (False, err)
+        data = np.frombuffer(pickle.dumps(outcome), np.uint8)
+    size = multihost_utils.broadcast_one_to_all(np.int32(0 if data is None else data.size))
+    if data is None:
+        data = np.zeros(int(size), np.uint8)
+    data = multihost_utils.broadcast_one_to_all(data)
+    ok, value = pickle.loads(np.asarray(data).tobytes())
+    if not ok:
+        raise value
+    return value
+
+
+def _agreed_signal(signal_name: str | None) -> str | None:
+    """The stop signal of any process, so that all stop after the same chunk."""
+    if jax.process_count() == 1:
+        return signal_name
+    got = multihost_utils.process_allgather(np.array([signal_name is not None]))
+    if signal_name is None and np.any(got):
+        return "a signal to another process"
+    return signal_name
+
+
+class _NoLog:
+    """Stands in for a CsvLog on processes other than 0: counts rows, writes nothing."""
+
+    def __init__(self, rows: int | None):
+        self.rows = rows or 0
+
+    def write(self, rows) -> None:
+        self.rows += len(list(rows))
+
+    def close(self) -> None:
+        pass
 
 
 class _Stopper:
@@ -221,8 +320,12 @@ def run(
     }
 
     init_fn = jax.vmap(agent.init)
-    state_shape = jax.eval_shape(init_fn, seed_keys(run_config.seed, num_seeds))
+    keys = np.asarray(seed_keys(run_config.seed, num_seeds))
+    state_shape = jax.eval_shape(init_fn, keys)
     shardings = _shardings(state_shape, num_seeds)
+    several = jax.process_count() > 1
+    writer = jax.process_index() == 0
+    replicate_fn = _replicate_fn() if several else None
     chunk_fn = jax.jit(
         jax.vmap(agent.train_chunk),
         in_shardings=(shardings,) if shardings is not None else None,
@@ -237,22 +340,9 @@ def run(
     history: list[dict[str, Any]] = []
     keep_rows = None
     if resume:
-        latest = checkpoint.latest(ckpt_dir)
-        if latest is None:
-            raise FileNotFoundError(f"--resume: no checkpoint in {ckpt_dir}")
-        state, meta = checkpoint.load(latest, like=state_shape)
-        saved = meta.get("run_meta", {})
-        expected = json.loads(json.dumps(run_meta))  # as metadata comes back (lists)
-        # The budget may grow on resume; the agent, the seeds and the logging may not.
-        fixed = ("num_seeds", "seed", "success_window")
-        if saved.get("agent") != expected["agent"] or any(
-            saved.get("run", {}).get(k) != expected["run"][k] for k in fixed
-        ):
-            raise checkpoint.CheckpointError(
-                f"{latest} was written by a different config; resume with the same "
-                "--algo/--seeds/--num-envs and agent settings, or start a new --out"
-            )
-        host = meta["host"]
+        latest, state, host = _from_main_process(
+            lambda: _load_for_resume(ckpt_dir, state_shape, run_meta, several)
+        )
         chunk = host["chunk"]
         wall_offset = host["wall_s"]
         totals = list(host["totals"])
@@ -260,18 +350,28 @@ def run(
             window.extend(saved_window)
         keep_rows = host["rows"]
         history = host["history"]
+        if several:
+            state = _from_host(state, shardings)
     else:
-        state = jax.jit(init_fn, out_shardings=shardings)(seed_keys(run_config.seed, num_seeds))
-    if shardings is not None:
+        # Each process materialises only its own shards of the initial state.
+        state = jax.jit(init_fn, out_shardings=shardings)(keys)
+    if shardings is not None and not several:
         state = jax.device_put(state, shardings)
-    metrics_log = CsvLog.open(
+    open_log = CsvLog.open if writer else lambda _path, _fields, rows: _NoLog(rows)
+    metrics_log = open_log(
         out_dir / "metrics.csv", METRIC_FIELDS, keep_rows and keep_rows["metrics"]
     )
-    episodes_log = CsvLog.open(
+    episodes_log = open_log(
         out_dir / "episodes.csv", EPISODE_FIELDS, keep_rows and keep_rows["episodes"]
     )
 
     def save(state, chunk, wall_s):
+        """Checkpoint (process 0 writes it; with several processes all gather)."""
+        path = checkpoint.step_path(ckpt_dir, chunk)
+        if several:
+            state = _to_host(state, replicate_fn)
+        if not writer:
+            return path
         host = {
             "chunk": chunk,
             "wall_s": wall_s,
@@ -280,16 +380,12 @@ def run(
             "rows": {"metrics": metrics_log.rows, "episodes": episodes_log.rows},
             "history": history,
         }
-        path = checkpoint.save(
-            checkpoint.step_path(ckpt_dir, chunk),
-            state,
-            {"run_meta": run_meta, "host": host},
-        )
+        path = checkpoint.save(path, state, {"run_meta": run_meta, "host": host})
         checkpoint.prune(ckpt_dir, run_config.keep_checkpoints)
         return path
 
     bar = None
-    if progress:
+    if progress and writer:
         from tqdm.auto import tqdm
 
         bar = tqdm(
@@ -300,13 +396,13 @@ def run(
             dynamic_ncols=True,
         )
     start = time.perf_counter() - wall_offset
-    last_ckpt = checkpoint.latest(ckpt_dir) if resume else None
+    last_ckpt = latest if resume else None
     try:
         with _Stopper() as stopper:
             while chunk < total_chunks:
                 tick = time.perf_counter()
                 state, metrics, records = chunk_fn(state)
-                metrics, records = jax.device_get((metrics, records))
+                metrics, records = _to_host((metrics, records), replicate_fn)
                 chunk += 1
                 wall_s = time.perf_counter() - start
                 chunk_s = time.perf_counter() - tick
@@ -347,11 +443,12 @@ def run(
                     for w in windows
                 ):
                     done = True
-                if done or chunk % run_config.checkpoint_every == 0 or stopper.signal_name:
+                signal_name = _agreed_signal(stopper.signal_name)
+                if done or chunk % run_config.checkpoint_every == 0 or signal_name:
                     last_ckpt = save(state, chunk, wall_s)
-                if stopper.signal_name and not done:
+                if signal_name and not done:
                     raise TrainingInterrupted(
-                        f"stopped by {stopper.signal_name} after chunk {chunk}; checkpoint "
+                        f"stopped by {signal_name} after chunk {chunk}; checkpoint "
                         f"{last_ckpt}; continue with --resume --out {out_dir}"
                     )
                 if done:
@@ -362,11 +459,35 @@ def run(
         metrics_log.close()
         episodes_log.close()
     wall_s = time.perf_counter() - start
+    if several:
+        state = _to_host(state, replicate_fn)
     conv = [
         converged_at(history, run_config.seed + k, run_config.success_threshold)
         for k in range(num_seeds)
     ]
     return RunResult(state, history, conv, wall_s, chunk, out_dir)
+
+
+def _load_for_resume(ckpt_dir: Path, state_shape, run_meta, to_numpy: bool):
+    """(path, state, host bookkeeping) of the newest checkpoint, checked against the run."""
+    latest = checkpoint.latest(ckpt_dir)
+    if latest is None:
+        raise FileNotFoundError(f"--resume: no checkpoint in {ckpt_dir}")
+    state, meta = checkpoint.load(latest, like=state_shape)
+    saved = meta.get("run_meta", {})
+    expected = json.loads(json.dumps(run_meta))  # as metadata comes back (lists)
+    # The budget may grow on resume; the agent, the seeds and the logging may not.
+    fixed = ("num_seeds", "seed", "success_window")
+    if saved.get("agent") != expected["agent"] or any(
+        saved.get("run", {}).get(k) != expected["run"][k] for k in fixed
+    ):
+        raise checkpoint.CheckpointError(
+            f"{latest} was written by a different config; resume with the same "
+            "--algo/--seeds/--num-envs and agent settings, or start a new --out"
+        )
+    if to_numpy:
+        state = jax.device_get(state)
+    return latest, state, meta["host"]
 
 
 def _log_chunk(

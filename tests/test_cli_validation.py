@@ -1,0 +1,181 @@
+"""Property test: invalid command lines of the experiment CLIs fail early and briefly.
+
+Hypothesis builds argv lists with one invalid option (bad numbers, unknown envs or
+sizes, a `--resume` without a run directory, a missing `--map`, ...) among valid
+ones and calls the CLIs in-process (`experiments.grid.cli`, `experiments.e1.cli`,
+`experiments.ablation.main`). Each must exit non-zero with a one-line `error: ...`
+on stderr (or argparse's usage error), never a traceback, never building an MJX
+scene and never starting training: `train.run` and the MJX env factories are
+replaced by tripwires.
+"""
+
+from __future__ import annotations
+
+import jax
+import pytest
+from hypothesis import HealthCheck, assume, given, settings
+from hypothesis import strategies as st
+
+import envs
+from experiments import ablation, e1, grid
+from nddqn_jax import train
+
+CLIS = {"grid": grid.cli, "e1": e1.cli, "ablation": ablation.main}
+
+
+class Tripwire(AssertionError):
+    """Raised by a replaced function (an AssertionError: no `except` of a CLI eats it)."""
+
+
+@pytest.fixture(scope="module")
+def paths(tmp_path_factory):
+    root = tmp_path_factory.mktemp("cli")
+    empty = root / "empty_dir"
+    empty.mkdir()
+    not_a_run = root / "not_a_run"
+    (not_a_run / "checkpoints").mkdir(parents=True)
+    (not_a_run / "notes.txt").write_text("no checkpoints here\n")
+    a_file = root / "a_file.txt"
+    a_file.write_text("x\n")
+    return {
+        "empty": str(empty),
+        "not_a_run": str(not_a_run),
+        "file": str(a_file),
+        "missing": str(root / "missing"),
+        "missing_map": str(root / "no_such_map.txt"),
+        "root": root,
+    }
+
+
+@pytest.fixture
+def tripwires(monkeypatch, paths):
+    def no_training(*args, **kwargs):
+        raise Tripwire("training started")
+
+    real_make = envs.make
+
+    def cheap_make(name, *args, **kwargs):
+        if name in ("e1", "e2"):
+            raise Tripwire(f"built the MJX scene {name} before rejecting the command line")
+        return real_make(name, *args, **kwargs)
+
+    monkeypatch.setattr(train, "run", no_training)
+    monkeypatch.setattr(envs, "make", cheap_make)
+    monkeypatch.chdir(paths["root"])  # anything written to runs/ stays out of the repo
+
+
+NON_POSITIVE = st.integers(min_value=-(10**6), max_value=0).map(str)
+NOT_AN_INT = st.sampled_from(["abc", "1.5", "", "1e3", "ten", "--"])
+BAD_THRESHOLD = st.one_of(
+    st.floats(max_value=0.0, allow_nan=False).map(repr),
+    st.floats(min_value=1.0, exclude_min=True, allow_nan=False).map(repr),
+    st.sampled_from(["nan", "inf", "-inf", "x"]),
+)
+ENV_NAME = st.text(alphabet="abcdegimrxz0123-_", min_size=1, max_size=10).filter(
+    lambda name: name not in envs.list_envs() and not name.startswith("-")
+)
+
+
+def bad_options(cli: str, paths: dict):
+    """Strategy of (argv fragment, its reason) with one invalid option."""
+    options = [
+        st.tuples(st.just("--seeds"), st.one_of(NON_POSITIVE, NOT_AN_INT)),
+        st.tuples(st.just("--total-steps"), st.one_of(NON_POSITIVE, NOT_AN_INT)),
+        st.tuples(st.just("--num-envs"), st.one_of(NON_POSITIVE, NOT_AN_INT)),
+        st.tuples(st.just("--num-envs"), st.integers(50_001, 10**7).map(str)),  # > capacity
+        st.tuples(st.just("--eval-episodes"), st.one_of(NON_POSITIVE, NOT_AN_INT)),
+        st.tuples(st.just("--seed"), st.integers(max_value=-1).map(str)),
+        st.tuples(st.just("--devices"), st.one_of(NON_POSITIVE, NOT_AN_INT)),
+        st.tuples(st.just("--env"), ENV_NAME),
+        st.tuples(st.just("--algo"), st.sampled_from(["ddqn", "NDDQN", "all2", ""])),
+        st.tuples(st.just("--mode"), st.sampled_from(["fast", "", "Kinematic"])),
+        st.tuples(st.just("--bogus-option"), st.just("1")),
+        st.just(("--seeds",)),  # a missing value
+        st.tuples(st.just("--resume")),
+        st.tuples(
+            st.just("--resume"),
+            st.just("--out"),
+            st.sampled_from([paths[k] for k in ("empty", "not_a_run", "file", "missing")]),
+        ),
+        st.tuples(st.just("--map"), st.sampled_from([paths["missing_map"], paths["empty"]])),
+        st.just(("--map", paths["missing_map"], "--env", "e1")),
+    ]
+    if cli != "ablation":  # the ablation's --threshold is a return, any number
+        options.append(st.tuples(st.just("--threshold"), BAD_THRESHOLD))
+    if cli == "grid":
+        sizes = st.one_of(st.integers(-50, 200).filter(lambda s: s not in (10, 20, 30)).map(str))
+        options.append(st.tuples(st.just("--size"), st.one_of(sizes, NOT_AN_INT)))
+    return st.one_of(options)
+
+
+def check_rejected(call, capsys) -> str:
+    """Run `call()`; assert a non-zero exit and a short error; returns stderr."""
+    try:
+        code = call()
+    except SystemExit as exit_:
+        code = exit_.code
+    out, err = capsys.readouterr()
+    assert code not in (0, None), f"exit code {code!r}; stderr: {err!r}"
+    assert "Traceback" not in err + out
+    lines = err.strip().splitlines()
+    assert lines, "no message on stderr"
+    if lines[0].startswith("usage:"):
+        assert ": error: " in lines[-1], err  # argparse's usage error
+    else:
+        assert len(lines) == 1 and lines[0].startswith("error: "), err
+        assert len(lines[0]) < 400, "a short message"
+    return err
+
+
+@settings(
+    max_examples=40,
+    deadline=None,
+    suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow],
+)
+@given(data=st.data())
+def test_invalid_command_lines_are_rejected(data, paths, tripwires, capsys):
+    cli = data.draw(st.sampled_from(sorted(CLIS)))
+    bad = list(data.draw(bad_options(cli, paths)))
+    quick = data.draw(st.booleans())
+    # --quick replaces the sizes in experiments.common (not in the ablation, where an
+    # explicit option wins): a too-large --num-envs is then legitimately ignored.
+    too_many_envs = bad[0] == "--num-envs" and bad[1].isdigit() and int(bad[1]) > 0
+    assume(not (quick and cli != "ablation" and too_many_envs))
+    argv = ["--devices", str(jax.local_device_count()), "--no-progress"]
+    if quick:
+        argv.append("--quick")
+    if cli == "ablation" and data.draw(st.booleans()):
+        argv += ["--env", "grid10"]  # else its default, e1: an MJX scene (tripwire)
+    argv += bad
+    capsys.readouterr()
+    check_rejected(lambda: CLIS[cli](argv), capsys)
+
+
+@pytest.mark.parametrize(
+    "argv, reason",
+    [
+        (["--seeds", "-3"], "--seeds must be >= 1"),
+        (["--total-steps", "0"], "--total-steps must be >= 1"),
+        (["--total-steps", "0", "--quick"], "--total-steps must be >= 1"),
+        (["--size", "13"], "--size must be one of"),
+        (["--env", "nosuchenv"], "unknown env 'nosuchenv'"),
+        (["--eval-episodes", "abc"], "invalid int value: 'abc'"),
+        (["--threshold", "1.5"], "--threshold must be in (0, 1], got 1.5"),
+        (["--seed", "-1"], "--seed must be >= 0, got -1"),
+        (["--resume"], "--resume needs --out"),
+        (["--map", "no_such_map.txt"], "no_such_map.txt: not found"),
+        (["--map", "no_such_map.txt", "--env", "e1"], "--map needs a grid env"),
+    ],
+)
+def test_examples_name_the_reason(argv, reason, paths, tripwires, capsys):
+    err = check_rejected(
+        lambda: grid.cli(["--devices", str(jax.local_device_count()), *argv]), capsys
+    )
+    assert reason in err
+
+
+def test_resume_needs_a_run_directory(paths, tripwires, capsys):
+    for out in ("empty", "not_a_run", "missing", "file"):
+        argv = ["--devices", str(jax.local_device_count()), "--resume", "--out", paths[out]]
+        err = check_rejected(lambda argv=argv: grid.cli(argv), capsys)
+        assert "--resume" in err and "checkpoint" in err, err
