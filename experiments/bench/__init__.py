@@ -8,4 +8,6 @@ SUBCOMMANDS = {
     "sumtree": "experiments.bench.sumtree",
     "env": "experiments.bench.env",
     "train": "experiments.bench.train",
+    "soak": "experiments.bench.soak",
+    "scale": "experiments.bench.scale",
 }
