@@ -1,0 +1,63 @@
+"""experiments/bench/scale.py: its rows, its update counting and its plot, at tiny sizes."""
+
+from __future__ import annotations
+
+import argparse
+
+import matplotlib.image
+import pytest
+
+from experiments.bench import SUBCOMMANDS, scale
+
+
+def _args(**overrides) -> argparse.Namespace:
+    parser = argparse.ArgumentParser()
+    scale.add_arguments(parser)
+    args = parser.parse_args([])
+    for name, value in overrides.items():
+        setattr(args, name, value)
+    return args
+
+
+def test_registered():
+    assert SUBCOMMANDS["scale"] == "experiments.bench.scale"
+
+
+def test_env_rows_cover_every_size():
+    rows = scale._env_rows(_args(env="grid10", num_envs="1,8", steps=5, repeats=2))
+    assert [r["num_envs"] for r in rows] == [1, 8]
+    for r in rows:
+        assert r["kind"] == "env" and r["devices"] == 1
+        # env-steps/s is N * steps over the median call time, not something else.
+        assert r["env_steps_per_s"] == pytest.approx(r["num_envs"] * 5 / r["median_s"])
+
+
+def test_train_rows_count_the_updates_actually_done():
+    # 4 envs x 10 iterations per chunk with learning_starts 256: the warm-up must run
+    # enough chunks (8) that every timed chunk does all 3 x 10 updates.
+    args = _args(env="grid10", train_num_envs="4", iterations=10, updates=3, repeats=2)
+    (row,) = scale._train_rows(args)
+    assert row["kind"] == "train" and row["num_envs"] == 4
+    assert row["updates_per_s"] * row["median_s"] == pytest.approx(30.0)
+    assert row["env_steps_per_s"] * row["median_s"] == pytest.approx(40.0)
+
+
+def test_plot_writes_a_png(tmp_path):
+    rows = [
+        {"kind": "env", "num_envs": n, "devices": d, "env_steps_per_s": 1e3 * n * d}
+        for n in (1, 4, 16)
+        for d in (1, 2)
+    ]
+    rows.append(
+        {"kind": "train", "num_envs": 4, "devices": 1, "env_steps_per_s": 50.0,
+         "updates_per_iteration": 4}
+    )  # fmt: skip
+    path = tmp_path / "scale.png"
+    scale.plot(rows, "grid10", str(path))
+    image = matplotlib.image.imread(path)
+    assert image.shape[0] > 100 and image.shape[1] > 100
+
+
+def test_bad_sizes_are_refused():
+    with pytest.raises(ValueError, match="env counts must be >= 1"):
+        scale._sizes("4,0")
