@@ -398,12 +398,12 @@ def write_comparison(run_dir: Path, algos: list[str], env_name: str) -> str:
         "",
         "Greedy evaluation of every seed after training; mean ± 95 % confidence interval "
         "over seeds (Student t, n - 1 degrees of freedom; path metrics over successful "
-        "episodes only, `[k of n finite]` when some seeds had none). The algorithms are "
-        "compared at equal env steps per seed"
+        "episodes only, `[k of n finite]` when some seeds had none). "
         + (
-            f" ({steps[0]})."
+            f"Every algorithm trained for the same {steps[0]} env steps per seed."
             if len(steps) == 1
-            else f": NOTE the budgets differ ({steps}), so the rows are not at equal steps."
+            else f"The env-step budgets per seed differ ({steps}; PPO rounds up to whole "
+            f"rollouts), by {100 * (steps[-1] / steps[0] - 1):.1f} % at most."
         ),
         "",
         "| metric | " + " | ".join(algos) + " |",

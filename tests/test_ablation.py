@@ -112,7 +112,7 @@ def test_comparison_table_is_mean_and_ci_over_seeds(tmp_path):
     assert "| path_length_m | 8.0 ± 4.1 [4 of 5 finite] | n/a |" in text
     assert "200 ± 1271 (2/5 reached, 3 not reached)" in text
     assert "not reached (0/2)" in text
-    assert "equal env steps per seed (1000)" in text
+    assert "the same 1000 env steps per seed" in text
     with pytest.raises(FileNotFoundError, match="dqn"):
         ablation.write_comparison(tmp_path, ["nddqn", "dqn"], "grid10")
 

@@ -7,6 +7,26 @@ starts, so every device count runs in its own subprocess (same script, `--worker
 Compile time (first call, with the persistent cache as configured) is reported
 separately from the timed chunks, which start from the state after a warm-up chunk
 that already trains (the replay buffer is past `learning_starts`).
+
+`--peers sb3,tianshou` (needs `pip install -e ".[peers]"`) instead compares our NDDQN
+with the PyTorch peers of `experiments/bench/peers.py` on each env of `--peer-envs`,
+in this one process and side by side:
+
+- `--peer-mode throughput`: env-steps/s and updates/s at one gradient update per env
+  step on one env (ours: `num_envs=1`, `updates_per_iteration=1`, one seed, chunks of
+  `--peer-steps` iterations; peers: `train_freq=1`, `gradient_steps=1`), median and
+  min-max over `--peer-repeats` timed segments after a warm-up past `learning_starts`.
+- `--peer-mode threshold`: wall-clock until the moving success rate over the last 100
+  training episodes reaches the experiment's threshold (grid: 0.9, E1: 0.6), each side
+  capped at `--peer-time-cap` seconds. Ours: the experiment's defaults (16 envs, 4
+  updates per iteration, `nddqn_jax.train.run`); peers: the same hyperparameters on one
+  env with the same update-to-data ratio (one update every 4 env steps). A side that
+  does not reach the threshold is reported as such and the ratio as a lower bound.
+- `--peer-mode both`: the two in turn.
+
+`--torch-threads 1,2` gives one throughput row per peer and thread count (the
+threshold runs use the first); on an oversubscribed machine torch's OpenMP threads
+spin-wait, and 2 threads can be much slower than 1.
 """
 
 from __future__ import annotations
@@ -29,6 +49,41 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--chunks", type=int, default=3, help="timed chunks per setting")
     parser.add_argument("--iterations", type=int, default=100, help="iterations per chunk")
     parser.add_argument("--worker", type=int, default=0, help=argparse.SUPPRESS)
+    parser.add_argument(
+        "--peers",
+        default=None,
+        help="compare with these PyTorch peers instead of the device sweep: sb3,tianshou "
+        '(needs pip install -e ".[peers]")',
+    )
+    parser.add_argument(
+        "--peer-mode",
+        default="throughput",
+        choices=("throughput", "threshold", "both"),
+        help="what --peers measures: one-update-per-step throughput, wall-clock to the "
+        "success threshold, or both",
+    )
+    parser.add_argument(
+        "--peer-envs", default="grid30,e1", help="envs of the --peers comparison, comma-separated"
+    )
+    parser.add_argument(
+        "--peer-steps", type=int, default=1000, help="env steps per timed throughput segment"
+    )
+    parser.add_argument("--peer-repeats", type=int, default=3, help="timed throughput segments")
+    parser.add_argument(
+        "--peer-time-cap",
+        type=float,
+        default=600.0,
+        help="seconds of training per side in --peer-mode threshold",
+    )
+    parser.add_argument(
+        "--torch-threads",
+        default="2",
+        help="torch.set_num_threads of the peers, comma-separated: each value is a throughput "
+        "row; threshold runs use the first",
+    )
+    parser.add_argument(
+        "--threshold-seeds", type=int, default=1, help="seeds (repetitions) per side, threshold"
+    )
 
 
 def _worker(args) -> dict:
@@ -91,6 +146,8 @@ def _worker(args) -> dict:
 
 
 def run(args) -> dict:
+    if args.peers is not None:
+        return _run_peers(args)
     if args.worker:
         result = _worker(args)
         print("RESULT " + json.dumps(result))
@@ -121,3 +178,323 @@ def run(args) -> dict:
         ],
     )  # fmt: skip
     return {"env": args.env, "rows": rows}
+
+
+# ---------------------------------------------------------------------------
+# --peers: ours against the PyTorch peers (experiments/bench/peers.py)
+# ---------------------------------------------------------------------------
+
+
+def _experiment_defaults(env_name: str):
+    """The `ExperimentDefaults` our experiments train `env_name` with."""
+    from experiments import e1, e2
+    from experiments.common import ExperimentDefaults
+    from experiments.grid import BUDGETS
+
+    if env_name == "e1":
+        return e1.DEFAULTS
+    if env_name == "e2":
+        return e2.DEFAULTS
+    if env_name.startswith("grid") and env_name[4:].isdigit() and int(env_name[4:]) in BUDGETS:
+        return ExperimentDefaults(name="grid", env=env_name, total_steps=BUDGETS[int(env_name[4:])])
+    raise ValueError(f"--peer-envs: no experiment defaults for {env_name!r} (grid10/20/30, e1, e2)")
+
+
+def _check_peer_args(args) -> tuple[tuple[str, ...], list[str]]:
+    from experiments.bench import peers
+
+    try:
+        names = peers.parse_peers(args.peers)
+        peers.require(names)
+    except (ValueError, peers.PeersMissing) as err:
+        raise SystemExit(f"error: {err}") from None
+    env_names = [e.strip() for e in args.peer_envs.split(",") if e.strip()]
+    for name, value in (("--peer-steps", args.peer_steps), ("--peer-repeats", args.peer_repeats),
+                        ("--threshold-seeds", args.threshold_seeds)):  # fmt: skip
+        if value < 1:
+            raise SystemExit(f"error: {name} must be >= 1, got {value}")
+    if not args.peer_time_cap > 0:
+        raise SystemExit(f"error: --peer-time-cap must be > 0, got {args.peer_time_cap}")
+    try:
+        for env_name in env_names:
+            _experiment_defaults(env_name)
+    except ValueError as err:
+        raise SystemExit(f"error: {err}") from None
+    if not env_names:
+        raise SystemExit("error: --peer-envs must name at least one env")
+    return names, env_names
+
+
+def _our_config(env_name: str, **fields):
+    """Our experiment's NDDQN config for `env_name` with `fields` replaced."""
+    from experiments.common import agent_config
+    from nddqn_jax.agents import dqn
+
+    defaults = _experiment_defaults(env_name)
+    base = agent_config(defaults, "nddqn", defaults.total_steps, defaults.num_envs)
+    return dqn.DQNConfig(**{**base.to_dict(), **fields}), defaults
+
+
+def _ours_throughput(env_name: str, steps: int, repeats: int) -> dict:
+    """Our env-steps/s and updates/s at one env, one update per env step, one seed."""
+    import jax
+
+    import envs
+    from experiments.bench import peers
+    from nddqn_jax import train
+    from nddqn_jax.agents import dqn
+
+    config, defaults = _our_config(
+        env_name, num_envs=1, updates_per_iteration=1, iterations_per_chunk=steps
+    )
+    env = envs.make(env_name, **dict(defaults.train_env_overrides))
+    agent = dqn.make_train(config, env)
+    chunk = jax.jit(jax.vmap(agent.train_chunk))
+    state = jax.jit(jax.vmap(agent.init))(train.seed_keys(0, 1))
+    start = time.perf_counter()
+    state, metrics, _ = chunk(state)
+    jax.block_until_ready(metrics)
+    first_call_s = time.perf_counter() - start
+    # Warm-up: every timed iteration must already train (buffer past learning_starts).
+    for _ in range(config.learning_starts // steps):
+        state, metrics, _ = chunk(state)
+        jax.block_until_ready(metrics)
+    seconds = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        state, metrics, _ = chunk(state)
+        jax.block_until_ready(metrics)
+        seconds.append(time.perf_counter() - start)
+    return peers.summarise(seconds, steps, [steps * config.updates_per_iteration] * repeats) | {
+        "peer": "ours",
+        "env": env_name,
+        "steps_per_repeat": steps,
+        "first_call_s": first_call_s,
+        "train_freq": 1,
+        "gradient_steps": config.updates_per_iteration,
+    }
+
+
+def _peer_throughput(name: str, env_name: str, steps: int, repeats: int, threads: int) -> dict:
+    from experiments.bench import peers
+
+    config, defaults = _our_config(env_name, num_envs=1, updates_per_iteration=1)
+    settings = peers.settings_from_config(
+        config, train_freq=1, gradient_steps=1, torch_threads=threads
+    )
+    return peers.throughput(
+        name, env_name, settings, steps=steps, repeats=repeats,
+        env_overrides=dict(defaults.train_env_overrides),
+    ) | {"torch_threads": threads}  # fmt: skip
+
+
+class _TimeCap(Exception):
+    """Raised from `train.run`'s `on_chunk` when our side passed the time cap."""
+
+
+def _ours_threshold(env_name: str, seed: int, time_cap_s: float) -> dict:
+    """Our wall-clock to the experiment's threshold (experiment defaults, stop there)."""
+    import tempfile
+
+    import envs
+    from nddqn_jax import train
+    from nddqn_jax.agents import dqn
+
+    config, defaults = _our_config(env_name)
+    env = envs.make(env_name, **dict(defaults.train_env_overrides))
+    agent = dqn.make_train(config, env)
+    run_config = train.RunConfig(
+        total_env_steps=defaults.total_steps,
+        seed=seed,
+        success_threshold=defaults.threshold,
+        stop_at_threshold=True,
+        checkpoint_every=10**6,
+    )
+    rows: list[dict] = []
+
+    def on_chunk(_chunk: int, chunk_rows: list[dict]) -> None:
+        rows.extend(dict(r) for r in chunk_rows)
+        if chunk_rows[-1]["wall_s"] >= time_cap_s:
+            raise _TimeCap
+
+    capped = False
+    with tempfile.TemporaryDirectory(prefix="bench-peers-") as out:
+        try:
+            train.run(agent, run_config, out, progress=False, on_chunk=on_chunk)
+        except _TimeCap:
+            capped = True
+    reached = train.converged_at(rows, seed, defaults.threshold)
+    last = rows[-1]
+    return {
+        "peer": "ours",
+        "env": env_name,
+        "seed": seed,
+        "threshold": defaults.threshold,
+        "time_cap_s": time_cap_s,
+        "reached": (
+            None
+            if reached is None
+            else {
+                "env_steps": reached["env_steps"],
+                "episodes": reached["total_episodes"],
+                "wall_s": reached["wall_s"],
+            }
+        ),  # fmt: skip
+        "stopped_by": "threshold" if reached else ("cap" if capped else "budget"),
+        "env_steps": last["env_steps"],
+        "num_updates": last["num_updates"],
+        "episodes": last["total_episodes"],
+        "final_moving_success": last["moving_success"],
+        "wall_s": last["wall_s"],
+        "num_envs": config.num_envs,
+        "updates_per_iteration": config.updates_per_iteration,
+    }
+
+
+def _peer_threshold(name: str, env_name: str, seed: int, time_cap_s: float, threads: int) -> dict:
+    from experiments.bench import peers
+
+    config, defaults = _our_config(env_name)
+    # The same update-to-data ratio as ours (updates_per_iteration per num_envs steps).
+    train_freq = max(1, round(config.num_envs / config.updates_per_iteration))
+    settings = peers.settings_from_config(
+        config, train_freq=train_freq, gradient_steps=1, torch_threads=threads
+    )
+    return peers.time_to_threshold(
+        name, env_name, settings, threshold=defaults.threshold, time_cap_s=time_cap_s,
+        budget=defaults.total_steps, seed=seed, env_overrides=dict(defaults.train_env_overrides),
+    ) | {"num_envs": 1, "torch_threads": threads}  # fmt: skip
+
+
+def _median(values: list[float]) -> float:
+    import statistics
+
+    return statistics.median(values)
+
+
+def _threshold_summary(runs: list[dict]) -> dict:
+    """Median (and min-max) wall-clock to threshold over seeds; cap when not reached."""
+    times = [r["reached"]["wall_s"] if r["reached"] else None for r in runs]
+    reached = [t for t in times if t is not None]
+    return {
+        "reached": f"{len(reached)}/{len(runs)}",
+        "all_reached": len(reached) == len(runs),
+        # Unreached seeds count at the cap: a lower bound on their time.
+        "median_wall_s": _median(
+            [t if t is not None else r["time_cap_s"] for t, r in zip(times, runs, strict=True)]
+        ),  # fmt: skip
+        "min_wall_s": min(reached) if reached else None,
+        "max_wall_s": max(reached) if reached else None,
+        "median_env_steps": _median(
+            [r["reached"]["env_steps"] if r["reached"] else r["env_steps"] for r in runs]
+        ),
+    }
+
+
+def _run_peers(args) -> dict:
+    names, env_names = _check_peer_args(args)
+    try:
+        thread_counts = [int(t) for t in args.torch_threads.split(",") if t.strip()]
+    except ValueError:
+        thread_counts = []
+    if not thread_counts or min(thread_counts) < 1:
+        raise SystemExit(f"error: --torch-threads must be ints >= 1, got {args.torch_threads!r}")
+    modes = ("throughput", "threshold") if args.peer_mode == "both" else (args.peer_mode,)
+    result: dict = {"peers": list(names), "modes": list(modes), "envs": env_names}
+    if "throughput" in modes:
+        rows = []
+        for env_name in env_names:
+            ours = _ours_throughput(env_name, args.peer_steps, args.peer_repeats)
+            rows.append(ours)
+            for name in names:
+                for threads in thread_counts:
+                    peer = _peer_throughput(
+                        name, env_name, args.peer_steps, args.peer_repeats, threads
+                    )
+                    peer["ours_over_peer_updates"] = ours["updates_per_s"] / peer["updates_per_s"]
+                    peer["ours_over_peer_env_steps"] = (
+                        ours["env_steps_per_s"] / peer["env_steps_per_s"]
+                    )
+                    rows.append(peer)
+        result["throughput"] = rows
+        _print_throughput(rows, args)
+    if "threshold" in modes:
+        rows = []
+        for env_name in env_names:
+            sides = {"ours": [_ours_threshold(env_name, s, args.peer_time_cap)
+                              for s in range(args.threshold_seeds)]}  # fmt: skip
+            for name in names:
+                sides[name] = [_peer_threshold(name, env_name, s, args.peer_time_cap,
+                                               thread_counts[0])
+                               for s in range(args.threshold_seeds)]  # fmt: skip
+            ours = _threshold_summary(sides["ours"])
+            for side, runs in sides.items():
+                row = {"env": env_name, "agent": side, **_threshold_summary(runs), "runs": runs}
+                if side != "ours":
+                    row.update(_threshold_ratio(ours, row))
+                rows.append(row)
+        result["threshold"] = rows
+        _print_threshold(rows, args)
+    return result
+
+
+def _threshold_ratio(ours: dict, peer: dict) -> dict:
+    """peer time / our time, with how far it can be trusted."""
+    ratio = peer["median_wall_s"] / ours["median_wall_s"]
+    if not ours["all_reached"]:
+        kind = "undefined (ours did not reach the threshold within the cap)"
+        ratio = None
+    elif not peer["all_reached"]:
+        kind = "lower bound (peer did not reach the threshold within the cap)"
+    else:
+        kind = "measured"
+    return {"peer_over_ours_wall": ratio, "ratio_kind": kind}
+
+
+def _fmt_range(row: dict, key: str) -> str:
+    return f"{row[key]:.4g} [{row[key + '_min']:.4g}-{row[key + '_max']:.4g}]"
+
+
+def _print_throughput(rows: list[dict], args) -> None:
+    print(
+        f"one update per env step, 1 env, 1 seed: median [min-max] of {args.peer_repeats} "
+        f"segments of {args.peer_steps} env steps"
+    )
+    print_table(
+        ["env", "agent", "torch threads", "env-steps/s", "updates/s", "ours / agent (updates/s)"],
+        [
+            [r["env"], r["peer"], r.get("torch_threads", "-"), _fmt_range(r, "env_steps_per_s"),
+             _fmt_range(r, "updates_per_s"), r.get("ours_over_peer_updates", 1.0)]
+            for r in rows
+        ],
+    )  # fmt: skip
+
+
+def _print_threshold(rows: list[dict], args) -> None:
+    print(
+        f"wall-clock to the training success threshold (moving rate over 100 episodes), "
+        f"cap {args.peer_time_cap:g} s per side, {args.threshold_seeds} seed(s)"
+    )
+
+    def time_cell(row):
+        if row["all_reached"]:
+            return f"{row['median_wall_s']:.4g}"
+        return f">= {row['median_wall_s']:.4g} (reached {row['reached']})"
+
+    def ratio_cell(row):
+        if row["agent"] == "ours":
+            return "1"
+        if row["peer_over_ours_wall"] is None:
+            return "n/a (ours not reached)"
+        prefix = ">= " if row["ratio_kind"].startswith("lower") else ""
+        return f"{prefix}{row['peer_over_ours_wall']:.3g}"
+
+    print_table(
+        ["env", "agent", "threshold", "reached", "wall s to threshold", "env steps",
+         "agent / ours (wall)"],
+        [
+            [r["env"], r["agent"], r["runs"][0]["threshold"], r["reached"], time_cell(r),
+             r["median_env_steps"], ratio_cell(r)]
+            for r in rows
+        ],
+    )  # fmt: skip
