@@ -18,10 +18,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from experiments import outputs
+from experiments import figures, outputs
 
 REPO = Path(__file__).resolve().parents[1]
-NOTEBOOKS = REPO / "notebooks"
 
 METRIC_FIELDS = ("chunk", "seed", "env_steps", "mean_return", "moving_success")
 
@@ -168,22 +167,10 @@ def quick_runs(tmp_path_factory):
     return root
 
 
-def _execute(name: str, run_dir: Path, fig_dir: Path, monkeypatch):
-    nbformat = pytest.importorskip("nbformat")
-    nbclient = pytest.importorskip("nbclient")
-    pytest.importorskip("ipykernel")
-    monkeypatch.setenv(outputs.ENV_VAR, str(run_dir))
-    monkeypatch.setenv(outputs.FIG_ENV_VAR, str(fig_dir))
-    monkeypatch.setenv("PYTHONPATH", str(REPO))
-    notebook = nbformat.read(NOTEBOOKS / f"{name}.ipynb", as_version=4)
-    client = nbclient.NotebookClient(
-        notebook,
-        timeout=240,
-        kernel_name="python3",
-        resources={"metadata": {"path": str(NOTEBOOKS)}},
-    )
-    client.execute()  # raises CellExecutionError on the first failing cell
-    return notebook
+def _execute(name: str, run_dir: Path, fig_dir: Path):
+    for module in ("nbformat", "nbclient", "ipykernel"):
+        pytest.importorskip(module)
+    return figures.execute(name, run_dir, fig_dir)
 
 
 EXPECTED = {
@@ -195,7 +182,7 @@ EXPECTED = {
 
 @pytest.mark.parametrize("name", sorted(EXPECTED))
 def test_notebook_executes_on_quick_runs(name, quick_runs, tmp_path, monkeypatch):
-    notebook = _execute(name, quick_runs, tmp_path / "figures", monkeypatch)
+    notebook = _execute(name, quick_runs, tmp_path / "figures")
     for filename in EXPECTED[name]:
         path = tmp_path / "figures" / filename
         assert path.is_file() and path.stat().st_size > 0, f"{name} did not write {filename}"
@@ -216,6 +203,6 @@ def test_notebook_on_empty_directory_fails_clearly(tmp_path, monkeypatch):
     empty = tmp_path / "empty"
     empty.mkdir()
     with pytest.raises(nbclient.exceptions.CellExecutionError) as info:
-        _execute("reward_curves", empty, tmp_path / "figures", monkeypatch)
+        _execute("reward_curves", empty, tmp_path / "figures")
     message = str(info.value)
     assert "RunNotFoundError" in message and f"no run found in {empty}" in message
