@@ -137,6 +137,25 @@ def seed_keys(seed: int, num_seeds: int) -> jax.Array:
     return jnp.stack([jax.random.PRNGKey(seed + k) for k in range(num_seeds)])
 
 
+def over_seeds(fn: Callable, num_seeds: int) -> Callable:
+    """`fn` mapped over a leading seed axis: `jax.vmap(fn)`, except for one seed.
+
+    With a seed axis of size 1, vmap turns every matmul into a batched dot with batch
+    size 1, which XLA's CPU backend runs about 1.5x slower than the plain matmul
+    (`experiments.bench train`: 1.80 vs 1.16 ms per NDDQN iteration on E1). One seed
+    therefore runs `fn` unbatched between a squeeze and an expand of the axis; the
+    result is the same.
+    """
+    if num_seeds != 1:
+        return jax.vmap(fn)
+
+    def single(*args):
+        out = fn(*jax.tree.map(lambda x: x[0], args))
+        return jax.tree.map(lambda x: jnp.expand_dims(x, 0), out)
+
+    return single
+
+
 def _shardings(state_shape, num_seeds: int):
     """Per-leaf shardings of the stacked state: the seed axis over all devices.
 
@@ -319,7 +338,7 @@ def run(
         **(metadata or {}),
     }
 
-    init_fn = jax.vmap(agent.init)
+    init_fn = over_seeds(agent.init, num_seeds)
     keys = np.asarray(seed_keys(run_config.seed, num_seeds))
     state_shape = jax.eval_shape(init_fn, keys)
     shardings = _shardings(state_shape, num_seeds)
@@ -327,7 +346,7 @@ def run(
     writer = jax.process_index() == 0
     replicate_fn = _replicate_fn() if several else None
     chunk_fn = jax.jit(
-        jax.vmap(agent.train_chunk),
+        over_seeds(agent.train_chunk, num_seeds),
         in_shardings=(shardings,) if shardings is not None else None,
         out_shardings=(shardings, None, None) if shardings is not None else None,
         donate_argnums=0,

@@ -61,3 +61,26 @@ def test_plot_writes_a_png(tmp_path):
 def test_bad_sizes_are_refused():
     with pytest.raises(ValueError, match="env counts must be >= 1"):
         scale._sizes("4,0")
+
+
+def test_gym_adapter_loop_rate_is_positive_and_counts_steps(monkeypatch):
+    from envs import gym as gym_adapter
+    from experiments.bench import env as bench_env
+
+    calls = {"step": 0}
+    real_make = gym_adapter.make
+
+    def counting_make(*args, **kwargs):
+        env = real_make(*args, **kwargs)
+        step = env.step
+
+        def counted(action):
+            calls["step"] += 1
+            return step(action)
+
+        env.step = counted
+        return env
+
+    monkeypatch.setattr(gym_adapter, "make", counting_make)
+    sps = bench_env.gym_steps_per_second("grid10", None, 30)
+    assert sps > 0 and calls["step"] == 20 + 30  # warm-up, then the timed steps

@@ -10,6 +10,7 @@ import sys
 from pathlib import Path
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
 
@@ -259,3 +260,18 @@ def test_kill_9_leaves_a_loadable_checkpoint_and_resume_matches(agent, tmp_path)
     assert _comparable(read_csv(out / "metrics.csv")) == _comparable(
         read_csv(tmp_path / "whole" / "metrics.csv")
     )
+
+
+def test_over_seeds_matches_vmap_for_one_and_several_seeds():
+    def fn(w, x):
+        return {"y": jnp.tanh(x @ w), "s": jnp.sum(w)}
+
+    rng = np.random.default_rng(0)
+    for num_seeds in (1, 3):
+        w = jnp.asarray(rng.normal(size=(num_seeds, 4, 5)), jnp.float32)
+        x = jnp.asarray(rng.normal(size=(num_seeds, 2, 4)), jnp.float32)
+        got = jax.jit(train.over_seeds(fn, num_seeds))(w, x)
+        want = {"y": np.tanh(np.einsum("sij,sjk->sik", x, w)), "s": np.sum(w, axis=(1, 2))}
+        assert got["y"].shape == (num_seeds, 2, 5) and got["s"].shape == (num_seeds,)
+        np.testing.assert_allclose(got["y"], want["y"], rtol=1e-5, atol=1e-6)
+        np.testing.assert_allclose(got["s"], want["s"], rtol=1e-5)

@@ -12,6 +12,10 @@ For the MJX scenes (`--env e1|e2`) every `--mode` is measured, and in the same r
 the same scene stepped by MuJoCo's C library (`experiments/bench/mjx_peer.py`:
 `mujoco.rollout` on 2 threads plus `mj_multiRay` for dynamic mode; C collision and
 ray calls for kinematic mode) as the peer, with the ratio ours / peer.
+
+Last, every env (and mode) is stepped through the gymnasium adapter (`envs.gym`), one
+env at a time from a Python loop: the cost of a Gazebo-style loop with our env, and
+the factor the batched, jitted rollout gains over it.
 """
 
 from __future__ import annotations
@@ -40,6 +44,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--mode",
         default="kinematic,dynamic",
         help="MJX scenes only: comma-separated fidelity modes (ignored by the grid maps)",
+    )
+    parser.add_argument(
+        "--gym-steps",
+        type=int,
+        default=300,
+        help="steps of the gymnasium adapter, one env in a Python loop (0: skip)",
     )
     parser.add_argument(
         "--no-peer",
@@ -80,6 +90,31 @@ def _rollout_fn(env, num_envs: int, num_steps: int, devices):
         jitted = jax.jit(rollout, out_shardings=(batch, replicated), donate_argnums=0)
         return jitted, shard_states
     return jax.jit(rollout, donate_argnums=0), lambda s: s
+
+
+def gym_steps_per_second(name: str, mode: str | None, num_steps: int, seed: int = 0) -> float:
+    """env-steps/s of `envs.gym.make(name)` stepped one env at a time from Python.
+
+    This is what a Gazebo-style loop (one robot, one step per call) costs with our
+    env: every step crosses from Python into a jitted single-env step and back.
+    """
+    import numpy as np
+
+    from envs import gym as gym_adapter
+
+    env = gym_adapter.make(name, **({"mode": mode} if mode else {}))
+    rng = np.random.default_rng(seed)
+    env.reset(seed=seed)
+    for _ in range(20):  # warm-up: compiles step and reset
+        _, _, terminated, truncated, _ = env.step(int(rng.integers(env.action_space.n)))
+        if terminated or truncated:
+            env.reset()
+    start = time.perf_counter()
+    for _ in range(num_steps):
+        _, _, terminated, truncated, _ = env.step(int(rng.integers(env.action_space.n)))
+        if terminated or truncated:
+            env.reset()
+    return num_steps / (time.perf_counter() - start)
 
 
 def run(args) -> dict:
@@ -155,6 +190,14 @@ def run(args) -> dict:
                 **timing,
             }
         )
+    gym_rows = []
+    if args.gym_steps > 0:
+        for mode in modes:
+            sps = gym_steps_per_second(args.env, mode, args.gym_steps, args.seed)
+            best = max(r["env_steps_per_s"] for r in results if r["mode"] == mode)
+            gym_rows.append(
+                {"mode": mode, "env_steps_per_s": sps, "ours_best_over_gym": best / sps}
+            )
     print(f"env: {args.env}")
     print_table(
         [
@@ -171,4 +214,10 @@ def run(args) -> dict:
         ],
         rows,
     )
-    return {"env": args.env, "results": results}
+    if gym_rows:
+        print("gymnasium adapter, one env stepped from a Python loop (a Gazebo-style loop)")
+        print_table(
+            ["mode", "env-steps/s", "best batched / this"],
+            [[r["mode"] or "-", r["env_steps_per_s"], r["ours_best_over_gym"]] for r in gym_rows],
+        )
+    return {"env": args.env, "results": results, "gym_adapter": gym_rows}

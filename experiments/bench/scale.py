@@ -86,7 +86,8 @@ def _env_rows(args) -> list[dict]:
             {
                 "kind": "env",
                 "num_envs": num_envs,
-                "devices": len(devices),
+                "host_devices": jax.device_count(),
+                "devices": len(devices),  # used: N not divisible by the count runs on one
                 "env_steps_per_s": num_envs * args.steps / timing["median_s"],
                 **timing,
             }
@@ -170,10 +171,10 @@ def _compile_row(args) -> list[dict]:
     defaults = ExperimentDefaults(name="bench", env=args.compile_env, total_steps=400_000)
     agent = dqn.make_train(agent_config(defaults, "nddqn", 400_000, 16), env)
     keys = train.seed_keys(0, 1)
-    state = jax.jit(jax.vmap(agent.init))(keys)
+    state = jax.jit(train.over_seeds(agent.init, 1))(keys)
     jax.block_until_ready(state)
     setup_s = time.perf_counter() - start
-    chunk = jax.jit(jax.vmap(agent.train_chunk))
+    chunk = jax.jit(train.over_seeds(agent.train_chunk, 1))
     start = time.perf_counter()
     lowered = chunk.lower(state)  # tracing the Python code and lowering to XLA
     trace_s = time.perf_counter() - start
@@ -231,7 +232,8 @@ def plot(rows: list[dict], env_name: str, path: str) -> None:
     series = {}
     for r in rows:
         if r["kind"] == "env":
-            series.setdefault(f"env step, {r['devices']} device(s)", []).append(r)
+            host = r.get("host_devices", r["devices"])
+            series.setdefault(f"env step, {host} host device(s)", []).append(r)
         elif r["kind"] == "train":
             label = f"NDDQN training, {r['updates_per_iteration']} updates / iteration"
             series.setdefault(label, []).append(r)

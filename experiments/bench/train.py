@@ -104,11 +104,11 @@ def _worker(args) -> dict:
     results = []
     for num_seeds in [int(s) for s in args.seeds.split(",")]:
         keys = train.seed_keys(0, num_seeds)
-        init = jax.jit(jax.vmap(agent.init))
-        state_shape = jax.eval_shape(jax.vmap(agent.init), keys)
+        init = jax.jit(train.over_seeds(agent.init, num_seeds))
+        state_shape = jax.eval_shape(train.over_seeds(agent.init, num_seeds), keys)
         shardings = train._shardings(state_shape, num_seeds)
         chunk = jax.jit(
-            jax.vmap(agent.train_chunk),
+            train.over_seeds(agent.train_chunk, num_seeds),
             in_shardings=(shardings,) if shardings is not None else None,
             out_shardings=(shardings, None, None) if shardings is not None else None,
         )
@@ -249,8 +249,8 @@ def _ours_throughput(env_name: str, steps: int, repeats: int) -> dict:
     )
     env = envs.make(env_name, **dict(defaults.train_env_overrides))
     agent = dqn.make_train(config, env)
-    chunk = jax.jit(jax.vmap(agent.train_chunk))
-    state = jax.jit(jax.vmap(agent.init))(train.seed_keys(0, 1))
+    chunk = jax.jit(train.over_seeds(agent.train_chunk, 1))
+    state = jax.jit(train.over_seeds(agent.init, 1))(train.seed_keys(0, 1))
     start = time.perf_counter()
     state, metrics, _ = chunk(state)
     jax.block_until_ready(metrics)
