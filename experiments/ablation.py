@@ -10,7 +10,8 @@ evaluation on the fixed tour, as `experiments.e1` does; `--env grid10` etc. work
 
 Outputs in the run directory: `ablation.md` (the table, with the definitions),
 `ablation.csv` (one row per configuration), `ablation_seeds.csv` (one row per seed)
-and `<config>/` with each configuration's usual run outputs.
+and `<config>/` with each configuration's usual run outputs (its own `config.json`; the
+study's settings are in `ablation.json`).
 
 Reported per configuration, each as mean ± 95 % CI over seeds (`experiments.stats`):
 - *final return*: the episode-weighted mean training return over the last 10 % of
@@ -300,14 +301,20 @@ def run_ablation(args) -> str:
     eval_env = envs.make(args.env, **env_overrides, **dict(defaults.eval_env_overrides))
     out = Path(args.out) if args.out else Path("runs") / "ablation" / time.strftime("%Y%m%d-%H%M%S")
     out.mkdir(parents=True, exist_ok=True)
-    (out / "config.json").write_text(
+    common = {
+        "experiment": "ablation",
+        "env": args.env,
+        "env_overrides": env_overrides,
+        "train_env_overrides": dict(defaults.train_env_overrides),
+        "eval_env_overrides": dict(defaults.eval_env_overrides),
+    }
+    # ablation.json describes the whole study; each configuration's sub-directory gets
+    # the config.json of an ordinary run, so that `experiments.outputs` (and the
+    # ablation notebook) reads one run per configuration.
+    (out / "ablation.json").write_text(
         json.dumps(
             {
-                "experiment": "ablation",
-                "env": args.env,
-                "env_overrides": env_overrides,
-                "train_env_overrides": dict(defaults.train_env_overrides),
-                "eval_env_overrides": dict(defaults.eval_env_overrides),
+                **common,
                 "return_threshold": threshold,
                 "final_return": FINAL_DEFINITION,
                 "moving_window_chunks": MOVING_WINDOW_CHUNKS,
@@ -329,6 +336,19 @@ def run_ablation(args) -> str:
         agent = dqn.make_train(config, env)
         sub = out / name
         sub.mkdir(exist_ok=True)
+        (sub / "config.json").write_text(
+            json.dumps(
+                {
+                    **common,
+                    "algo": name,
+                    "agent": config.to_dict(),
+                    "run": dataclasses.asdict(run_config),
+                    "eval_episodes": eval_episodes,
+                    "quick": quick,
+                },
+                indent=2,
+            )
+        )
         result = train.run(
             agent, run_config, sub, progress=not args.no_progress, metadata={"algo": name}
         )

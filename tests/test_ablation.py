@@ -11,7 +11,7 @@ from pathlib import Path
 
 import pytest
 
-from experiments import ablation
+from experiments import ablation, outputs
 from nddqn_jax.agents.dqn import PRESETS
 
 REPO = Path(__file__).resolve().parents[1]
@@ -47,7 +47,11 @@ def test_ablation_runner_writes_both_tables_for_all_five_configs(tmp_path):
         assert f"| {name} |" in text
     assert "256 ± 0 (2/2 reached, 0 not reached)" in text
     assert "last 10% of chunks" in text
-    config = json.loads((out / "config.json").read_text())
+    # One ordinary run per configuration, as the notebooks read them.
+    runs = outputs.select_runs(str(out))
+    assert sorted(run.algo for run in runs) == sorted(PRESETS)
+    assert all(run.env_name == "grid10" and len(run.seeds) == 2 for run in runs)
+    config = json.loads((out / "ablation.json").read_text())
     # Identical hyperparameters: the agents differ only in the three switches.
     agents = config["agents"]
     switches = {"double", "prioritized", "n_step"}
