@@ -13,6 +13,10 @@ Outputs in the run directory: `ablation.md` (the table, with the definitions),
 and `<config>/` with each configuration's usual run outputs (its own `config.json`; the
 study's settings are in `ablation.json`).
 
+`--resume --out DIR` continues an interrupted study: a configuration whose training
+finished is reloaded from its final checkpoint (not retrained), the interrupted one
+continues from its last checkpoint, and the others train from scratch.
+
 Reported per configuration, each as mean ± 95 % CI over seeds (`experiments.stats`):
 - *final return*: the episode-weighted mean training return over the last 10 % of
   chunks (at least the last chunk) of each seed;
@@ -248,6 +252,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--mode", default=None, choices=("kinematic", "dynamic"), help="MJX fidelity")
     p.add_argument("--out", default=None, help="run directory (default runs/ablation/<time>)")
     p.add_argument("--quick", action="store_true", help="a tiny budget for smoke runs")
+    p.add_argument(
+        "--resume",
+        action="store_true",
+        help="continue the study in --out: reload finished configurations, continue the "
+        "interrupted one from its last checkpoint",
+    )
     p.add_argument("--devices", type=int, default=None, help="host CPU devices to shard over")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     return p
@@ -257,7 +267,7 @@ def run_ablation(args) -> str:
     """Trains and evaluates every configuration of `args`; writes the tables."""
     import envs
     from experiments import report
-    from nddqn_jax import train
+    from nddqn_jax import checkpoint, train
     from nddqn_jax.agents import dqn
 
     defaults = experiment_defaults(args.env)
@@ -295,6 +305,10 @@ def run_ablation(args) -> str:
         stop_at_threshold=False,
     )
     configs = {name: agent_config(defaults, name, total, num_envs, quick) for name in args.configs}
+    if args.resume and (args.out is None or not (Path(args.out) / "ablation.json").is_file()):
+        raise FileNotFoundError(
+            "--resume needs the --out directory of an earlier study (with its ablation.json)"
+        )
     # The configs validate before the envs are built (an MJX scene takes a while).
     env_overrides = {} if args.mode is None or args.env.startswith("grid") else {"mode": args.mode}
     env = envs.make(args.env, **env_overrides, **dict(defaults.train_env_overrides))
@@ -336,6 +350,9 @@ def run_ablation(args) -> str:
         agent = dqn.make_train(config, env)
         sub = out / name
         sub.mkdir(exist_ok=True)
+        resume = args.resume and checkpoint.latest(sub / "checkpoints") is not None
+        if resume:
+            print(f"   continuing from {checkpoint.latest(sub / 'checkpoints')}", flush=True)
         (sub / "config.json").write_text(
             json.dumps(
                 {
@@ -349,9 +366,22 @@ def run_ablation(args) -> str:
                 indent=2,
             )
         )
-        result = train.run(
-            agent, run_config, sub, progress=not args.no_progress, metadata={"algo": name}
-        )
+        try:
+            result = train.run(
+                agent,
+                run_config,
+                sub,
+                resume=resume,
+                progress=not args.no_progress,
+                metadata={"algo": name},
+            )
+        except train.TrainingInterrupted as err:
+            # The message names the study's directory, not the configuration's.
+            where = str(err).split("; continue with")[0]
+            raise train.TrainingInterrupted(
+                f"{name} {where}; continue the study with the same options plus "
+                f"--resume --out {out}"
+            ) from None
         evaluation = report.evaluate_and_write(
             sub, agent, eval_env, result, eval_episodes, run_config
         )

@@ -60,6 +60,24 @@ def test_ablation_runner_writes_both_tables_for_all_five_configs(tmp_path):
         assert {k: v for k, v in fields.items() if k not in switches} == reference, name
     assert config["run"]["stop_at_threshold"] is False
 
+    # --resume after an interruption before `dqn` started: the finished configurations
+    # are reloaded (their checkpoints are not rewritten), `dqn` trains, and the table
+    # comes out the same (training and evaluation are deterministic given the seeds).
+    import shutil
+
+    shutil.rmtree(out / "dqn")
+    for name in ("ablation.md", "ablation.csv", "ablation_seeds.csv"):
+        (out / name).unlink()
+    ckpts = {p: p.stat().st_mtime_ns for p in out.glob("*/checkpoints/*")}
+    proc = subprocess.run(
+        [*proc.args, "--resume"], cwd=tmp_path, env=env, capture_output=True, text=True,
+        timeout=300,
+    )  # fmt: skip
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert proc.stdout.count("continuing from") == len(PRESETS) - 1
+    assert {p: p.stat().st_mtime_ns for p in ckpts} == ckpts
+    assert list(csv.DictReader((out / "ablation_seeds.csv").open())) == seeds
+
 
 def test_default_thresholds_and_defaults():
     assert ablation.default_return_threshold("grid10") == 100.0
