@@ -471,6 +471,29 @@ def eval_values(runs: Run | Sequence[Run], key: str) -> list[float]:
     return [float(m.get(key, math.nan)) for run in runs for m in run.evaluation["per_seed"]]
 
 
+def study_threshold(runs: Sequence[Run]) -> float:
+    """The return threshold of the ablation study that wrote `runs`.
+
+    Read from the `ablation.json` beside the runs (one threshold for all of them);
+    runs without one get the ablation runner's default for their env.
+    """
+    from experiments.ablation import default_return_threshold
+
+    found = set()
+    for run in runs:
+        study = run.path.parent / "ablation.json"
+        if study.is_file():
+            found.add(float(json.loads(study.read_text())["return_threshold"]))
+        else:
+            found.add(default_return_threshold(run.env_name))
+    if len(found) != 1:
+        raise ValueError(
+            f"the runs come from studies with different return thresholds {sorted(found)}; "
+            "set RETURN_THRESHOLD"
+        )
+    return found.pop()
+
+
 def summary_row(runs: Sequence[Run], return_threshold: float, last: int = 1) -> dict[str, Any]:
     """One configuration's Table 5 row over all seeds of `runs` (mean, sample std, n)."""
     runs = list(runs)
@@ -502,7 +525,7 @@ def markdown_table(rows: Mapping[str, Mapping[str, Any]], return_threshold: floa
     """The ablation table (one `summary_row` per configuration) as Markdown."""
     lines = [
         "| configuration | seeds | final return | final train success | eval return | "
-        f"eval success | steps to return ≥ {return_threshold:g} | reached |",
+        f"eval success | steps until the return stays ≥ {return_threshold:g} | reached |",
         "|---|---|---|---|---|---|---|---|",
     ]
     for name, row in rows.items():

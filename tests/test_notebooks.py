@@ -127,6 +127,21 @@ def test_seed_curves_band_and_steps_to_threshold(tmp_path):
     assert "| NDDQN | 2 | 4 ± 2.83 |" in table and "| 400 | 1/2 |" in table
 
 
+def test_study_threshold_comes_from_the_ablation_json(tmp_path):
+    study = tmp_path / "study"
+    runs = [
+        outputs.Run(_write_run(study / name, name, {0: [1.0]})) for name in ("nddqn", "dqn")
+    ]
+    (study / "ablation.json").write_text(json.dumps({"return_threshold": 350.0}))
+    assert outputs.study_threshold(runs) == 350.0
+    # No ablation.json: the runner's default for the env (grid: 100).
+    lone = outputs.Run(_write_run(tmp_path / "lone" / "nddqn", "nddqn", {0: [1.0]}))
+    assert lone.env_name.startswith("grid")
+    assert outputs.study_threshold([lone]) == 100.0
+    with pytest.raises(ValueError, match="different return thresholds"):
+        outputs.study_threshold([*runs, lone])
+
+
 def test_episode_curves_success_moving_average(tmp_path):
     outcomes = ("collision", "success", "success", "timeout")
     run = outputs.Run(_write_run(tmp_path / "r", "dqn", {3: [0.0]}, outcomes))
