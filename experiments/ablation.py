@@ -43,7 +43,7 @@ from pathlib import Path
 from typing import Any
 
 from experiments import stats
-from experiments.common import QUICK, ExperimentDefaults, agent_config
+from experiments.common import QUICK, ExperimentDefaults, agent_config, training_exit
 
 FINAL_FRACTION = 0.1
 MOVING_WINDOW_CHUNKS = 5
@@ -398,13 +398,9 @@ def main(argv: list[str] | None = None) -> int:
         set_host_device_count(args.devices)
         enable_compilation_cache()
         text = run_ablation(args)
-    except train.TrainingInterrupted as err:
-        # The interrupted configuration keeps its checkpoint; the table is not written.
-        print(f"interrupted: {err}", file=sys.stderr)
-        return 130
-    except train.NonFiniteError as err:
-        print(f"error: {err}", file=sys.stderr)
-        return 3
+    except (train.TrainingInterrupted, train.NonFiniteError) as err:
+        # An interrupted configuration keeps its checkpoint (see --resume); no table yet.
+        return training_exit(err)
     except (ValueError, RuntimeError, FileNotFoundError) as err:
         print(f"error: {str(err).splitlines()[0]}", file=sys.stderr)
         return 2

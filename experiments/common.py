@@ -159,6 +159,17 @@ def _fail(message: str) -> int:
     return 2
 
 
+def training_exit(err: Exception) -> int:
+    """Print a stopped training's message; its exit code (130 interrupted, 3 non-finite)."""
+    from nddqn_jax import train
+
+    if isinstance(err, train.TrainingInterrupted):
+        print(f"interrupted: {err}", file=sys.stderr)
+        return 130
+    print(f"error: {err}", file=sys.stderr)
+    return 3
+
+
 def main(defaults: ExperimentDefaults, description: str, argv: list[str] | None = None) -> int:
     args = build_parser(defaults, description).parse_args(argv)
     from nddqn_jax.runtime import (
@@ -289,12 +300,8 @@ def _run(defaults: ExperimentDefaults, args) -> int:
         result = train.run(
             agent, run_config, out, resume=args.resume, progress=not args.no_progress
         )
-    except train.TrainingInterrupted as err:
-        print(f"interrupted: {err}", file=sys.stderr)
-        return 130
-    except train.NonFiniteError as err:
-        print(f"error: {err}", file=sys.stderr)
-        return 3
+    except (train.TrainingInterrupted, train.NonFiniteError) as err:
+        return training_exit(err)
     except checkpoint.CheckpointError as err:
         return _fail(str(err))
     if not main_process:

@@ -160,3 +160,37 @@ def test_algo_all_trains_each_algorithm_in_its_own_directory(tmp_path, monkeypat
     text = (tmp_path / "comparison.md").read_text()
     assert "| metric | nddqn | dqn | ppo |" in text
     assert "| success_rate | 0.5 ± 6.4 | 0.5 ± 6.4 | 0.5 ± 6.4 |" in text
+
+
+def test_interrupted_study_names_its_resume_command(tmp_path, monkeypatch, capsys):
+    import jax
+
+    from nddqn_jax import train
+
+    def stopped(agent, run_config, out, **kwargs):
+        raise train.TrainingInterrupted(
+            f"stopped by SIGINT after chunk 2; checkpoint {out}/c.npz; "
+            f"continue with --resume --out {out}"
+        )
+
+    monkeypatch.setattr(train, "run", stopped)
+    out = tmp_path / "study"
+    code = ablation.main(
+        ["--env", "grid10", "--quick", "--seeds", "2", "--no-progress", "--out", str(out),
+         "--devices", str(jax.local_device_count())]
+    )  # fmt: skip
+    err = capsys.readouterr().err
+    assert code == 130
+    assert err.startswith("interrupted: nddqn stopped by SIGINT after chunk 2; checkpoint ")
+    assert err.strip().endswith(
+        f"continue the study with the same options plus --resume --out {out}"
+    )
+
+
+def test_training_exit_codes(capsys):
+    from experiments.common import training_exit
+    from nddqn_jax import train
+
+    assert training_exit(train.TrainingInterrupted("stopped")) == 130
+    assert training_exit(train.NonFiniteError("nan in chunk 3")) == 3
+    assert capsys.readouterr().err.splitlines() == ["interrupted: stopped", "error: nan in chunk 3"]
