@@ -350,9 +350,10 @@ def run_ablation(args) -> str:
         agent = dqn.make_train(config, env)
         sub = out / name
         sub.mkdir(exist_ok=True)
-        resume = args.resume and checkpoint.latest(sub / "checkpoints") is not None
+        latest = checkpoint.latest(sub / "checkpoints") if args.resume else None
+        resume = latest is not None
         if resume:
-            print(f"   continuing from {checkpoint.latest(sub / 'checkpoints')}", flush=True)
+            print(f"   continuing from {latest}", flush=True)
         (sub / "config.json").write_text(
             json.dumps(
                 {

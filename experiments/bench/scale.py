@@ -22,6 +22,7 @@ that has never compiled the function):
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import os
 import statistics
@@ -102,14 +103,12 @@ def _train_agent(env_name: str, num_envs: int, iterations: int, updates: int):
 
     defaults = ExperimentDefaults(name="bench", env=env_name, total_steps=1_000_000)
     base = agent_config(defaults, "nddqn", 1_000_000, num_envs)
-    config = dqn.DQNConfig(
-        **{
-            **base.to_dict(),
-            "iterations_per_chunk": iterations,
-            "updates_per_iteration": updates,
-            "learning_starts": min(256, base.capacity),
-            "capacity": max(base.capacity, num_envs),
-        }
+    config = dataclasses.replace(
+        base,
+        iterations_per_chunk=iterations,
+        updates_per_iteration=updates,
+        learning_starts=min(256, base.capacity),
+        capacity=max(base.capacity, num_envs),
     )
     return dqn.make_train(config, envs.make(env_name))
 

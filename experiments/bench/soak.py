@@ -27,6 +27,7 @@ Run: `python -m experiments.bench soak [--total-steps 10000000] [--json soak.jso
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import os
 import resource
 import sys
@@ -157,14 +158,12 @@ def _agent(args):
     env = envs.make(args.env)
     defaults = ExperimentDefaults(name="soak", env=args.env, total_steps=args.total_steps)
     base = agent_config(defaults, "nddqn", args.total_steps, args.num_envs)
-    config = dqn.DQNConfig(
-        **{
-            **base.to_dict(),
-            "iterations_per_chunk": args.iterations,
-            "updates_per_iteration": args.updates_per_iteration,
-            "capacity": max(base.capacity, 2 * args.num_envs),
-            "hidden_sizes": tuple(int(w) for w in args.hidden_sizes.split(",")),
-        }
+    config = dataclasses.replace(
+        base,
+        iterations_per_chunk=args.iterations,
+        updates_per_iteration=args.updates_per_iteration,
+        capacity=max(base.capacity, 2 * args.num_envs),
+        hidden_sizes=tuple(int(w) for w in args.hidden_sizes.split(",")),
     )
     return dqn.make_train(config, env), config
 

@@ -32,6 +32,7 @@ spin-wait, and 2 threads can be much slower than 1.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import os
 import subprocess
@@ -97,9 +98,7 @@ def _worker(args) -> dict:
     env = envs.make(args.env)
     defaults = ExperimentDefaults(name="bench", env=args.env, total_steps=1_000_000)
     base = agent_config(defaults, "nddqn", 1_000_000, args.num_envs)
-    config = dqn.DQNConfig(
-        **{**base.to_dict(), "iterations_per_chunk": args.iterations, "learning_starts": 256}
-    )
+    config = dataclasses.replace(base, iterations_per_chunk=args.iterations, learning_starts=256)
     agent = dqn.make_train(config, env)
     results = []
     for num_seeds in [int(s) for s in args.seeds.split(",")]:
@@ -186,17 +185,14 @@ def run(args) -> dict:
 
 
 def _experiment_defaults(env_name: str):
-    """The `ExperimentDefaults` our experiments train `env_name` with."""
-    from experiments import e1, e2
-    from experiments.common import ExperimentDefaults
+    """The `ExperimentDefaults` our experiments train `env_name` with; only the envs that
+    have an experiment of their own (the peers compare against its settings)."""
+    from experiments.ablation import experiment_defaults
     from experiments.grid import BUDGETS
 
-    if env_name == "e1":
-        return e1.DEFAULTS
-    if env_name == "e2":
-        return e2.DEFAULTS
-    if env_name.startswith("grid") and env_name[4:].isdigit() and int(env_name[4:]) in BUDGETS:
-        return ExperimentDefaults(name="grid", env=env_name, total_steps=BUDGETS[int(env_name[4:])])
+    grid_size = env_name[4:] if env_name.startswith("grid") else ""
+    if env_name in ("e1", "e2") or (grid_size.isdigit() and int(grid_size) in BUDGETS):
+        return experiment_defaults(env_name)
     raise ValueError(f"--peer-envs: no experiment defaults for {env_name!r} (grid10/20/30, e1, e2)")
 
 
@@ -228,11 +224,10 @@ def _check_peer_args(args) -> tuple[tuple[str, ...], list[str]]:
 def _our_config(env_name: str, **fields):
     """Our experiment's NDDQN config for `env_name` with `fields` replaced."""
     from experiments.common import agent_config
-    from nddqn_jax.agents import dqn
 
     defaults = _experiment_defaults(env_name)
     base = agent_config(defaults, "nddqn", defaults.total_steps, defaults.num_envs)
-    return dqn.DQNConfig(**{**base.to_dict(), **fields}), defaults
+    return dataclasses.replace(base, **fields), defaults
 
 
 def _ours_throughput(env_name: str, steps: int, repeats: int) -> dict:
