@@ -1,6 +1,7 @@
 """`python -m experiments.ablation`: the paper's Table 5 ablation, and comparison tables.
 
-Trains NDDQN, `-N-step`, `-PER`, `-DQL` and baseline DQN (`dqn.PRESETS`) with
+Trains NDDQN, `no-nstep`, `no-per`, `no-double` and baseline DQN (`presets.PRESETS`;
+the paper's NDDQN, −N-step, −PER, −DQL and DQN, as the tables label them) with
 identical hyperparameters (`experiments.common.agent_config` with each preset) and
 the same env-step budget; the seeds of one configuration are trained together by
 `vmap` (`nddqn_jax.train.run`). Every configuration trains the whole budget (no
@@ -13,9 +14,12 @@ Outputs in the run directory: `ablation.md` (the table, with the definitions),
 and `<config>/` with each configuration's usual run outputs (its own `config.json`; the
 study's settings are in `ablation.json`).
 
-`--resume --out DIR` continues an interrupted study: a configuration whose training
-finished is reloaded from its final checkpoint (not retrained), the interrupted one
-continues from its last checkpoint, and the others train from scratch.
+`--resume --out DIR` continues an interrupted study with the options it was started
+with (read from its `ablation.json`; only `--return-threshold` may be changed, to
+re-tabulate): a configuration whose training finished is reloaded from its final
+checkpoint (not retrained), the interrupted one continues from its last checkpoint,
+and the others train from scratch. Ctrl-C at any moment keeps the checkpoints and
+prints that command (`experiments.cli`).
 
 Reported per configuration, each as mean ± 95 % CI over seeds (`experiments.stats`):
 - *final return*: the episode-weighted mean training return over the last 10 % of
@@ -42,44 +46,29 @@ import time
 from pathlib import Path
 from typing import Any
 
-from experiments import stats
-from experiments.common import QUICK, ExperimentDefaults, agent_config, training_exit
+from experiments import cli, stats
+from experiments.common import agent_config
+from experiments.defaults import (  # noqa: F401  (re-exported: older imports)
+    DEFAULT_RETURN_THRESHOLDS,
+    QUICK,
+    ExperimentDefaults,
+    default_return_threshold,
+    experiment_defaults,
+)
+from nddqn_jax.presets import canonical, label
 
+training_exit = cli.training_exit
 FINAL_FRACTION = 0.1
 MOVING_WINDOW_CHUNKS = 5
 FINAL_DEFINITION = (
     f"episode-weighted mean training return over the last {FINAL_FRACTION:.0%} of chunks "
     "(at least the last chunk) of each seed"
 )
-# Default return thresholds, per env family. Grid maps have one target worth +100 and a
-# crash costs -100, so a moving mean >= 100 needs most episodes to reach the target
-# (crashing episodes return about -50 to -100). E1/E2 training episodes chain 7 random
-# goals: 350 is half of their goal rewards. Not tuned on learning curves; the safety
-# term (+5 per safe step) also pays for wandering, so read it beside the success rate.
-DEFAULT_RETURN_THRESHOLDS = {"grid": 100.0, "e1": 350.0, "e2": 350.0}
-
-
-def default_return_threshold(env_name: str) -> float:
-    """The documented default threshold of `env_name` (see DEFAULT_RETURN_THRESHOLDS)."""
-    for prefix, value in DEFAULT_RETURN_THRESHOLDS.items():
-        if env_name.startswith(prefix):
-            return value
-    raise ValueError(f"no default return threshold for env {env_name!r}; pass --return-threshold")
-
-
-def experiment_defaults(env_name: str) -> ExperimentDefaults:
-    """The defaults of the experiment that owns `env_name` (e1, e2 or a grid size)."""
-    from experiments import e1, e2, grid
-
-    if env_name == "e1":
-        return e1.DEFAULTS
-    if env_name == "e2":
-        return e2.DEFAULTS
-    if env_name.startswith("grid"):
-        size = env_name.removeprefix("grid").split("-")[0]
-        budget = grid.BUDGETS.get(int(size)) if size.isdigit() else None
-        return ExperimentDefaults(name="grid", env=env_name, total_steps=budget or 100_000)
-    return ExperimentDefaults(name="ablation", env=env_name, total_steps=200_000)
+# The options that shape a study: what `--resume` reads back from its ablation.json.
+STUDY_OPTIONS = (
+    "env", "seeds", "seed", "total_steps", "num_envs", "return_threshold",
+    "eval_episodes", "configs", "mode", "quick",
+)  # fmt: skip
 
 
 @dataclasses.dataclass(frozen=True)
@@ -190,7 +179,7 @@ def write_tables(
     ]
     for r in results:
         lines.append(
-            f"| {r.name} | {stats.format_values(r.final_returns)} | "
+            f"| {label(r.name)} | {stats.format_values(r.final_returns)} | "
             f"{stats.summarize_steps(r.steps_to_threshold).text()} | "
             f"{stats.format_values(r.success_rates, decimals=2)} | {r.wall_s:.1f} |"
         )
@@ -215,12 +204,12 @@ def write_tables(
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from nddqn_jax.agents.dqn import PRESETS
+    from nddqn_jax.presets import PRESETS
 
     p = argparse.ArgumentParser(
         prog="python -m experiments.ablation",
         description=__doc__.split("\n\n")[0],
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+        formatter_class=cli.HelpFormatter,
     )
     p.add_argument("--env", default="e1", help="registered env name (e1, e2, grid10, ...)")
     p.add_argument("--seeds", type=int, default=10, help="seeds per configuration (vmapped)")
@@ -247,7 +236,7 @@ def build_parser() -> argparse.ArgumentParser:
         nargs="+",
         default=list(PRESETS),
         choices=list(PRESETS),
-        help="configurations to train",
+        help="configurations to train (the paper's NDDQN, -N-step, -PER, -DQL, DQN)",
     )
     p.add_argument("--mode", default=None, choices=("kinematic", "dynamic"), help="MJX fidelity")
     p.add_argument("--out", default=None, help="run directory (default runs/ablation/<time>)")
@@ -255,28 +244,63 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--resume",
         action="store_true",
-        help="continue the study in --out: reload finished configurations, continue the "
-        "interrupted one from its last checkpoint",
+        help="continue the study in --out with its own options: reload finished "
+        "configurations, continue the interrupted one from its last checkpoint",
     )
     p.add_argument("--devices", type=int, default=None, help="host CPU devices to shard over")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     return p
 
 
-def run_ablation(args) -> str:
+def saved_options(saved: dict[str, Any]) -> dict[str, Any]:
+    """The STUDY_OPTIONS a study was started with, from its ablation.json.
+
+    Studies written before ablation.json had a "cli" entry are read from its other fields.
+    """
+    if "cli" in saved:
+        return dict(saved["cli"])
+    agents = saved.get("agents", {})
+    run = saved.get("run", {})
+    return {
+        "env": saved["env"],
+        "seeds": run["num_seeds"],
+        "seed": run["seed"],
+        "total_steps": run["total_env_steps"],
+        "num_envs": next(iter(agents.values()))["num_envs"] if agents else None,
+        "return_threshold": saved.get("return_threshold"),
+        "eval_episodes": saved.get("eval_episodes"),
+        "configs": [canonical(name) for name in agents],
+        "mode": saved.get("env_overrides", {}).get("mode"),
+        "quick": bool(saved.get("quick", False)),
+    }
+
+
+def run_ablation(args, session: cli.Session | None = None, given: set[str] = frozenset()) -> str:
     """Trains and evaluates every configuration of `args`; writes the tables."""
     import envs
     from experiments import report
     from nddqn_jax import checkpoint, train
     from nddqn_jax.agents import dqn
 
+    session = session or cli.Session("python -m experiments.ablation")
+    if args.resume:
+        if args.out is None:
+            raise FileNotFoundError(
+                "--resume needs the --out directory of an earlier study (with its ablation.json)"
+            )
+        _, saved = cli.read_saved_options(Path(args.out), ("ablation.json",))
+        args = cli.resume_options(
+            args, given, saved_options(saved), Path(args.out), may_change=("return_threshold",)
+        )
+    if args.env not in envs.list_envs():
+        raise ValueError(f"unknown env {args.env!r}; registered: {', '.join(envs.list_envs())}")
     defaults = experiment_defaults(args.env)
     quick = args.quick
 
-    def size(given: int | None, name: str) -> int:
+    def size(given_value: int | None, name: str) -> int:
         # An explicit option wins over --quick, which wins over the experiment default.
-        if given is not None:
-            return given
+        if given_value is not None:
+            return given_value
         return QUICK[name] if quick else getattr(defaults, name)
 
     total = size(args.total_steps, "total_steps")
@@ -305,12 +329,9 @@ def run_ablation(args) -> str:
         stop_at_threshold=False,
     )
     configs = {name: agent_config(defaults, name, total, num_envs, quick) for name in args.configs}
-    if args.resume and (args.out is None or not (Path(args.out) / "ablation.json").is_file()):
-        raise FileNotFoundError(
-            "--resume needs the --out directory of an earlier study (with its ablation.json)"
-        )
     # The configs validate before the envs are built (an MJX scene takes a while).
     env_overrides = {} if args.mode is None or args.env.startswith("grid") else {"mode": args.mode}
+    session.check("before training (nothing trained yet)")
     env = envs.make(args.env, **env_overrides, **dict(defaults.train_env_overrides))
     eval_env = envs.make(args.env, **env_overrides, **dict(defaults.eval_env_overrides))
     out = Path(args.out) if args.out else Path("runs") / "ablation" / time.strftime("%Y%m%d-%H%M%S")
@@ -336,17 +357,26 @@ def run_ablation(args) -> str:
                 "eval_episodes": eval_episodes,
                 "quick": quick,
                 "agents": {name: config.to_dict() for name, config in configs.items()},
+                "cli": {
+                    **{name: getattr(args, name) for name in STUDY_OPTIONS},
+                    "total_steps": total,
+                    "num_envs": num_envs,
+                    "eval_episodes": eval_episodes,
+                    "return_threshold": threshold,
+                },
             },
             indent=2,
         )
     )
+    session.out = out
     print(
-        f"ablation on {args.env}: {list(configs)}, {args.seeds} seed(s) each, "
-        f"{num_envs} envs, budget {total} steps/seed; outputs in {out}"
+        f"ablation on {args.env}: {[label(name) for name in configs]}, {args.seeds} seed(s) "
+        f"each, {num_envs} envs, budget {total} steps/seed; outputs in {out}"
     )
     results = []
     for name, config in configs.items():
-        print(f"== {name}", flush=True)
+        session.check(f"before {name} (the configurations before it are complete)")
+        print(f"== {label(name)} ({name})", flush=True)
         agent = dqn.make_train(config, env)
         sub = out / name
         sub.mkdir(exist_ok=True)
@@ -377,36 +407,37 @@ def run_ablation(args) -> str:
                 metadata={"algo": name},
             )
         except train.TrainingInterrupted as err:
-            # The message names the study's directory, not the configuration's.
-            where = str(err).split("; continue with")[0]
-            raise train.TrainingInterrupted(
-                f"{name} {where}; continue the study with the same options plus "
-                f"--resume --out {out}"
-            ) from None
+            # The message names the configuration; the hint names the whole study.
+            raise train.TrainingInterrupted(f"{name} {err.where}", f"{name} {err.where}") from None
+        session.check(f"after training {name}, before its evaluation (checkpoint kept)")
         evaluation = report.evaluate_and_write(
             sub, agent, eval_env, result, eval_episodes, run_config
         )
+        session.check(f"during the evaluation of {name} (its training is complete)")
         results.append(summarize_run(name, result, evaluation, threshold))
-    return write_tables(out, results, args.env, threshold, eval_episodes)
+    text = write_tables(out, results, args.env, threshold, eval_episodes)
+    session.check("while writing the tables (every configuration is complete)")
+    return text
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
-    from nddqn_jax import train
-    from nddqn_jax.runtime import enable_compilation_cache, set_host_device_count
+    parser = build_parser()
+    argv = list(sys.argv[1:] if argv is None else argv)
+    args = parser.parse_args(argv)
+    given = cli.given_options(parser, argv)
 
-    try:
-        set_host_device_count(args.devices)
+    def body(session: cli.Session) -> int:
+        from nddqn_jax.runtime import enable_compilation_cache, set_host_device_count
+
+        try:
+            set_host_device_count(args.devices)
+        except (ValueError, RuntimeError) as err:
+            return cli.fail(str(err))
         enable_compilation_cache()
-        text = run_ablation(args)
-    except (train.TrainingInterrupted, train.NonFiniteError) as err:
-        # An interrupted configuration keeps its checkpoint (see --resume); no table yet.
-        return training_exit(err)
-    except (ValueError, RuntimeError, FileNotFoundError) as err:
-        print(f"error: {str(err).splitlines()[0]}", file=sys.stderr)
-        return 2
-    print(text)
-    return 0
+        print(run_ablation(args, session, given))
+        return 0
+
+    return cli.run_cli(parser.prog, body)
 
 
 # ---------------------------------------------------------------------------
@@ -453,7 +484,7 @@ def write_comparison(run_dir: Path, algos: list[str], env_name: str) -> str:
             f"rollouts), by {100 * (steps[-1] / steps[0] - 1):.1f} % at most."
         ),
         "",
-        "| metric | " + " | ".join(algos) + " |",
+        "| metric | " + " | ".join(label(a) for a in algos) + " |",
         "|---|" + "---|" * len(algos),
     ]
     for key in present:

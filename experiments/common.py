@@ -1,9 +1,11 @@
 """Shared wiring of the experiments: CLI options, env + agent + training, outputs.
 
-Each experiment module (`e1`, `e2`, `grid`) only names its env and defaults and
-calls `main`. Outputs go to `runs/<experiment>/<timestamp>/` (or `--out`):
+Each experiment module (`e1`, `e2`, `grid`) names its entry of `experiments.defaults`
+and calls `main`. Outputs go to `runs/<experiment>/<timestamp>/` (or `--out`):
 `config.json`, `metrics.csv`, `episodes.csv`, `checkpoints/`, `eval.json`,
-`eval_paths.npz`, `reward_curve.png`, `paths.png` and `summary.md`.
+`eval_paths.npz`, `reward_curve.png`, `paths.png` and `summary.md`; `--algo all`
+writes one such directory per algorithm, `study.json` and `comparison.md`.
+Signals, exit codes and `--resume` are handled by `experiments.cli`.
 """
 
 from __future__ import annotations
@@ -13,28 +15,22 @@ import dataclasses
 import json
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-# `--algo all`: the algorithms of the paper's Tables 3-4, trained in turn.
-COMPARED_ALGOS = ("nddqn", "dqn", "ppo")
-QUICK = {"total_steps": 4_096, "num_envs": 8, "iterations_per_chunk": 64, "eval_episodes": 8}
+from experiments import cli
+from experiments.defaults import COMPARED_ALGOS, QUICK, ExperimentDefaults
 
+# Re-exported for older imports (`experiments.common.ExperimentDefaults` etc.).
+__all__ = ["COMPARED_ALGOS", "QUICK", "ExperimentDefaults", "agent_config", "main"]
+training_exit = cli.training_exit
 
-@dataclasses.dataclass(frozen=True)
-class ExperimentDefaults:
-    """What an experiment module fixes: its env and its default budget."""
-
-    name: str
-    env: str
-    total_steps: int
-    num_envs: int = 16
-    eval_episodes: int = 50
-    threshold: float = 0.9
-    stop_at_threshold: bool = True
-    agent_overrides: tuple[tuple[str, Any], ...] = ()
-    train_env_overrides: tuple[tuple[str, Any], ...] = ()
-    eval_env_overrides: tuple[tuple[str, Any], ...] = ()
+# The options that shape a run: what `--resume` reads back from the run's config.json.
+RUN_OPTIONS = (
+    "algo", "env", "seeds", "seed", "num_envs", "total_steps", "threshold",
+    "eval_episodes", "map", "mode", "quick",
+)  # fmt: skip
 
 
 def agent_config(
@@ -76,42 +72,69 @@ def agent_config(
     return dqn.preset(algo, **fields)
 
 
-def build_parser(defaults: ExperimentDefaults, description: str) -> argparse.ArgumentParser:
-    from nddqn_jax.agents.dqn import PRESETS
+def build_parser(
+    defaults: ExperimentDefaults,
+    description: str,
+    add_options: Callable[[argparse.ArgumentParser], None] | None = None,
+    help_defaults: dict[str, str] | None = None,
+) -> argparse.ArgumentParser:
+    """The options every experiment takes; `add_options` adds the experiment's own.
+
+    `help_defaults` replaces the "default X" of an option's help (the grid's budget and
+    env follow --size)."""
+    shown = {
+        "num_envs": f"default {defaults.num_envs}",
+        "total_steps": f"default {defaults.total_steps}",
+        "eval_episodes": f"default {defaults.eval_episodes}",
+        "env": f"default {defaults.env}",
+        **(help_defaults or {}),
+    }
+    from nddqn_jax.presets import PRESETS
 
     p = argparse.ArgumentParser(
         prog=f"python -m experiments.{defaults.name}",
         description=description,
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+        formatter_class=cli.HelpFormatter,
     )
+    if add_options is not None:
+        add_options(p)
     p.add_argument(
         "--algo",
         default="nddqn",
-        choices=[*sorted(PRESETS), "ppo", "all"],
-        help="agent: NDDQN, one of its ablations, baseline DQN, or PPO; 'all' trains "
+        choices=[*PRESETS, "ppo", "all"],
+        help="agent: NDDQN, one of its ablations (no-nstep, no-per, no-double: the paper's "
+        "-N-step, -PER, -DQL), baseline DQN, or PPO; 'all' trains "
         f"{', '.join(COMPARED_ALGOS)} in turn (a sub-directory each) and writes comparison.md",
     )
     p.add_argument("--seeds", type=int, default=1, help="seeds trained together by vmap")
     p.add_argument("--seed", type=int, default=0, help="base seed (seed k uses seed + k)")
     p.add_argument(
-        "--num-envs", type=int, default=defaults.num_envs, help="parallel environments per seed"
+        "--num-envs",
+        type=int,
+        default=None,
+        help=f"parallel environments per seed ({shown['num_envs']})",
     )
     p.add_argument(
-        "--total-steps", type=int, default=defaults.total_steps, help="env-step budget per seed"
+        "--total-steps",
+        type=int,
+        default=None,
+        help=f"env-step budget per seed ({shown['total_steps']})",
     )
     p.add_argument(
         "--threshold",
         type=float,
-        default=defaults.threshold,
-        help="moving success rate (last 100 episodes) that counts as converged and stops training",
+        default=None,
+        help="moving success rate (last 100 episodes) that counts as converged "
+        f"(default {defaults.threshold}"
+        + ("; training stops there)" if defaults.stop_at_threshold else "; training goes on)"),
     )
     p.add_argument(
         "--eval-episodes",
         type=int,
-        default=defaults.eval_episodes,
-        help="greedy evaluation episodes after training",
+        default=None,
+        help=f"greedy evaluation episodes after training ({shown['eval_episodes']})",
     )
-    p.add_argument("--env", default=defaults.env, help="registered env name")
+    p.add_argument("--env", default=None, help=f"registered env name ({shown['env']})")
     p.add_argument(
         "--map",
         default=None,
@@ -123,9 +146,13 @@ def build_parser(defaults: ExperimentDefaults, description: str) -> argparse.Arg
         choices=("kinematic", "dynamic"),
         help="fidelity of the MJX scenes (ignored by the grid maps)",
     )
-    p.add_argument("--out", default=None, help="run directory (default runs/<exp>/<time>)")
     p.add_argument(
-        "--resume", action="store_true", help="continue the run in --out from its newest checkpoint"
+        "--out", default=None, help=f"run directory (default runs/{defaults.name}/<time>)"
+    )
+    p.add_argument(
+        "--resume",
+        action="store_true",
+        help="continue the run in --out with the options it was started with",
     )
     p.add_argument(
         "--quick",
@@ -154,61 +181,121 @@ def build_parser(defaults: ExperimentDefaults, description: str) -> argparse.Arg
     return p
 
 
-def _fail(message: str) -> int:
-    print(f"error: {message}", file=sys.stderr)
-    return 2
+def main(
+    defaults: ExperimentDefaults,
+    description: str,
+    argv: list[str] | None = None,
+    *,
+    add_options: Callable[[argparse.ArgumentParser], None] | None = None,
+    resolve: Callable[[argparse.Namespace, set[str]], ExperimentDefaults] | None = None,
+    help_defaults: dict[str, str] | None = None,
+) -> int:
+    """Parse `argv` and run the experiment; returns the exit code.
+
+    `resolve(args, given)` picks the defaults after parsing (the grid's `--size`).
+    """
+    parser = build_parser(defaults, description, add_options, help_defaults)
+    argv = list(sys.argv[1:] if argv is None else argv)
+    args = parser.parse_args(argv)
+    given = cli.given_options(parser, argv)
+    return cli.run_cli(parser.prog, lambda session: _main(session, defaults, args, given, resolve))
 
 
-def training_exit(err: Exception) -> int:
-    """Print a stopped training's message; its exit code (130 interrupted, 3 non-finite)."""
-    from nddqn_jax import train
+def saved_options(saved: dict[str, Any]) -> dict[str, Any]:
+    """The RUN_OPTIONS a run was started with, from its config.json.
 
-    if isinstance(err, train.TrainingInterrupted):
-        print(f"interrupted: {err}", file=sys.stderr)
-        return 130
-    print(f"error: {err}", file=sys.stderr)
-    return 3
+    Runs written before config.json had a "cli" entry are read from their other fields.
+    """
+    from nddqn_jax.presets import canonical
+
+    if "cli" in saved:
+        return dict(saved["cli"])
+    run, agent = saved.get("run", {}), saved.get("agent", {})
+    overrides = saved.get("env_overrides", {})
+    return {
+        "algo": canonical(saved["algo"]),
+        "env": saved["env"],
+        "seeds": run["num_seeds"],
+        "seed": run["seed"],
+        "num_envs": agent["num_envs"],
+        "total_steps": run["total_env_steps"],
+        "threshold": run["success_threshold"],
+        "eval_episodes": saved["eval_episodes"],
+        "map": overrides.get("map_path"),
+        "mode": overrides.get("mode"),
+        "quick": bool(saved.get("quick", False)),
+    }
 
 
-def main(defaults: ExperimentDefaults, description: str, argv: list[str] | None = None) -> int:
-    args = build_parser(defaults, description).parse_args(argv)
-    from nddqn_jax.runtime import (
-        enable_compilation_cache,
-        init_distributed,
-        set_host_device_count,
-    )
+def _main(session: cli.Session, defaults, args, given: set[str], resolve) -> int:
+    import envs
+    from nddqn_jax.runtime import enable_compilation_cache, init_distributed, set_host_device_count
 
     try:
         set_host_device_count(args.devices)
         init_distributed(args.coordinator, args.num_processes, args.process_id)
     except (ValueError, RuntimeError) as err:
-        return _fail(str(err))
+        return cli.fail(str(err))
     enable_compilation_cache()
-    try:
-        if args.algo == "all":
-            return _run_all(defaults, args)
-        return _run(defaults, args)
-    except (ValueError, FileNotFoundError) as err:
-        return _fail(str(err).splitlines()[0])
+    if args.resume:
+        if not args.out:
+            raise ValueError("--resume needs --out <run directory>")
+        where, saved = cli.read_saved_options(Path(args.out), ("study.json", "config.json"))
+        experiment = saved.get("experiment")
+        if experiment not in (None, defaults.name):
+            raise ValueError(
+                f"--resume: {where} was written by python -m experiments.{experiment}; "
+                "resume it with that command"
+            )
+        args = cli.resume_options(args, given, saved_options(saved), Path(args.out))
+    if args.map is not None and args.env is None:
+        args.env = "grid-file"
+    if resolve is not None:
+        defaults = resolve(args, given)
+    for name in ("env", "num_envs", "total_steps", "eval_episodes", "threshold"):
+        if getattr(args, name) is None:
+            setattr(args, name, getattr(defaults, name))
+    if args.env not in envs.list_envs():
+        raise ValueError(f"unknown env {args.env!r}; registered: {', '.join(envs.list_envs())}")
+    if args.algo == "all":
+        return _run_all(session, defaults, args)
+    return _run(session, defaults, args)
 
 
-def _run_all(defaults: ExperimentDefaults, args) -> int:
+def _run_options(args) -> dict[str, Any]:
+    return {name: getattr(args, name) for name in RUN_OPTIONS}
+
+
+def _default_out(defaults: ExperimentDefaults) -> Path:
+    return Path("runs") / defaults.name / time.strftime("%Y%m%d-%H%M%S")
+
+
+def _run_all(session: cli.Session, defaults: ExperimentDefaults, args) -> int:
     """`--algo all`: each of COMPARED_ALGOS in `<out>/<algo>/`, then comparison.md.
 
     Early stopping is off so that every algorithm trains the same env-step budget.
+    `study.json` in `<out>` records the options, so that `--resume --out <out>` reloads
+    the algorithms that finished, continues the interrupted one and trains the rest.
     """
     from experiments.ablation import write_comparison
     from nddqn_jax.runtime import is_main_process
 
-    out = (
-        Path(args.out)
-        if args.out
-        else Path("runs") / defaults.name / time.strftime("%Y%m%d-%H%M%S")
-    )
+    out = Path(args.out) if args.out else _default_out(defaults)
+    if is_main_process():
+        out.mkdir(parents=True, exist_ok=True)
+        if not args.resume:
+            study = {"experiment": defaults.name, "algos": list(COMPARED_ALGOS)}
+            (out / "study.json").write_text(
+                json.dumps({**study, "cli": _run_options(args)}, indent=2)
+            )
+    session.out = out
     equal_budget = dataclasses.replace(defaults, stop_at_threshold=False)
     for algo in COMPARED_ALGOS:
-        sub_args = argparse.Namespace(**{**vars(args), "algo": algo, "out": str(out / algo)})
-        code = _run(equal_budget, sub_args)
+        sub = out / algo
+        sub_args = argparse.Namespace(
+            **{**vars(args), "algo": algo, "out": str(sub), "resume": args.resume}
+        )
+        code = _run(session, equal_budget, sub_args)
         if code != 0:
             return code
     if not is_main_process():
@@ -218,16 +305,12 @@ def _run_all(defaults: ExperimentDefaults, args) -> int:
     return 0
 
 
-def _run(defaults: ExperimentDefaults, args) -> int:
+def _run(session: cli.Session, defaults: ExperimentDefaults, args) -> int:
     import envs
     from nddqn_jax import checkpoint, train
     from nddqn_jax.agents import dqn, ppo
     from nddqn_jax.runtime import is_main_process
 
-    if args.resume and not args.out:
-        raise ValueError("--resume needs --out <run directory>")
-    if args.resume and checkpoint.latest(Path(args.out) / "checkpoints") is None:
-        raise ValueError(f"--resume: no checkpoint in {Path(args.out) / 'checkpoints'}")
     # Explicit sizes are checked before --quick replaces them.
     for name in ("total_steps", "num_envs", "eval_episodes", "seeds"):
         if getattr(args, name) < 1:
@@ -262,18 +345,17 @@ def _run(defaults: ExperimentDefaults, args) -> int:
     same_env = args.env == defaults.env  # the scene-specific task overrides apply
     train_overrides = dict(defaults.train_env_overrides) if same_env else {}
     eval_overrides = dict(defaults.eval_env_overrides) if same_env else {}
+    out = Path(args.out) if args.out else _default_out(defaults)
+    ckpt_dir = out / "checkpoints"
+    resume = bool(args.resume) and checkpoint.latest(ckpt_dir) is not None
+    session.check("before training (nothing trained yet)")
     env = envs.make(args.env, **env_overrides, **train_overrides)
     eval_env = envs.make(args.env, **env_overrides, **eval_overrides)
     agent = (ppo if args.algo == "ppo" else dqn).make_train(config, env)
-    out = (
-        Path(args.out)
-        if args.out
-        else Path("runs") / defaults.name / time.strftime("%Y%m%d-%H%M%S")
-    )
     main_process = is_main_process()  # only process 0 of a multi-process run writes
     if main_process:
         out.mkdir(parents=True, exist_ok=True)
-    if main_process and not args.resume:
+    if main_process and not (args.resume and (out / "config.json").is_file()):
         (out / "config.json").write_text(
             json.dumps(
                 {
@@ -287,23 +369,25 @@ def _run(defaults: ExperimentDefaults, args) -> int:
                     "run": dataclasses.asdict(run_config),
                     "eval_episodes": sizes["eval_episodes"],
                     "quick": args.quick,
+                    "cli": _run_options(args),
                 },
                 indent=2,
             )
         )
+    if session.out is None:
+        session.out = out
     if main_process:
+        env_label = args.env + (f" ({Path(args.map).name})" if args.map is not None else "")
         print(
-            f"{defaults.name}: training {args.algo} on {args.env} ({args.seeds} seed(s), "
-            f"{sizes['num_envs']} envs, budget {total} steps/seed); outputs in {out}"
+            f"{defaults.name}: training {args.algo} on {env_label} ({args.seeds} seed(s), "
+            f"{sizes['num_envs']} envs, budget {total} steps/seed); outputs in {out}",
+            flush=True,
         )
-    try:
-        result = train.run(
-            agent, run_config, out, resume=args.resume, progress=not args.no_progress
-        )
-    except (train.TrainingInterrupted, train.NonFiniteError) as err:
-        return training_exit(err)
-    except checkpoint.CheckpointError as err:
-        return _fail(str(err))
+        if args.resume and not resume:
+            print(f"no checkpoint in {ckpt_dir} yet: training from the start", flush=True)
+    session.check("before training (nothing trained yet)")
+    result = train.run(agent, run_config, out, resume=resume, progress=not args.no_progress)
+    session.check("after training, before the evaluation (training checkpoint kept)")
     if not main_process:
         return 0
 
@@ -312,8 +396,10 @@ def _run(defaults: ExperimentDefaults, args) -> int:
     evaluation = report.evaluate_and_write(
         out, agent, eval_env, result, sizes["eval_episodes"], run_config
     )
+    session.check("during the evaluation (training is complete)")
     report.write_figures(out, eval_env, result, evaluation, args.algo)
     summary = report.write_summary(out, args, result, evaluation, run_config)
+    session.check("while writing the figures (training is complete)")
     print(summary)
     print(f"outputs: {out}")
     return 0

@@ -4,27 +4,13 @@ Training samples random goals in E1's free space (the paper "persists in generat
 new target endpoints"); evaluation runs the fixed tour S -> P1 -> ... -> P6 -> S
 greedily after the whole step budget. Convergence is reported as the first point
 after which the moving success rate over the last 100 training episodes stays at or
-above the threshold.
+above the threshold (0.6 here; see `experiments.defaults.E1`).
 """
 
 from __future__ import annotations
 
-from experiments.common import ExperimentDefaults, main
-
-DEFAULTS = ExperimentDefaults(
-    name="e1",
-    env="e1",
-    total_steps=400_000,
-    eval_episodes=100,
-    # A training episode chains 7 random goals, so even a policy that tours perfectly
-    # when greedy sees ~20 % of training episodes fail through exploration; 0.6 marks
-    # the jump of the learning curve (measured: runs/e1, 400k steps). Train the whole
-    # budget rather than stopping there.
-    threshold=0.6,
-    stop_at_threshold=False,
-    train_env_overrides=(("task", "random-goals"),),
-    eval_env_overrides=(("task", "tour"),),
-)
+from experiments.common import main
+from experiments.defaults import E1 as DEFAULTS
 
 
 def cli(argv: list[str] | None = None) -> int:

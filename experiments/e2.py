@@ -7,12 +7,8 @@ moving cylinders start at random free positions every episode.
 
 from __future__ import annotations
 
-import dataclasses
-
-from experiments import e1
 from experiments.common import main
-
-DEFAULTS = dataclasses.replace(e1.DEFAULTS, name="e2", env="e2")
+from experiments.defaults import E2 as DEFAULTS
 
 
 def cli(argv: list[str] | None = None) -> int:

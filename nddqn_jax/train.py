@@ -29,6 +29,7 @@ filesystem.
 from __future__ import annotations
 
 import collections
+import contextlib
 import dataclasses
 import json
 import math
@@ -116,7 +117,15 @@ class RunConfig:
 
 
 class TrainingInterrupted(RuntimeError):
-    """Raised after SIGINT/SIGTERM once the checkpoint and logs are written."""
+    """Raised after SIGINT/SIGTERM once the checkpoint and logs are written.
+
+    `where` says what was interrupted (e.g. "after chunk 3 of 40; checkpoint ..."),
+    without the resume hint, so that a CLI can name its own resume command.
+    """
+
+    def __init__(self, message: str, where: str | None = None):
+        super().__init__(message)
+        self.where = message if where is None else where
 
 
 class NonFiniteError(RuntimeError):
@@ -173,6 +182,8 @@ def _shardings(state_shape, num_seeds: int):
             f"{jax.process_count()} processes, got {num_seeds}"
         )
     if len(devices) == 1:
+        return None
+    if num_seeds == 1:  # nothing to split: one seed always runs on one device
         return None
     if num_seeds % len(devices) != 0:
         warnings.warn(
@@ -262,12 +273,29 @@ class _NoLog:
         pass
 
 
-class _Stopper:
-    """Turns SIGINT/SIGTERM into a flag checked between chunks."""
+class StopSignals:
+    """Turns SIGINT/SIGTERM into a flag that the host checks at safe points.
+
+    Used as a context manager. `train.run` checks the flag after each chunk; a CLI
+    that installs one around its whole run (`with StopSignals():`) also checks it
+    between its phases (training, evaluation, figures, configurations), so that a
+    signal at any moment leaves the newest checkpoint and a resume hint, never a
+    traceback. While one is active, `train.run` uses it instead of installing its
+    own, so a signal that arrives in a run's last chunk is not lost when the run
+    returns. A second signal stops at once (`KeyboardInterrupt`).
+    """
+
+    _active: StopSignals | None = None
 
     def __init__(self):
         self.signal_name: str | None = None
         self._previous = {}
+        self._outer: StopSignals | None = None
+
+    @classmethod
+    def active(cls) -> StopSignals | None:
+        """The innermost stopper that is installed, if any."""
+        return cls._active
 
     def __enter__(self):
         for sig in (signal.SIGINT, signal.SIGTERM):
@@ -275,6 +303,7 @@ class _Stopper:
                 self._previous[sig] = signal.signal(sig, self._handle)
             except ValueError:  # not the main thread: leave signals alone
                 pass
+        self._outer, StopSignals._active = StopSignals._active, self
         return self
 
     def _handle(self, signum, _frame):
@@ -285,6 +314,7 @@ class _Stopper:
     def __exit__(self, *exc):
         for sig, handler in self._previous.items():
             signal.signal(sig, handler)
+        StopSignals._active = self._outer
         return False
 
 
@@ -416,8 +446,11 @@ def run(
         )
     start = time.perf_counter() - wall_offset
     last_ckpt = latest if resume else None
+    if resume and writer:
+        print(f"resumed from chunk {chunk} of {total_chunks} ({latest})", flush=True)
+    outer = StopSignals.active()
     try:
-        with _Stopper() as stopper:
+        with contextlib.nullcontext(outer) if outer is not None else StopSignals() as stopper:
             while chunk < total_chunks:
                 tick = time.perf_counter()
                 state, metrics, records = chunk_fn(state)
@@ -465,10 +498,16 @@ def run(
                 signal_name = _agreed_signal(stopper.signal_name)
                 if done or chunk % run_config.checkpoint_every == 0 or signal_name:
                     last_ckpt = save(state, chunk, wall_s)
-                if signal_name and not done:
+                if signal_name:
+                    # Also after the last chunk: the signal asked to stop, so whatever
+                    # would come next (evaluation, the next configuration) must not run.
+                    # Resuming from the final checkpoint trains nothing more.
+                    where = (
+                        f"stopped by {signal_name} after chunk {chunk} of {total_chunks}; "
+                        f"checkpoint {last_ckpt}"
+                    )
                     raise TrainingInterrupted(
-                        f"stopped by {signal_name} after chunk {chunk}; checkpoint "
-                        f"{last_ckpt}; continue with --resume --out {out_dir}"
+                        f"{where}; continue with --resume --out {out_dir}", where
                     )
                 if done:
                     break

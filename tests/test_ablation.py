@@ -12,7 +12,7 @@ from pathlib import Path
 import pytest
 
 from experiments import ablation, outputs
-from nddqn_jax.agents.dqn import PRESETS
+from nddqn_jax.presets import LABELS, PRESETS
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -44,7 +44,7 @@ def test_ablation_runner_writes_both_tables_for_all_five_configs(tmp_path):
     assert len(seeds) == 2 * len(PRESETS)
     text = (out / "ablation.md").read_text()
     for name in PRESETS:
-        assert f"| {name} |" in text
+        assert f"| {LABELS[name]} |" in text  # the paper's labels
     assert "256 ± 0 (2/2 reached, 0 not reached)" in text
     assert "last 10% of chunks" in text
     # One ordinary run per configuration, as the notebooks read them.
@@ -141,11 +141,11 @@ def test_comparison_table_is_mean_and_ci_over_seeds(tmp_path):
 
 def test_algo_all_trains_each_algorithm_in_its_own_directory(tmp_path, monkeypatch):
     """The `--algo all` loop of experiments.common, with training replaced by a stub."""
-    from experiments import common
+    from experiments import cli, common
 
     calls = []
 
-    def fake_run(defaults, args):
+    def fake_run(session, defaults, args):
         calls.append((args.algo, Path(args.out), defaults.stop_at_threshold, args.seeds))
         _eval_json(Path(args.out), [1.0, 0.0], [5.0, 5.0], [3.0, 3.0], 4096, [None, None])
         return 0
@@ -154,11 +154,11 @@ def test_algo_all_trains_each_algorithm_in_its_own_directory(tmp_path, monkeypat
     defaults = common.ExperimentDefaults(name="grid", env="grid10", total_steps=1000)
     parser = common.build_parser(defaults, "test")
     args = parser.parse_args(["--algo", "all", "--seeds", "2", "--out", str(tmp_path)])
-    assert common._run_all(defaults, args) == 0
+    assert common._run_all(cli.Session("test"), defaults, args) == 0
     # Every algorithm, in its own sub-directory, with early stopping off (equal budgets).
     assert calls == [(a, tmp_path / a, False, 2) for a in common.COMPARED_ALGOS]
     text = (tmp_path / "comparison.md").read_text()
-    assert "| metric | nddqn | dqn | ppo |" in text
+    assert "| metric | NDDQN | DQN | PPO |" in text
     assert "| success_rate | 0.5 ± 6.4 | 0.5 ± 6.4 | 0.5 ± 6.4 |" in text
 
 
@@ -183,7 +183,7 @@ def test_interrupted_study_names_its_resume_command(tmp_path, monkeypatch, capsy
     assert code == 130
     assert err.startswith("interrupted: nddqn stopped by SIGINT after chunk 2; checkpoint ")
     assert err.strip().endswith(
-        f"continue the study with the same options plus --resume --out {out}"
+        f"continue with: python -m experiments.ablation --resume --out {out}"
     )
 
 

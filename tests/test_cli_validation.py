@@ -157,7 +157,7 @@ def test_invalid_command_lines_are_rejected(data, paths, tripwires, capsys):
         (["--seeds", "-3"], "--seeds must be >= 1"),
         (["--total-steps", "0"], "--total-steps must be >= 1"),
         (["--total-steps", "0", "--quick"], "--total-steps must be >= 1"),
-        (["--size", "13"], "--size must be one of"),
+        (["--size", "13"], "argument --size: invalid choice: 13"),
         (["--env", "nosuchenv"], "unknown env 'nosuchenv'"),
         (["--eval-episodes", "abc"], "invalid int value: 'abc'"),
         (["--threshold", "1.5"], "--threshold must be in (0, 1], got 1.5"),
@@ -178,4 +178,4 @@ def test_resume_needs_a_run_directory(paths, tripwires, capsys):
     for out in ("empty", "not_a_run", "missing", "file"):
         argv = ["--devices", str(jax.local_device_count()), "--resume", "--out", paths[out]]
         err = check_rejected(lambda argv=argv: grid.cli(argv), capsys)
-        assert "--resume" in err and "checkpoint" in err, err
+        assert "--resume" in err and ("not a run" in err or "not a directory" in err), err

@@ -187,8 +187,8 @@ def run(args) -> dict:
 def _experiment_defaults(env_name: str):
     """The `ExperimentDefaults` our experiments train `env_name` with; only the envs that
     have an experiment of their own (the peers compare against its settings)."""
-    from experiments.ablation import experiment_defaults
-    from experiments.grid import BUDGETS
+    from experiments.defaults import GRID_BUDGETS as BUDGETS
+    from experiments.defaults import experiment_defaults
 
     grid_size = env_name[4:] if env_name.startswith("grid") else ""
     if env_name in ("e1", "e2") or (grid_size.isdigit() and int(grid_size) in BUDGETS):

@@ -8,8 +8,9 @@ Three switches select the algorithm (paper §3, Table 5):
   instead of uniform replay;
 * `n_step`: n-step returns (eq. 15-16); `n_step=1` is the one-step target.
 
-`PRESETS` names the paper's configurations: `nddqn` (all on, the default), `-N-step`,
-`-PER`, `-DQL` and `dqn` (all off).
+`PRESETS` (from `nddqn_jax.presets`) names the paper's configurations: `nddqn` (all
+on, the default), `no-nstep`, `no-per`, `no-double` and `dqn` (all off); tables show
+them with the paper's labels (`presets.LABELS`: NDDQN, −N-step, −PER, −DQL, DQN).
 
 `make_train(config, env)` does the static set-up and returns pure `init(key)` and
 `train_chunk(state)`. One *iteration* acts epsilon-greedily in all `num_envs`
@@ -42,6 +43,7 @@ import optax
 
 from nddqn_jax import losses, networks, replay, returns
 from nddqn_jax import validation as v
+from nddqn_jax.presets import PRESETS, SWITCH_NAMES
 from nddqn_jax.episodes import (  # noqa: F401  (OUTCOMES, EpisodeRecords re-exported)
     OUTCOMES,
     EpisodeRecords,
@@ -121,27 +123,10 @@ class DQNConfig:
     def algorithm(self) -> str:
         """The preset name these switches correspond to, or "custom"."""
         switches = (self.double, self.prioritized, self.n_step > 1)
-        return _SWITCH_NAMES.get(switches, "custom")
+        return SWITCH_NAMES.get(switches, "custom")
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
-
-
-# The paper's Table 5 configurations as switch overrides of the NDDQN defaults.
-PRESETS: dict[str, dict[str, Any]] = {
-    "nddqn": {},
-    "-N-step": {"n_step": 1},
-    "-PER": {"prioritized": False},
-    "-DQL": {"double": False},
-    "dqn": {"double": False, "prioritized": False, "n_step": 1},
-}
-_SWITCH_NAMES = {
-    (True, True, True): "nddqn",
-    (True, True, False): "-N-step",
-    (True, False, True): "-PER",
-    (False, True, True): "-DQL",
-    (False, False, False): "dqn",
-}
 
 
 def preset(name: str, **overrides: Any) -> DQNConfig:
@@ -257,6 +242,7 @@ def make_train(config: DQNConfig, env) -> Agent:
       config: a validated `DQNConfig`.
       env: a brax-style `Env` for one environment (see the module docstring).
     """
+    getattr(env, "check_gamma", lambda gamma: None)(config.gamma)  # shaped reward's γ
     num_envs = config.num_envs
     obs_size = int(env.observation_size)
     num_actions = int(env.action_size)

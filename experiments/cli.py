@@ -1,0 +1,174 @@
+"""Command-line plumbing shared by the experiment CLIs: help, given options, signals, resume.
+
+Every CLI (`e1`, `e2`, `grid`, `ablation`) runs its body inside `run_cli`, which
+- installs one `nddqn_jax.train.StopSignals` for the whole command, so that Ctrl-C or
+  SIGTERM at any moment (building the envs, training, between configurations, during
+  the evaluation or the figures) ends with the newest checkpoint kept, a one-line
+  `interrupted: ...` that names the `--resume` command, and exit code 130. The body
+  calls `session.check(moment)` between its phases; training checks after every chunk.
+  A second signal stops at once, with the same message and code.
+- maps the other ways a run stops to one line and an exit code: a bad option or input
+  (`ValueError`, `FileNotFoundError`, `CheckpointError`) 2, a non-finite loss 3.
+- prints warnings as one line (`warning: ...`), without their source line.
+
+`--resume --out DIR` continues a run with the options it was started with: they are
+read back from the run's own file (`config.json`, or the study's `study.json` /
+`ablation.json`); an option given on the command line that contradicts them is a
+one-line error naming the option (`resume_options`).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import warnings
+from collections.abc import Callable, Iterable, Mapping
+from pathlib import Path
+from typing import Any
+
+
+class HelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
+    """Shows `(default: X)` only for options that have a real default (not None/False)."""
+
+    def _get_help_string(self, action):
+        if action.default is None or action.default is False:
+            return action.help
+        return super()._get_help_string(action)
+
+
+def given_options(parser: argparse.ArgumentParser, argv: list[str]) -> set[str]:
+    """The `dest` names of the options written on `argv` (not filled in by a default)."""
+    actions = parser._actions
+    saved = [action.default for action in actions]
+    try:
+        for action in actions:
+            action.default = argparse.SUPPRESS
+        namespace, _ = parser.parse_known_args(argv)
+    finally:
+        for action, default in zip(actions, saved, strict=True):
+            action.default = default
+    return set(vars(namespace))
+
+
+def option_name(dest: str) -> str:
+    return "--" + dest.replace("_", "-")
+
+
+def read_saved_options(out: Path, files: Iterable[str]) -> tuple[Path, dict[str, Any]]:
+    """(path, contents) of the first of `files` in run directory `out`."""
+    if not out.is_dir():
+        raise FileNotFoundError(f"--resume: {out} is not a directory")
+    for name in files:
+        path = out / name
+        if path.is_file():
+            try:
+                return path, json.loads(path.read_text())
+            except json.JSONDecodeError as err:
+                raise ValueError(f"--resume: {path} is not valid JSON ({err})") from None
+    raise FileNotFoundError(
+        f"--resume: {out} holds no {' or '.join(files)}, so it is not a run this command wrote"
+    )
+
+
+def resume_options(
+    args: argparse.Namespace,
+    given: set[str],
+    saved: Mapping[str, Any],
+    where: Path,
+    may_change: Iterable[str] = (),
+) -> argparse.Namespace:
+    """`args` with the run-shaping options replaced by the `saved` ones.
+
+    An option in `given` (written on the command line) whose value differs from the
+    saved one raises ValueError naming it, unless it is in `may_change`.
+    """
+    may_change = set(may_change)
+    values = vars(args).copy()
+    for dest, saved_value in saved.items():
+        if dest in given and dest not in may_change and values.get(dest) != saved_value:
+            raise ValueError(
+                f"{option_name(dest)} {_show(values.get(dest))} contradicts the run in {where} "
+                f"({_show(saved_value)}); leave it out to continue the run with its own options"
+            )
+        if dest not in given or dest not in may_change:
+            values[dest] = saved_value
+    return argparse.Namespace(**values)
+
+
+def _show(value: Any) -> str:
+    if isinstance(value, list | tuple):
+        return " ".join(map(str, value))
+    return str(value)
+
+
+class Session:
+    """One CLI command's signal handling and resume hint (see the module docstring)."""
+
+    def __init__(self, prog: str):
+        self.prog = prog
+        self.out: Path | None = None  # set once the run directory is known and written
+        self.stopper = None
+
+    def check(self, moment: str) -> None:
+        """Raise `TrainingInterrupted` if a stop signal arrived (before/after `moment`)."""
+        from nddqn_jax import train
+
+        if self.stopper is not None and self.stopper.signal_name is not None:
+            where = f"stopped by {self.stopper.signal_name} {moment}"
+            raise train.TrainingInterrupted(where, where)
+
+    def hint(self) -> str:
+        if self.out is None:
+            return "nothing was written yet; run the same command again"
+        return f"continue with: {self.prog} --resume --out {self.out}"
+
+
+def _one_line_warning(message, category, filename, lineno, line=None) -> str:
+    return f"warning: {message}\n"
+
+
+def fail(message: str) -> int:
+    print(f"error: {str(message).splitlines()[0] if str(message) else message}", file=sys.stderr)
+    return 2
+
+
+def training_exit(err: Exception, hint: str | None = None) -> int:
+    """Print a stopped training's message; its exit code (130 interrupted, 3 non-finite)."""
+    from nddqn_jax import train
+
+    if isinstance(err, train.TrainingInterrupted):
+        text = err.where if hint else str(err)
+        print(f"interrupted: {text}" + (f"; {hint}" if hint else ""), file=sys.stderr)
+        return 130
+    print(f"error: {err}", file=sys.stderr)
+    return 3
+
+
+def run_cli(prog: str, body: Callable[[Session], int]) -> int:
+    """Run `body(session)` under one stop-signal handler; map every stop to one line and a code."""
+    from nddqn_jax import checkpoint, train
+
+    session = Session(prog)
+    previous_format = warnings.formatwarning
+    warnings.formatwarning = _one_line_warning
+    try:
+        with train.StopSignals() as stopper:
+            session.stopper = stopper
+            try:
+                code = body(session)
+                session.check("at the end")  # a signal during the last output
+                return code
+            except KeyboardInterrupt:
+                where = "stopped at once by a second signal"
+                raise train.TrainingInterrupted(where, where) from None
+    except KeyboardInterrupt:  # a signal right as the handler was being removed
+        return training_exit(train.TrainingInterrupted("stopped", "stopped"), session.hint())
+    except train.TrainingInterrupted as err:
+        return training_exit(err, session.hint())
+    except train.NonFiniteError as err:
+        return training_exit(err)
+    except (ValueError, FileNotFoundError, checkpoint.CheckpointError) as err:
+        return fail(str(err))
+    finally:
+        warnings.formatwarning = previous_format

@@ -1,0 +1,97 @@
+"""What each experiment fixes, in one registry: its env, budget and evaluation defaults.
+
+`experiment_defaults(env)` is the one place that maps an env to the settings its
+experiment trains with (`python -m experiments.e1`, `e2`, `grid --size N`; the
+ablation and the benchmarks reuse them). The experiment modules only name their
+entry here and call `experiments.common.main`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any
+
+# `--algo all`: the algorithms of the paper's Tables 3-4, trained in turn.
+COMPARED_ALGOS = ("nddqn", "dqn", "ppo")
+# `--quick`: a tiny smoke-test budget (any size given explicitly on the command line wins).
+QUICK = {"total_steps": 4_096, "num_envs": 8, "iterations_per_chunk": 64, "eval_episodes": 8}
+# Env-step budgets per seed of the grid maps (Table 3).
+GRID_BUDGETS = {10: 100_000, 20: 300_000, 30: 600_000}
+# Default return thresholds of the ablation's "steps to threshold", per env family. Grid
+# maps have one target worth +100 and a crash costs -100, so a moving mean >= 100 needs
+# most episodes to reach the target. E1/E2 training episodes chain 7 random goals: 350 is
+# half of their goal rewards. Not tuned on learning curves.
+DEFAULT_RETURN_THRESHOLDS = {"grid": 100.0, "e1": 350.0, "e2": 350.0}
+
+
+@dataclasses.dataclass(frozen=True)
+class ExperimentDefaults:
+    """What an experiment module fixes: its env and its default budget."""
+
+    name: str
+    env: str
+    total_steps: int
+    num_envs: int = 16
+    eval_episodes: int = 50
+    threshold: float = 0.9
+    stop_at_threshold: bool = True
+    agent_overrides: tuple[tuple[str, Any], ...] = ()
+    train_env_overrides: tuple[tuple[str, Any], ...] = ()
+    eval_env_overrides: tuple[tuple[str, Any], ...] = ()
+
+
+E1 = ExperimentDefaults(
+    name="e1",
+    env="e1",
+    total_steps=400_000,
+    eval_episodes=100,
+    # A training episode chains 7 random goals, so even a policy that tours perfectly
+    # when greedy sees ~20 % of training episodes fail through exploration; 0.6 marks
+    # the jump of the learning curve (measured: runs/e1, 400k steps). Train the whole
+    # budget rather than stopping there.
+    threshold=0.6,
+    stop_at_threshold=False,
+    train_env_overrides=(("task", "random-goals"),),
+    eval_env_overrides=(("task", "tour"),),
+)
+E2 = dataclasses.replace(E1, name="e2", env="e2")
+
+
+def grid_defaults(size: int) -> ExperimentDefaults:
+    """`python -m experiments.grid --size N`: the committed N x N map and its budget."""
+    if size not in GRID_BUDGETS:
+        raise ValueError(f"--size must be one of {sorted(GRID_BUDGETS)}, got {size}")
+    return ExperimentDefaults(name="grid", env=f"grid{size}", total_steps=GRID_BUDGETS[size])
+
+
+def grid_size(env_name: str) -> int | None:
+    """N of `gridN` or `gridN-...`, or None for other envs."""
+    if not env_name.startswith("grid"):
+        return None
+    size = env_name.removeprefix("grid").split("-")[0]
+    return int(size) if size.isdigit() else None
+
+
+def experiment_defaults(env_name: str) -> ExperimentDefaults:
+    """The defaults of the experiment that owns `env_name` (e1, e2 or a grid size).
+
+    Other registered envs get a generic 200k-step budget (grid envs without a size of
+    their own, e.g. `grid-file`, the grid10 budget).
+    """
+    if env_name == "e1":
+        return E1
+    if env_name == "e2":
+        return E2
+    size = grid_size(env_name)
+    if size is not None or env_name.startswith("grid"):
+        budget = GRID_BUDGETS.get(size, GRID_BUDGETS[10])
+        return ExperimentDefaults(name="grid", env=env_name, total_steps=budget)
+    return ExperimentDefaults(name="ablation", env=env_name, total_steps=200_000)
+
+
+def default_return_threshold(env_name: str) -> float:
+    """The documented default return threshold of `env_name` (DEFAULT_RETURN_THRESHOLDS)."""
+    for prefix, value in DEFAULT_RETURN_THRESHOLDS.items():
+        if env_name.startswith(prefix):
+            return value
+    raise ValueError(f"no default return threshold for env {env_name!r}; pass --return-threshold")
