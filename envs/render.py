@@ -4,6 +4,12 @@ Scene-agnostic: a scene is given as any mix of an occupancy grid (the grid maps)
 aligned or rotated rectangles and circles (the MJX arenas E1/E2 and their moving
 cylinders), so the paper's Figs. 7-11 all come from ``render_topdown``. Uses
 matplotlib's Agg backend (no display); host-side only, never inside jitted code.
+
+So that a reader can tell every trajectory apart: the start (a black square) and the
+goals (magenta stars) have colours no trajectory is given; several trajectories are
+drawn with decreasing widths and varied dash patterns (an earlier, wider line shows
+around and through a later one on the same cells), each ends in a small dot, and the
+legend sits outside the map.
 """
 
 from __future__ import annotations
@@ -17,7 +23,23 @@ import numpy as np
 
 # The paper's colours (Figs. 7-9): NDDQN blue, DQN yellow, PPO red; others cycle.
 PAPER_COLOURS = {"NDDQN": "tab:blue", "DQN": "gold", "PPO": "tab:red"}
-_CYCLE = ("tab:green", "tab:purple", "tab:orange", "tab:brown", "tab:pink", "tab:cyan")
+_CYCLE = (
+    "tab:green",
+    "tab:purple",
+    "tab:orange",
+    "tab:brown",
+    "tab:cyan",
+    "tab:olive",
+    "tab:pink",
+    "tab:gray",
+)
+# The start and goal markers: colours that no trajectory gets (`render_topdown` replaces
+# a requested colour equal to one of them by a cycle colour).
+START_COLOUR = "black"
+GOAL_COLOUR = "magenta"
+MARKER_COLOURS = (START_COLOUR, GOAL_COLOUR)
+# Trajectory k of n: dash pattern k mod 4, width falling from 4.5 to 2 (one line: 2).
+_DASHES = ("-", "--", "-.", ":")
 
 
 class Box(NamedTuple):
@@ -95,7 +117,10 @@ def draw_scene(
             )
         )
     for circle in circles:
-        ax.add_patch(CirclePatch((circle.x, circle.y), circle.radius, color="tab:blue", alpha=0.8))
+        # Obstacles look like obstacles (a blue disc would read as an NDDQN path).
+        ax.add_patch(
+            CirclePatch((circle.x, circle.y), circle.radius, color=obstacle_colour, alpha=0.55)
+        )
 
 
 def render_topdown(
@@ -119,13 +144,14 @@ def render_topdown(
     Args:
       path: output ``.png`` (parent folders are created).
       occupancy, boxes, circles: the obstacles (see ``draw_scene``).
-      start: ``(x, y)`` of the start, drawn as a green square labelled ``S``.
+      start: ``(x, y)`` of the start, drawn as a black square labelled ``S``.
       targets: ``(x, y)`` points, or a mapping label -> point (``{"P1": (3, 4)}``);
-        drawn as red stars with their labels.
+        drawn as magenta stars with their labels.
       trajectories: label -> ``[T, 2+]`` array of positions (extra columns such as θ
-        are ignored); drawn as lines in the legend.
+        are ignored); drawn as lines (styles: ``trajectory_styles``) ending in a dot,
+        named in a legend outside the map.
       colours: label -> matplotlib colour; default the paper's (NDDQN blue, DQN
-        yellow, PPO red), then a cycle.
+        yellow, PPO red), then a cycle; never a start/goal marker colour.
       goal_radius: if given, a circle of this radius around each target.
       extent: ``(xmin, xmax, ymin, ymax)``; default from the occupancy or the data.
       title, size_inches, dpi: figure options.
@@ -141,22 +167,53 @@ def render_topdown(
         else {f"T{k + 1}" if len(targets) > 1 else "T": p for k, p in enumerate(targets)}
     )
     palette = dict(PAPER_COLOURS, **(colours or {}))
-    spare = iter(_CYCLE * 10)
-    for label, points in trajectories.items():
+    styles = trajectory_styles(list(trajectories), palette)
+    for k, (label, points) in enumerate(trajectories.items()):
         xy = np.asarray(points, dtype=float)
         if xy.ndim != 2 or xy.shape[1] < 2:
             raise ValueError(f"trajectory '{label}' must be [T, 2+], got shape {xy.shape}")
-        colour = palette.get(label) or next(spare)
-        ax.plot(xy[:, 0], xy[:, 1], "-", color=colour, linewidth=2.0, label=label)
+        style = styles[label]
+        ax.plot(xy[:, 0], xy[:, 1], zorder=2 + 0.01 * k, label=label, **style)
+        if len(xy):
+            ax.plot(
+                [xy[-1, 0]],
+                [xy[-1, 1]],
+                "o",
+                color=style["color"],
+                markersize=4.5,
+                markeredgecolor="black",
+                markeredgewidth=0.6,
+                zorder=4,
+                gid="end",
+            )
     if start is not None:
-        ax.plot([start[0]], [start[1]], "s", color="tab:green", markersize=9, zorder=5)
+        ax.plot(
+            [start[0]],
+            [start[1]],
+            "s",
+            color=START_COLOUR,
+            markeredgecolor="white",
+            markersize=9,
+            zorder=5,
+            gid="start",
+        )
         ax.annotate("S", (start[0], start[1]), textcoords="offset points", xytext=(6, 6))
     for label, point in named_targets.items():
-        ax.plot([point[0]], [point[1]], "*", color="tab:red", markersize=13, zorder=5)
+        ax.plot(
+            [point[0]],
+            [point[1]],
+            "*",
+            color=GOAL_COLOUR,
+            markeredgecolor="black",
+            markeredgewidth=0.6,
+            markersize=14,
+            zorder=5,
+            gid="goal",
+        )
         ax.annotate(label, (point[0], point[1]), textcoords="offset points", xytext=(6, 6))
         if goal_radius:
             ax.add_patch(
-                CirclePatch(tuple(point[:2]), goal_radius, fill=False, color="tab:red", ls="--")
+                CirclePatch(tuple(point[:2]), goal_radius, fill=False, color=GOAL_COLOUR, ls="--")
             )
     if extent is None and occupancy is not None:
         height, width = np.asarray(occupancy).shape
@@ -170,10 +227,43 @@ def render_topdown(
     if title:
         ax.set_title(title)
     if trajectories:
-        ax.legend(loc="lower right")
+        # Outside the map, to the right: eight episodes' entries would cover the scene.
+        ax.legend(loc="upper left", bbox_to_anchor=(1.02, 1.0), borderaxespad=0.0, fontsize="small")
     out = Path(path)
     out.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(out, dpi=dpi, bbox_inches="tight")
+    return out
+
+
+def trajectory_styles(
+    labels: Sequence[str], colours: Mapping[str, str] | None = None
+) -> dict[str, dict]:
+    """`ax.plot` keywords (color, linestyle, linewidth) of each trajectory, in drawing order.
+
+    A label's colour is `colours[label]` unless absent or equal to a start/goal marker
+    colour, then the next colour of a cycle that has none of them (nor the colours
+    given to the other labels). Lines get dash
+    patterns in turn and widths that fall from 4.5 to 2, so a line drawn later over the
+    same cells leaves the earlier ones visible beside and through it.
+    """
+    from matplotlib.colors import same_color
+
+    colours = colours or {}
+    taken = [colours[label] for label in labels if label in colours]
+    free = [c for c in _CYCLE if not any(same_color(c, t) for t in taken)] or list(_CYCLE)
+    spare = iter(free * (len(labels) // len(free) + 1))
+    n = len(labels)
+    widths = np.linspace(4.5, 2.0, n) if n > 1 else [2.0]
+    out = {}
+    for k, label in enumerate(labels):
+        colour = colours.get(label)
+        if colour is None or any(same_color(colour, m) for m in MARKER_COLOURS):
+            colour = next(spare)
+        out[label] = {
+            "color": colour,
+            "linestyle": _DASHES[k % len(_DASHES)],
+            "linewidth": float(widths[k]),
+        }
     return out
 
 

@@ -9,13 +9,26 @@ figures in RESULTS.md were made, e.g.
     python -m experiments.figures runs/final/e1_all --out results/figures/e1 \\
         --notebooks reward_curves,paths
 
-Needs the test extra (nbclient, nbformat, ipykernel): `pip install -e ".[test]"`.
+Needs the `figures` extra (nbclient, nbformat, ipykernel; the `test` extra has them
+too): `pip install -e ".[figures]"`. Without them it prints one `error:` line that says
+so and exits with status 2.
+
+Runs are never pooled across env, algorithm, budget (`run.total_env_steps`), `--quick`
+or env overrides: pointed at a parent such as `runs/grid` that holds several kinds of
+run, the notebooks draw one curve, table row or path per homogeneous group, labelled
+with what differs (e.g. "NDDQN · grid20 · 300k steps"; smoke runs marked "quick"; see
+`experiments.outputs.group_runs`).
+
+Exit status: 0 done; 1 a notebook cell failed (its error is printed); 2 bad arguments,
+no run found, or the notebook packages missing.
 """
 
 from __future__ import annotations
 
 import argparse
 import contextlib
+import importlib
+import importlib.util
 import os
 import sys
 from collections.abc import Iterator, Sequence
@@ -26,6 +39,40 @@ from experiments import outputs
 REPO = Path(__file__).resolve().parents[1]
 NOTEBOOKS = REPO / "notebooks"
 NAMES = ("reward_curves", "paths", "ablation")
+# What executing a notebook needs (the `figures` extra of pyproject.toml).
+NOTEBOOK_PACKAGES = ("nbclient", "nbformat", "ipykernel")
+INSTALL_HINT = 'pip install -e ".[figures]"'
+
+
+class MissingPackagesError(ImportError):
+    """A package that executing the notebooks needs is not installed."""
+
+
+def missing_packages() -> list[str]:
+    """Those of NOTEBOOK_PACKAGES that cannot be imported (ipykernel is only looked up:
+    it runs in the kernel process, not in this one)."""
+    missing = []
+    for name in NOTEBOOK_PACKAGES:
+        try:
+            if name == "ipykernel":
+                if importlib.util.find_spec(name) is None:
+                    missing.append(name)
+            else:
+                importlib.import_module(name)
+        except (ImportError, ValueError):
+            missing.append(name)
+    return missing
+
+
+def require_packages() -> None:
+    """Raise MissingPackagesError (a one-line message with the install command) when a
+    package of NOTEBOOK_PACKAGES is missing."""
+    missing = missing_packages()
+    if missing:
+        raise MissingPackagesError(
+            f"executing the notebooks needs {', '.join(NOTEBOOK_PACKAGES)}; missing "
+            f"{', '.join(missing)}: install them with {INSTALL_HINT}"
+        )
 
 
 @contextlib.contextmanager
@@ -46,10 +93,12 @@ def execute(name: str, runs: str | os.PathLike, fig_dir: str | os.PathLike, time
     """Run notebook `name` on `runs`, saving its figures to `fig_dir`; returns the notebook.
 
     Raises nbclient's CellExecutionError (with the failing cell's traceback) when a
-    cell fails, and ValueError for an unknown notebook name.
+    cell fails, ValueError for an unknown notebook name and MissingPackagesError when
+    nbclient, nbformat or ipykernel is not installed.
     """
     if name not in NAMES:
         raise ValueError(f"unknown notebook {name!r}; choose from {list(NAMES)}")
+    require_packages()
     import nbclient
     import nbformat
 
@@ -80,6 +129,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     unknown = sorted(set(names) - set(NAMES))
     if unknown:
         print(f"error: unknown notebook(s) {unknown}; choose from {list(NAMES)}", file=sys.stderr)
+        return 2
+    try:
+        require_packages()
+    except MissingPackagesError as error:
+        print(f"error: {error}", file=sys.stderr)
         return 2
     try:
         runs = outputs.select_runs(args.runs)

@@ -1,9 +1,9 @@
 """Reading finished runs back: find run directories, load their files, curves over seeds.
 
-What the notebooks (`notebooks/*.ipynb`) share. Host-side numpy and the standard
-library only (no pandas, no JAX): nothing here trains or evaluates. A *run directory*
-is one that holds a `config.json`, as `python -m experiments.grid|e1|e2 --out DIR`
-writes it (see `experiments/common.py`); runs live under `runs/<experiment>/<time>/`.
+What the notebooks (`notebooks/*.ipynb`) share. Host-side numpy, the standard library
+and `nddqn_jax.presets` only (no pandas, no JAX): nothing here trains or evaluates. A
+*run directory* is one that holds a `config.json`, as `python -m experiments.grid|e1|e2
+--out DIR` writes it (see `experiments/common.py`); runs live under `runs/<experiment>/<time>/`.
 
 Where a notebook takes its runs from, first match wins:
 1. the value in its top cell (a run directory, a parent of several, or a glob);
@@ -12,10 +12,19 @@ Where a notebook takes its runs from, first match wins:
 A place that holds no run raises `RunNotFoundError` (a `FileNotFoundError`) that
 names the place and the command that makes a run.
 
+*Pooling*: seeds of several runs are pooled into one curve or table row only when the
+runs share env, algorithm (legacy names such as "-PER" count as today's "no-per"),
+budget (`run.total_env_steps` of config.json), `--quick` and env overrides (`pool_key`);
+`group_runs` splits any set of runs into such groups and labels each with what tells
+it from the others ("NDDQN · grid20 · 300k steps"), smoke runs always marked "quick".
+
 *Seed bands*: the seeds of one run are trained together, so their chunks line up;
 curves of several runs (or seeds that stopped early) are aligned by chunk index and
-padded with NaN, and the band statistics skip the NaNs. *Steps to a return
-threshold*: per seed, the env steps of the first chunk after which the chunk mean
+padded with NaN, and the band statistics skip the NaNs. A band of a rate (success) is
+clipped to [0, 1] (`plot_band(..., bounds=(0, 1))`): mean ± std of rates can leave the
+range a rate can take, the rates themselves cannot.
+
+*Steps to a return threshold*: per seed, the env steps of the first chunk after which the chunk mean
 return stays at or above the threshold until the end of training; a seed that never
 gets there counts as "not reached", never as the budget.
 """
@@ -34,6 +43,8 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from nddqn_jax import presets
 
 ENV_VAR = "NDDQN_RUN_DIR"
 FIG_ENV_VAR = "NDDQN_FIG_DIR"
@@ -264,27 +275,29 @@ def describe(runs: Iterable[Run]) -> str:
 
 
 def display_name(algo: str) -> str:
-    """The paper's name of an algorithm ("nddqn" -> "NDDQN"); ablations stay as they are.
+    """The paper's label of an algorithm ("nddqn" -> "NDDQN", "no-per" -> "−PER").
 
-    `envs.render` colours "NDDQN", "DQN" and "PPO" as the paper's figures do."""
-    return {"nddqn": "NDDQN", "dqn": "DQN", "ppo": "PPO"}.get(algo, algo)
+    Runs written under the legacy names ("-N-step", "-PER", "-DQL") get the same labels
+    (`nddqn_jax.presets.label`); an unknown name is returned unchanged."""
+    return presets.label(algo)
 
 
 # The paper's colours (as envs.render.PAPER_COLOURS) and fixed ones for the ablations, so
-# a configuration keeps its colour across figures.
+# a configuration keeps its colour across figures. Keyed by display label.
 COLOURS = {
-    "NDDQN": "tab:blue",
-    "DQN": "gold",
-    "PPO": "tab:red",
-    "-N-step": "tab:green",
-    "-PER": "tab:purple",
-    "-DQL": "tab:orange",
+    presets.LABELS["nddqn"]: "tab:blue",
+    presets.LABELS["dqn"]: "gold",
+    presets.LABELS["ppo"]: "tab:red",
+    presets.LABELS["no-nstep"]: "tab:green",
+    presets.LABELS["no-per"]: "tab:purple",
+    presets.LABELS["no-double"]: "tab:orange",
 }
 
 
 def colour_of(name: str) -> str | None:
-    """Matplotlib colour of an algorithm's display name; None (matplotlib's cycle) if unknown."""
-    return COLOURS.get(name)
+    """Matplotlib colour of an algorithm (its label, preset name or legacy name); None
+    (matplotlib's cycle) if unknown."""
+    return COLOURS.get(name) or COLOURS.get(display_name(name))
 
 
 def figure_dir(runs: Sequence[Run], override: str | os.PathLike | None = None) -> Path:
@@ -306,6 +319,167 @@ def group_by(runs: Iterable[Run], key: str = "algo") -> dict[str, list[Run]]:
     for run in runs:
         groups.setdefault(str(run.config.get(key, "?")), []).append(run)
     return groups
+
+
+# -- which runs may be pooled ------------------------------------------------------
+
+
+@dataclasses.dataclass(frozen=True)
+class PoolKey:
+    """What runs must share for their seeds to be pooled into one curve or table row.
+
+    Attributes:
+      env: config.json's `env`.
+      algo: its `algo`, as today's preset name (legacy names mapped, `presets.canonical`).
+      budget: the env-step budget per seed (`run.total_env_steps`); None if not recorded.
+      quick: whether it was a `--quick` smoke run.
+      env_overrides: config.json's `env_overrides` (e.g. a `--map` file) as sorted JSON,
+        "" when there are none.
+    """
+
+    env: str
+    algo: str
+    budget: int | None
+    quick: bool
+    env_overrides: str = ""
+
+
+def pool_key(run: Run) -> PoolKey:
+    """The `PoolKey` of a run, from its config.json."""
+    config = run.config
+    budget = (config.get("run") or {}).get("total_env_steps")
+    overrides = config.get("env_overrides") or {}
+    return PoolKey(
+        env=run.env_name,
+        algo=presets.canonical(run.algo),
+        budget=None if budget is None else int(budget),
+        quick=bool(config.get("quick", False)),
+        env_overrides=json.dumps(overrides, sort_keys=True) if overrides else "",
+    )
+
+
+def steps_text(steps: int | None) -> str:
+    """A budget for a label: 4096 -> "4096 steps", 300000 -> "300k steps", None -> "? steps"."""
+    if steps is None:
+        return "? steps"
+    if steps < 10_000:
+        return f"{steps} steps"
+    if steps < 1_000_000:
+        return f"{steps / 1e3:.3g}k steps"
+    return f"{steps / 1e6:.3g}M steps"
+
+
+def _overrides_text(text: str) -> str:
+    if not text:
+        return "default env"
+    parts = []
+    for key, value in json.loads(text).items():
+        if key == "map_path":
+            parts.append(f"map {Path(str(value)).name}")
+        else:
+            parts.append(f"{key}={value}")
+    return ", ".join(parts)
+
+
+@dataclasses.dataclass(frozen=True)
+class RunGroup:
+    """Runs whose seeds are pooled: all share one `PoolKey`.
+
+    Attributes:
+      key: the shared `PoolKey`.
+      runs: the runs, oldest first.
+      label: the algorithm's display label, then " · "-separated whatever tells this
+        group from the others it was grouped with (env, budget, env overrides), then
+        "quick" for smoke runs (always shown), e.g. "NDDQN · grid20 · 300k steps".
+      linestyle: matplotlib line style; groups of the same algorithm (one colour) get
+        different ones.
+    """
+
+    key: PoolKey
+    runs: tuple[Run, ...]
+    label: str
+    linestyle: str = "-"
+
+    @property
+    def name(self) -> str:
+        """The algorithm's display label ("NDDQN")."""
+        return display_name(self.key.algo)
+
+    @property
+    def colour(self) -> str | None:
+        return colour_of(self.key.algo)
+
+    @property
+    def seeds(self) -> int:
+        return sum(len(run.seeds) for run in self.runs)
+
+
+_LINESTYLES = ("-", "--", "-.", ":")
+
+
+def group_runs(runs: Iterable[Run], order: Sequence[str] | None = None) -> list[RunGroup]:
+    """Split runs into groups that may be pooled (one `PoolKey` each), labelled.
+
+    Runs of different env, algorithm, budget, `--quick` or env overrides are never
+    pooled. Groups are sorted by algorithm in `order` (preset or legacy names; default
+    `nddqn_jax.presets.LABELS`' order), others after them, then by first appearance.
+    A label names what differs among the returned groups (see `RunGroup.label`), so
+    labels are unique.
+    """
+    runs = list(runs)
+    keyed: dict[PoolKey, list[Run]] = {}
+    for run in runs:
+        keyed.setdefault(pool_key(run), []).append(run)
+    keys = list(keyed)
+    ranking = [presets.canonical(a) for a in (order if order is not None else presets.LABELS)]
+
+    def rank(key: PoolKey) -> int:
+        return ranking.index(key.algo) if key.algo in ranking else len(ranking)
+
+    keys.sort(key=rank)  # stable: first appearance within an algorithm
+    differs = {
+        field: len({getattr(k, field) for k in keys}) > 1
+        for field in ("env", "budget", "env_overrides")
+    }
+    groups, per_algo = [], {}
+    for key in keys:
+        parts = [display_name(key.algo)]
+        if differs["env"]:
+            parts.append(key.env)
+        if differs["budget"]:
+            parts.append(steps_text(key.budget))
+        if differs["env_overrides"]:
+            parts.append(_overrides_text(key.env_overrides))
+        if key.quick:
+            parts.append("quick")
+        index = per_algo.setdefault(key.algo, 0)
+        per_algo[key.algo] += 1
+        groups.append(
+            RunGroup(
+                key=key,
+                runs=tuple(keyed[key]),
+                label=" · ".join(parts),
+                linestyle=_LINESTYLES[index % len(_LINESTYLES)],
+            )
+        )
+    return groups
+
+
+def describe_groups(groups: Iterable[RunGroup]) -> str:
+    """A Markdown table of `group_runs`' groups: label, env, algo, budget, quick, runs, seeds."""
+    lines = [
+        "| group | env | algo | budget | quick | runs | seeds |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for group in groups:
+        key = group.key
+        budget = "?" if key.budget is None else str(key.budget)
+        env = key.env + (f" ({_overrides_text(key.env_overrides)})" if key.env_overrides else "")
+        lines.append(
+            f"| {group.label} | {env} | {key.algo} | {budget} | {key.quick} | "
+            f"{len(group.runs)} | {group.seeds} |"
+        )
+    return "\n".join(lines) + "\n"
 
 
 # -- curves over seeds ------------------------------------------------------------
@@ -410,8 +584,21 @@ class _quiet_nan_warnings:
         return self._ctx.__exit__(*exc)
 
 
-def plot_band(ax, x, values, label: str, colour=None, kind: str = "std") -> None:
-    """Mean line and a shaded band (`kind` "std": mean ± std, "minmax": min..max) on `ax`."""
+def plot_band(
+    ax,
+    x,
+    values,
+    label: str,
+    colour=None,
+    kind: str = "std",
+    bounds: tuple[float, float] | None = None,
+    linestyle: str | None = None,
+) -> None:
+    """Mean line and a shaded band (`kind` "std": mean ± std, "minmax": min..max) on `ax`.
+
+    `bounds`: (low, high) the band is clipped to, e.g. (0, 1) for a success rate, whose
+    mean ± std over seeds would otherwise leave the range a rate can take.
+    """
     stats = band(values)
     keep = stats["n"] > 0
     x, mean = np.asarray(x)[keep], stats["mean"][keep]
@@ -421,9 +608,16 @@ def plot_band(ax, x, values, label: str, colour=None, kind: str = "std") -> None
         lo, hi = stats["min"][keep], stats["max"][keep]
     else:
         raise ValueError(f"kind must be 'std' or 'minmax', got {kind!r}")
+    if bounds is not None:  # as experiments.stats.clip_interval (no scipy import here)
+        lo, hi = np.clip(lo, *bounds), np.clip(hi, *bounds)
     seeds = int(np.max(stats["n"])) if stats["n"].size else 0
     (line,) = ax.plot(
-        x, mean, color=colour, lw=1.5, label=f"{label} ({seeds} seed{'s' if seeds != 1 else ''})"
+        x,
+        mean,
+        color=colour,
+        lw=1.5,
+        ls=linestyle or "-",
+        label=f"{label} ({seeds} seed{'s' if seeds != 1 else ''})",
     )
     ax.fill_between(x, lo, hi, color=line.get_color(), alpha=0.2, lw=0)
 

@@ -137,38 +137,66 @@ def evaluate_and_write(out: Path, agent, env, result, num_episodes: int, run_con
 
 
 def write_figures(out: Path, env, result, evaluation, label: str) -> None:
-    """reward_curve.png (training) and paths.png (first evaluation episode per seed)."""
-    from envs import render
+    """reward_curve.png (training) and paths.png (first evaluation episode per seed).
 
+    reward_curve.png: the chunk mean return (left) beside the moving success rate
+    (right; the dashed line is the convergence threshold, named in the legend), one
+    line per seed. Read them together: a return that falls while success rises is a
+    policy that stops collecting per-step reward by circling and starts finishing
+    episodes. paths.png: seed k in the same colour as its curves, the outcome of the
+    episode in its label.
+    """
+    from envs import render
+    from nddqn_jax.episodes import OUTCOMES
+    from nddqn_jax.presets import label as display_label
+
+    name = display_label(label)
     history = result.history
     seeds = sorted({row["seed"] for row in history})
-    fig = render._figure((9.0, 3.6))
+    styles = render.trajectory_styles([f"seed {seed}" for seed in seeds])
+    fig = render._figure((10.0, 3.6))
     ax_ret, ax_succ = fig.subplots(1, 2)
     for seed in seeds:
         rows = [r for r in history if r["seed"] == seed]
         steps = [r["env_steps"] for r in rows]
-        ax_ret.plot(steps, [r["mean_return"] for r in rows], lw=1, label=f"seed {seed}")
-        ax_succ.plot(steps, [r["moving_success"] for r in rows], lw=1)
-    ax_ret.set(xlabel="env steps", ylabel="mean episode return", title=f"{label}: return")
+        colour = styles[f"seed {seed}"]["color"]
+        ax_ret.plot(steps, [r["mean_return"] for r in rows], lw=1, color=colour)
+        ax_succ.plot(
+            steps, [r["moving_success"] for r in rows], lw=1, color=colour, label=f"seed {seed}"
+        )
+    threshold = evaluation["threshold"]
+    ax_succ.axhline(threshold, color="0.5", ls="--", lw=1, label=f"success threshold {threshold:g}")
+    ax_ret.set(xlabel="env steps", ylabel="mean episode return", title=f"{name}: return")
     ax_succ.set(
         xlabel="env steps",
         ylabel="moving success rate",
         ylim=(-0.02, 1.02),
-        title="success (last 100 episodes)",
+        title=f"{name}: success (last 100 episodes)",
     )
-    ax_succ.axhline(evaluation["threshold"], color="0.5", ls="--", lw=1)
-    if len(seeds) <= 10:
-        ax_ret.legend(fontsize=7)
+    handles, labels = ax_succ.get_legend_handles_labels()
+    if len(seeds) > 10:  # only the threshold: ten seeds' entries are unreadable anyway
+        handles, labels = handles[-1:], labels[-1:]
     fig.tight_layout()
-    fig.savefig(out / "reward_curve.png", dpi=110)
+    # One legend for both panels, right of them (bbox_inches="tight" keeps it).
+    fig.legend(handles, labels, loc="upper left", bbox_to_anchor=(1.0, 0.95), fontsize=8)
+    fig.savefig(out / "reward_curve.png", dpi=110, bbox_inches="tight")
 
-    poses = np.load(out / "eval_paths.npz")["poses"]  # [S, T+1, N, 3]
-    trajectories = {}
+    with np.load(out / "eval_paths.npz") as data:
+        poses, outcome = data["poses"], data["outcome"]  # [S, T+1, N, 3], [S, N]
+    trajectories, colours = {}, {}
     for k, seed in enumerate(seeds[:5]):
         track = poses[k, :, 0, :2]
-        trajectories[f"{label} seed {seed}"] = track[np.all(np.isfinite(track), axis=1)]
+        key = f"seed {seed} ({OUTCOMES[int(outcome[k, 0])]})"
+        trajectories[key] = track[np.all(np.isfinite(track), axis=1)]
+        colours[key] = styles[f"seed {seed}"]["color"]
     scene = env.scene_drawing() if hasattr(env, "scene_drawing") else {}
-    render.render_topdown(out / "paths.png", trajectories=trajectories, title=label, **scene)
+    render.render_topdown(
+        out / "paths.png",
+        trajectories=trajectories,
+        colours=colours,
+        title=f"{name}: first greedy evaluation episode per seed",
+        **scene,
+    )
 
 
 def write_summary(out: Path, args, result, evaluation, run_config) -> str:

@@ -14,12 +14,24 @@ moving mean episode return (episode-weighted mean of `mean_return` over the last
 `window` chunks of `metrics.csv`) is at or above the threshold. A seed that never
 gets there is "not reached": it is counted, never replaced by the budget, and the
 mean ± CI is over the seeds that did reach it.
+
+*Rates* (a success rate, in [0, 1]) get intervals that stay in [0, 1]. For k successes
+in n episodes, the Wilson score interval (`wilson_interval`):
+
+    centre = (p + z²/2n) / (1 + z²/n),  half = z √(p(1-p)/n + z²/4n²) / (1 + z²/n),
+
+p = k / n and z the standard normal quantile at (1 + c)/2; unlike p ± z √(p(1-p)/n)
+it never leaves [0, 1] and is not empty at p = 0 or 1. For the mean of per-seed rates
+(a band over seeds) the Student-t or mean ± std interval is clipped to [0, 1]
+(`clip_interval`, `rate_mean_ci`): a rate's mean cannot lie outside the range of the
+rates, so the clipped part of a band is no information lost.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import math
+import statistics
 from collections.abc import Iterable, Mapping, Sequence
 from typing import Any
 
@@ -181,3 +193,60 @@ def summarize_steps(steps: Iterable[int | None], confidence: float = 0.95) -> Th
     steps = tuple(None if s is None else int(s) for s in steps)
     mean, half, n = mean_ci([s for s in steps if s is not None], confidence)
     return ThresholdSummary(steps=steps, mean=mean, half_width=half, num_reached=n)
+
+
+def _z_quantile(confidence: float) -> float:
+    """Two-sided standard normal quantile z_{(1+confidence)/2}."""
+    if not 0 < confidence < 1:
+        raise ValueError(f"confidence must be in (0, 1), got {confidence!r}")
+    return statistics.NormalDist().inv_cdf(0.5 * (1.0 + confidence))
+
+
+def wilson_interval(successes: float, n: float, confidence: float = 0.95) -> tuple[float, float]:
+    """(low, high) Wilson score interval of a proportion: `successes` out of `n` trials.
+
+    Always inside [0, 1] (see the module docstring); (NaN, NaN) for n = 0. Raises
+    ValueError for n < 0 or successes outside [0, n].
+    """
+    if not (math.isfinite(n) and n >= 0):
+        raise ValueError(f"n must be a finite number >= 0, got {n!r}")
+    if not (math.isfinite(successes) and 0 <= successes <= n):
+        raise ValueError(f"successes must be in [0, n={n}], got {successes!r}")
+    z = _z_quantile(confidence)
+    if n == 0:
+        return math.nan, math.nan
+    p = successes / n
+    z2 = z * z
+    denominator = 1.0 + z2 / n
+    centre = (p + z2 / (2 * n)) / denominator
+    half = z * math.sqrt(p * (1 - p) / n + z2 / (4 * n * n)) / denominator
+    # At p = 0 (p = 1) the bound is exactly 0 (1); say so instead of rounding noise.
+    low = 0.0 if successes == 0 else max(0.0, centre - half)
+    high = 1.0 if successes == n else min(1.0, centre + half)
+    return low, high
+
+
+def clip_interval(low, high, bounds: tuple[float, float] = (0.0, 1.0)):
+    """`low` and `high` (numbers or arrays) clipped to `bounds`, e.g. a band of rates.
+
+    NaN stays NaN. Returns numbers for numbers, arrays for arrays.
+    """
+    lower, upper = bounds
+    if not lower <= upper:
+        raise ValueError(f"bounds must be (low, high) with low <= high, got {bounds!r}")
+    low_c, high_c = np.clip(low, lower, upper), np.clip(high, lower, upper)
+    if np.ndim(low_c) == 0 and np.ndim(high_c) == 0:
+        return float(low_c), float(high_c)
+    return low_c, high_c
+
+
+def rate_mean_ci(
+    rates: Iterable[float], confidence: float = 0.95
+) -> tuple[float, float, float, int]:
+    """(mean, low, high, n) of per-seed rates in [0, 1]: the `mean_ci` interval clipped to
+    [0, 1]. low and high are NaN for n < 2; all NaN for n = 0."""
+    mean, half, n = mean_ci(rates, confidence)
+    if n < 2 or not math.isfinite(half):
+        return mean, math.nan, math.nan, n
+    low, high = clip_interval(mean - half, mean + half)
+    return mean, low, high, n

@@ -22,21 +22,48 @@ from experiments import figures, outputs
 
 REPO = Path(__file__).resolve().parents[1]
 
-METRIC_FIELDS = ("chunk", "seed", "env_steps", "mean_return", "moving_success")
+# metrics.csv's columns as nddqn_jax.train.METRIC_FIELDS writes them (not imported: JAX).
+METRIC_FIELDS = (
+    "chunk", "seed", "env_steps", "num_updates", "episodes", "total_episodes", "mean_return",
+    "mean_length", "success_rate", "collision_rate", "timeout_rate", "moving_success", "loss",
+    "mean_abs_td", "epsilon", "beta", "wall_s", "env_steps_per_s",
+)  # fmt: skip
 
 
 def _write_run(
-    path: Path, algo: str, returns: dict[int, list[float]], outcomes=("success",)
+    path: Path,
+    algo: str,
+    returns: dict[int, list[float]],
+    outcomes=("success",),
+    *,
+    env: str = "grid10",
+    budget: int | None = None,
+    quick: bool | None = None,
+    success: dict[int, list[float]] | None = None,
+    paths: bool = False,
 ) -> Path:
-    """A minimal run directory: config.json, metrics.csv, episodes.csv, eval.json."""
+    """A run directory as experiments.common writes one: config.json, metrics.csv,
+    episodes.csv, eval.json and (`paths=True`) eval_paths.npz.
+
+    `returns` / `success`: per seed, the chunk mean return / moving success rate;
+    `budget` is config.json's run.total_env_steps (left out if None), `quick` its
+    "quick" flag (left out if None).
+    """
     path.mkdir(parents=True)
-    (path / "config.json").write_text(
-        json.dumps({"experiment": "test", "env": "grid10", "algo": algo, "run": {}})
-    )
+    config = {"experiment": "test", "env": env, "env_overrides": {}, "algo": algo, "run": {}}
+    if budget is not None:
+        config["run"] = {"total_env_steps": budget, "success_threshold": 0.9}
+    if quick is not None:
+        config["quick"] = quick
+    (path / "config.json").write_text(json.dumps(config))
     lines = [",".join(METRIC_FIELDS)]
     for seed, values in returns.items():
-        for chunk, value in enumerate(values, start=1):
-            lines.append(f"{chunk},{seed},{100 * chunk},{value},")
+        rates = (success or {}).get(seed, [""] * len(values))
+        for chunk, (value, rate) in enumerate(zip(values, rates, strict=True), start=1):
+            row = dict.fromkeys(METRIC_FIELDS, "")
+            row.update(chunk=chunk, seed=seed, env_steps=100 * chunk, episodes=3)
+            row.update(mean_return=value, moving_success=rate)
+            lines.append(",".join(str(row[f]) for f in METRIC_FIELDS))
     (path / "metrics.csv").write_text("\n".join(lines) + "\n")
     episodes = ["seed,episode,env_steps,return,length,outcome"]
     for seed in returns:
@@ -44,7 +71,15 @@ def _write_run(
             episodes.append(f"{seed},{k},{10 * k},{float(k)},5,{outcome}")
     (path / "episodes.csv").write_text("\n".join(episodes) + "\n")
     per_seed = [{"success_rate": 0.5, "mean_return": 1.0, "time_s": None} for _ in returns]
-    (path / "eval.json").write_text(json.dumps({"per_seed": per_seed, "converged_at": [None]}))
+    converged = [None] * len(returns)
+    (path / "eval.json").write_text(json.dumps({"per_seed": per_seed, "converged_at": converged}))
+    if paths:  # two greedy episodes per seed along row y = 1.5 of the map: a success, a crash
+        steps = np.linspace(1.5, 6.5, 6)
+        poses = np.full((len(returns), 8, 2, 3), np.nan)
+        poses[:, :6, :, 0] = steps[None, :, None]
+        poses[:, :6, :, 1:] = [1.5, 0.0]
+        outcome = np.tile([0, 1], (len(returns), 1))
+        np.savez_compressed(path / "eval_paths.npz", poses=poses, outcome=outcome)
     return path
 
 
@@ -151,12 +186,86 @@ def test_episode_curves_success_moving_average(tmp_path):
     assert math.isnan(outputs.eval_values(run, "time_s")[0])
 
 
+def test_display_names_and_colours_follow_the_presets_and_legacy_names():
+    for algo, label in (("nddqn", "NDDQN"), ("no-nstep", "\u2212N-step"), ("no-per", "\u2212PER"),
+                        ("no-double", "\u2212DQL"), ("dqn", "DQN"), ("ppo", "PPO")):  # fmt: skip
+        assert outputs.display_name(algo) == label
+        assert outputs.colour_of(label) is not None and outputs.colour_of(algo) is not None
+    # Runs written before the rename keep their label and colour.
+    for legacy, algo in (("-N-step", "no-nstep"), ("-PER", "no-per"), ("-DQL", "no-double")):
+        assert outputs.display_name(legacy) == outputs.display_name(algo)
+        assert outputs.colour_of(legacy) == outputs.colour_of(algo)
+    assert len(set(outputs.COLOURS.values())) == len(outputs.COLOURS)
+    assert outputs.display_name("my-algo") == "my-algo" and outputs.colour_of("my-algo") is None
+
+
+def _mixed_runs(root: Path) -> dict[str, outputs.Run]:
+    """grid10 NDDQN at 300k (two run directories), a quick grid10 NDDQN, a grid20 NDDQN,
+    a grid10 DQN, and -PER under its legacy and its new name."""
+    specs = {
+        "a": ("nddqn", "grid10", 300_000, False),
+        "b": ("nddqn", "grid10", 300_000, False),
+        "smoke": ("nddqn", "grid10", 4096, True),
+        "big": ("nddqn", "grid20", 300_000, False),
+        "dqn": ("dqn", "grid10", 300_000, False),
+        "per_old": ("-PER", "grid10", 300_000, False),
+        "per_new": ("no-per", "grid10", 300_000, False),
+    }
+    return {
+        name: outputs.Run(
+            _write_run(root / name, algo, {0: [1.0, 2.0]}, env=env, budget=budget, quick=quick)
+        )
+        for name, (algo, env, budget, quick) in specs.items()
+    }
+
+
+def test_runs_of_different_env_algo_budget_or_quick_are_never_pooled(tmp_path):
+    runs = _mixed_runs(tmp_path)
+    groups = outputs.group_runs(runs.values())
+    by_label = {g.label: sorted(r.path.name for r in g.runs) for g in groups}
+    assert by_label == {
+        "NDDQN · grid10 · 300k steps": ["a", "b"],  # same key: pooled
+        "NDDQN · grid10 · 4096 steps · quick": ["smoke"],
+        "NDDQN · grid20 · 300k steps": ["big"],
+        "\u2212PER · grid10 · 300k steps": ["per_new", "per_old"],  # legacy name = new name
+        "DQN · grid10 · 300k steps": ["dqn"],
+    }
+    # Preset order (NDDQN, its ablations, DQN), first appearance within an algorithm.
+    assert [g.key.algo for g in groups] == ["nddqn", "nddqn", "nddqn", "no-per", "dqn"]
+    nddqn = [g for g in groups if g.key.algo == "nddqn"]
+    assert len({g.linestyle for g in nddqn}) == 3 and {g.colour for g in nddqn} == {"tab:blue"}
+    assert [g.seeds for g in groups] == [2, 1, 1, 2, 1]
+    for group in groups:
+        assert len({outputs.pool_key(run) for run in group.runs}) == 1
+    # Only what differs is named: one env and budget, so the label is the algorithm.
+    same = outputs.group_runs([runs["a"], runs["b"], runs["dqn"]])
+    assert [g.label for g in same] == ["NDDQN", "DQN"]
+    quick = outputs.group_runs([runs["a"], runs["smoke"]])
+    assert [g.label for g in quick] == ["NDDQN · 300k steps", "NDDQN · 4096 steps · quick"]
+    assert [g.key.algo for g in outputs.group_runs(runs.values(), order=["dqn"])][0] == "dqn"
+    table = outputs.describe_groups(groups)
+    assert "| NDDQN · grid10 · 4096 steps · quick | grid10 | nddqn | 4096 | True | 1 | 1 |" in table
+    assert outputs.steps_text(1_500_000) == "1.5M steps" and outputs.steps_text(None) == "? steps"
+
+
+def test_runs_on_different_maps_are_not_pooled(tmp_path):
+    plain = outputs.Run(_write_run(tmp_path / "plain", "nddqn", {0: [1.0]}, budget=1000))
+    custom = _write_run(tmp_path / "custom", "nddqn", {0: [1.0]}, budget=1000)
+    config = json.loads((custom / "config.json").read_text())
+    config["env_overrides"] = {"map_path": "/somewhere/maze.txt"}
+    (custom / "config.json").write_text(json.dumps(config))
+    labels = [g.label for g in outputs.group_runs([plain, outputs.Run(custom)])]
+    assert labels == ["NDDQN · default env", "NDDQN · map maze.txt"]
+
+
 # -- the notebooks on real quick runs -------------------------------------------------
 
 
 @pytest.fixture(scope="module")
 def quick_runs(tmp_path_factory):
-    """runs/grid/{nddqn,dqn}: two quick grid10 runs trained side by side."""
+    """runs/grid/{nddqn,dqn}: two quick grid10 runs trained side by side, beside two
+    hand-written full-budget runs the notebooks must not pool with them:
+    runs/grid/full (NDDQN on grid10, 300k steps, 2 seeds) and runs/grid20/nddqn (1 seed)."""
     root = tmp_path_factory.mktemp("nb") / "runs"
     env = {**os.environ, "PYTHONPATH": str(REPO)}
     jobs = {
@@ -179,6 +288,12 @@ def quick_runs(tmp_path_factory):
     for name, proc in procs.items():
         out, _ = proc.communicate(timeout=300)
         assert proc.returncode == 0, f"quick {name} run failed:\n{out[-3000:]}"
+    learned = {0: [-50.0, 4000.0, 350.0], 1: [-60.0, 3000.0, 400.0]}  # a circling phase
+    rates = {0: [0.0, 0.2, 0.95], 1: [0.0, 0.1, 1.0]}
+    outcomes = ("collision", "success", "success")
+    full = dict(budget=300_000, quick=False, success=rates, paths=True)
+    _write_run(root / "grid" / "full", "nddqn", learned, outcomes, **full)
+    _write_run(root / "grid20" / "nddqn", "nddqn", {0: learned[0]}, outcomes, env="grid20", **full)
     return root
 
 
@@ -189,10 +304,24 @@ def _execute(name: str, run_dir: Path, fig_dir: Path):
 
 
 EXPECTED = {
-    "reward_curves": ["reward_curves_grid10.png", "episode_curves_grid10.png"],
-    "paths": ["paths_grid10.png", "paths_nddqn_grid10_nddqn.png", "paths_dqn_grid10_dqn.png"],
+    "reward_curves": [
+        "reward_curves_grid10.png", "episode_curves_grid10.png",
+        "reward_curves_grid20.png", "episode_curves_grid20.png",
+    ],
+    "paths": [
+        "paths_grid10.png", "paths_nddqn_grid10_nddqn.png", "paths_dqn_grid10_dqn.png",
+        "paths_nddqn_grid10_full.png", "paths_grid20.png", "paths_nddqn_grid20_nddqn.png",
+    ],
     "ablation": ["ablation_table.md", "ablation_curves.png", "ablation_final.png"],
-}
+}  # fmt: skip
+# The groups each notebook shows (describe_groups rows: label, env, algo, budget, quick,
+# runs, seeds): the quick and the full-budget NDDQN runs on grid10 stay apart.
+GROUP_ROWS = (
+    "| NDDQN · 4096 steps · quick | grid10 | nddqn | 4096 | True | 1 | 2 |",
+    "| DQN · 4096 steps · quick | grid10 | dqn | 4096 | True | 1 | 1 |",
+    "| NDDQN · 300k steps | grid10 | nddqn | 300000 | False | 1 | 2 |",
+    "| NDDQN | grid20 | nddqn | 300000 | False | 1 | 1 |",
+)
 
 
 @pytest.mark.parametrize("name", sorted(EXPECTED))
@@ -208,9 +337,25 @@ def test_notebook_executes_on_quick_runs(name, quick_runs, tmp_path, monkeypatch
         for out in cell.get("outputs", [])
     ]
     assert any("nddqn" in t and "dqn" in t for t in texts), "the run table was not shown"
-    if name == "ablation":
+    shown = "\n".join(
+        str(out.get("data", {}).get("text/markdown", ""))
+        for cell in notebook.cells
+        if cell.cell_type == "code"
+        for out in cell.get("outputs", [])
+    )
+    if name == "ablation":  # one table row per group, env named (the rows mix envs)
         table = (tmp_path / "figures" / "ablation_table.md").read_text()
-        assert "| NDDQN | 2 |" in table and "| DQN | 1 |" in table
+        for row in (
+            "| NDDQN · grid10 · 4096 steps · quick | 2 |",
+            "| DQN · grid10 · 4096 steps · quick | 1 |",
+            "| NDDQN · grid10 · 300k steps | 2 |",
+            "| NDDQN · grid20 · 300k steps | 1 |",
+        ):
+            assert row in table, table
+        assert table.count("| NDDQN") == 3, table
+    else:
+        for row in GROUP_ROWS:
+            assert row in shown, f"{name} did not show the group {row}"
 
 
 def test_notebook_on_empty_directory_fails_clearly(tmp_path, monkeypatch):

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import matplotlib.colors
 import matplotlib.image
 import numpy as np
 import pytest
@@ -59,3 +60,121 @@ def test_boxes_circles_and_named_points(tmp_path):
 def test_bad_trajectory_shape_raises(tmp_path):
     with pytest.raises(ValueError, match="\\[T, 2\\+\\]"):
         render.render_topdown(tmp_path / "x.png", trajectories={"bad": np.zeros(5)})
+
+
+def _capture_figures(monkeypatch):
+    """Every matplotlib Figure `envs.render` makes, for looking at its artists."""
+    made = []
+    original = render._figure
+
+    def figure(size_inches):
+        made.append(original(size_inches))
+        return made[-1]
+
+    monkeypatch.setattr(render, "_figure", figure)
+    return made
+
+
+def _count(rgb, colour, tol=0.06):
+    target = np.array(matplotlib.colors.to_rgb(colour))
+    return int((np.abs(rgb - target).max(axis=-1) < tol).sum())
+
+
+def test_overlapping_paths_stay_visible(tmp_path):
+    # Two seeds on exactly the same cells: the one drawn first must still show.
+    occ = maps.load_layout("grid10").occupancy
+    line = np.column_stack([np.linspace(1.5, 8.5, 30), np.full(30, 1.5)])
+    colours = {"seed 0": "tab:blue", "seed 1": "tab:orange"}
+    out = render.render_topdown(
+        tmp_path / "same.png", occupancy=occ, trajectories={"seed 0": line, "seed 1": line},
+        colours=colours,
+    )  # fmt: skip
+    rgb = _pixels(out)
+    # Far more than the legend's swatch (a few dozen pixels) of each colour.
+    assert _count(rgb, "tab:blue") > 400 and _count(rgb, "tab:orange") > 400
+    styles = render.trajectory_styles(["a", "b", "c"])
+    assert len({(s["linestyle"], s["linewidth"]) for s in styles.values()}) == 3
+
+
+def test_path_colours_never_equal_the_start_and_goal_markers(tmp_path, monkeypatch):
+    made = _capture_figures(monkeypatch)
+    line = np.column_stack([np.linspace(1.5, 8.5, 5), np.linspace(1.5, 8.5, 5)])
+    scene = dict(
+        occupancy=maps.load_layout("grid10").occupancy,
+        start=(1.5, 1.5),
+        targets=[(8.5, 8.5)],
+        goal_radius=0.5,
+    )
+
+    def drawn(trajectories, colours=None):
+        render.render_topdown(
+            tmp_path / "p.png", trajectories=trajectories, colours=colours, **scene
+        )
+        (ax,) = made[-1].axes
+        markers = [ln.get_color() for ln in ax.lines if ln.get_marker() in ("s", "*")]
+        paths = [ln.get_color() for ln in ax.lines if ln.get_label() in trajectories]
+        assert len(markers) == 2 and len(paths) == len(trajectories)
+        return markers, paths
+
+    # Eight unnamed seeds (the colour cycle) and the paper's three algorithms.
+    seeds = {f"seed {k}": line + 0.1 * k for k in range(8)}
+    markers, paths = drawn({**seeds, "NDDQN": line, "DQN": line, "PPO": line})
+    for colour in paths:
+        assert not any(matplotlib.colors.same_color(colour, m) for m in markers), colour
+    # A caller asking for a marker's colour gets another one.
+    asked = {f"wants marker {k}": line for k in range(len(markers))}
+    _, paths = drawn(asked, dict(zip(asked, markers, strict=True)))
+    for colour in paths:
+        assert not any(matplotlib.colors.same_color(colour, m) for m in markers), colour
+
+
+def test_path_legend_is_outside_the_map(tmp_path, monkeypatch):
+    made = _capture_figures(monkeypatch)
+    line = np.column_stack([np.linspace(1.5, 8.5, 5), np.linspace(1.5, 8.5, 5)])
+    render.render_topdown(
+        tmp_path / "p.png",
+        occupancy=maps.load_layout("grid10").occupancy,
+        trajectories={f"ep {k} (success)": line for k in range(8)},
+    )
+    fig = made[-1]
+    (ax,) = fig.axes
+    legend = ax.get_legend().get_window_extent()
+    assert legend.x0 >= ax.get_window_extent().x1  # right of the map, not on it
+
+
+class _Result:
+    def __init__(self, history):
+        self.history = history
+
+
+class _GridEnv:
+    def scene_drawing(self):
+        return {"occupancy": maps.load_layout("grid10").occupancy, "start": (1.5, 1.5)}
+
+
+def test_write_figures_success_panel_names_its_threshold(tmp_path, monkeypatch):
+    report = pytest.importorskip("experiments.report")
+    made = _capture_figures(monkeypatch)
+    history = [
+        {"seed": s, "chunk": c, "env_steps": 100 * c, "mean_return": 4000.0 / c,
+         "moving_success": min(1.0, 0.2 * c)}
+        for s in (0, 1) for c in range(1, 6)
+    ]  # fmt: skip
+    poses = np.full((2, 4, 3, 3), np.nan)
+    poses[:, :3, :, :2] = [[1.5, 1.5], [2.5, 1.5], [3.5, 1.5]]  # both seeds: the same path
+    np.savez(tmp_path / "eval_paths.npz", poses=poses, outcome=np.array([[0, 1, 0], [1, 0, 0]]))
+    report.write_figures(tmp_path, _GridEnv(), _Result(history), {"threshold": 0.9}, "no-per")
+    curves, paths = made
+    ax_ret, ax_succ = curves.axes
+    assert "return" in ax_ret.get_ylabel() and "success" in ax_succ.get_ylabel()
+    legend_texts = [t.get_text() for legend in curves.legends for t in legend.get_texts()]
+    assert "success threshold 0.9" in legend_texts
+    assert "−PER" in ax_ret.get_title()
+    (ax,) = paths.axes
+    seeds = [ln for ln in ax.lines if ln.get_label().startswith("seed")]
+    assert [ln.get_label() for ln in seeds] == ["seed 0 (success)", "seed 1 (collision)"]
+    assert seeds[0].get_linewidth() > seeds[1].get_linewidth()  # the first shows around the second
+    (start,) = [ln for ln in ax.lines if ln.get_gid() == "start"]
+    for line in seeds:
+        assert not matplotlib.colors.same_color(line.get_color(), start.get_color())
+    assert (tmp_path / "reward_curve.png").is_file() and (tmp_path / "paths.png").is_file()

@@ -104,3 +104,77 @@ def test_final_return_uses_the_last_tenth_of_chunks():
     assert math.isnan(stats.final_return(_rows(3, [(1, 1.0), (0, math.nan)]), 3))
     with pytest.raises(ValueError, match="no metrics rows"):
         stats.final_return(history, 9)
+
+
+def _wilson_closed_form(k, n, z):
+    # The textbook formula, written out independently of experiments.stats.
+    p = k / n
+    centre = (p + z * z / (2 * n)) / (1 + z * z / n)
+    half = (z / (1 + z * z / n)) * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n))
+    return centre - half, centre + half
+
+
+def test_wilson_interval_hand_computed_and_closed_form():
+    # 7 of 10, z = 1.959964: centre 0.644612, half 0.247821.
+    low, high = stats.wilson_interval(7, 10)
+    assert (low, high) == (pytest.approx(0.396778, abs=1e-6), pytest.approx(0.892209, abs=1e-6))
+    for k, n, confidence, z in (
+        (3, 8, 0.95, 1.959964),
+        (45, 50, 0.9, 1.644854),
+        (1, 1, 0.99, 2.575829),
+    ):
+        expected = _wilson_closed_form(k, n, z)
+        got = stats.wilson_interval(k, n, confidence)
+        assert got == (pytest.approx(max(0.0, expected[0]), abs=1e-6),
+                       pytest.approx(min(1.0, expected[1]), abs=1e-6))  # fmt: skip
+    # No successes / all successes: a real interval that touches 0 / 1, never leaves [0, 1].
+    assert stats.wilson_interval(0, 10) == (0.0, pytest.approx(0.277533, abs=1e-6))
+    assert stats.wilson_interval(10, 10) == (pytest.approx(0.722467, abs=1e-6), 1.0)
+    assert all(math.isnan(v) for v in stats.wilson_interval(0, 0))
+    with pytest.raises(ValueError, match="successes"):
+        stats.wilson_interval(11, 10)
+    with pytest.raises(ValueError, match="n must be"):
+        stats.wilson_interval(0, -1)
+    with pytest.raises(ValueError, match="confidence"):
+        stats.wilson_interval(1, 2, 1.0)
+
+
+def test_bands_of_rates_never_leave_the_unit_interval():
+    import numpy as np
+
+    from experiments import outputs
+
+    # Three seeds' success rates: two saturated, one not (mean ± std reaches 1.26).
+    rates = np.array([[0.0, 0.9, 1.0, 1.0], [0.0, 0.0, 1.0, 1.0], [0.0, 0.1, 0.2, 0.3]])
+    for confidence in (0.5, 0.95, 0.99):
+        for column in rates.T:
+            mean, low, high, n = stats.rate_mean_ci(column, confidence)
+            assert n == 3 and 0.0 <= low <= mean <= high <= 1.0
+            centre, half, _ = stats.mean_ci(column, confidence)  # the t interval, clipped
+            assert (low, high) == (max(0.0, centre - half), min(1.0, centre + half))
+    mean, half, _ = stats.mean_ci(rates[:, 1])
+    assert half > mean and stats.rate_mean_ci(rates[:, 1])[1] == 0.0
+
+    class Axes:  # records what plot_band draws
+        def plot(self, x, y, **kw):
+            class Line:
+                def get_color(self):
+                    return "k"
+
+            return (Line(),)
+
+        def fill_between(self, x, lo, hi, **kw):
+            self.band = (np.asarray(lo), np.asarray(hi))
+
+    for kind in ("std", "minmax"):
+        ax = Axes()
+        outputs.plot_band(ax, np.arange(4), rates, "NDDQN", kind=kind, bounds=(0.0, 1.0))
+        lo, hi = ax.band
+        assert np.all((lo >= 0.0) & (hi <= 1.0) & (lo <= hi))
+    ax = Axes()
+    outputs.plot_band(ax, np.arange(4), rates, "NDDQN")  # a return: not clipped
+    assert ax.band[1].max() > 1.0
+    lows, highs = stats.clip_interval(np.array([-0.2, 0.5, np.nan]), np.array([0.3, 1.4, np.nan]))
+    np.testing.assert_array_equal(lows, [0.0, 0.5, np.nan])
+    np.testing.assert_array_equal(highs, [0.3, 1.0, np.nan])
+    assert stats.clip_interval(-1.0, 2.0) == (0.0, 1.0)
