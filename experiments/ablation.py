@@ -30,8 +30,8 @@ Reported per configuration, each as mean ± 95 % CI over seeds (`experiments.sta
   mean ± CI is over the seeds that did;
 - *greedy success rate*: evaluation episodes that complete the task, per seed.
 
-`write_comparison` also builds `comparison.md` for `--algo all` of the other
-experiments from their per-algorithm `eval.json` files.
+`--algo all` of the other experiments writes its `comparison.md` with
+`experiments.report.write_comparison`.
 """
 
 from __future__ import annotations
@@ -438,89 +438,6 @@ def main(argv: list[str] | None = None) -> int:
         return 0
 
     return cli.run_cli(parser.prog, body)
-
-
-# ---------------------------------------------------------------------------
-# Comparison of algorithms (`--algo all` of experiments.grid / e1 / e2).
-
-
-def write_comparison(run_dir: Path, algos: list[str], env_name: str) -> str:
-    """comparison.md from `run_dir/<algo>/eval.json` of each algorithm; returns it.
-
-    Every metric is mean ± 95 % CI over seeds of the per-seed greedy evaluation; the
-    env steps per seed and the wall-clock of each algorithm's training are listed so
-    that the rows can be read at equal env steps.
-    """
-    from experiments import report
-
-    run_dir = Path(run_dir)
-    evaluations = {}
-    for algo in algos:
-        path = run_dir / algo / "eval.json"
-        if not path.is_file():
-            raise FileNotFoundError(f"{path} is missing: did the {algo} run finish?")
-        evaluations[algo] = json.loads(path.read_text())
-
-    def value(metrics: dict[str, Any], key: str) -> float:
-        v = metrics.get(key)
-        return math.nan if v is None else float(v)
-
-    present = [
-        key
-        for key in report.METRICS
-        if any(key in m for e in evaluations.values() for m in e["per_seed"])
-    ]
-    steps = sorted({e["train_env_steps"] for e in evaluations.values()})
-    lines = [
-        f"# NDDQN vs baselines on {env_name}",
-        "",
-        "Greedy evaluation of every seed after training; mean ± 95 % confidence interval "
-        "over seeds (Student t, n - 1 degrees of freedom; path metrics over successful "
-        "episodes only, `[k of n finite]` when some seeds had none). "
-        + (
-            f"Every algorithm trained for the same {steps[0]} env steps per seed."
-            if len(steps) == 1
-            else f"The env-step budgets per seed differ ({steps}; PPO rounds up to whole "
-            f"rollouts), by {100 * (steps[-1] / steps[0] - 1):.1f} % at most."
-        ),
-        "",
-        "| metric | " + " | ".join(label(a) for a in algos) + " |",
-        "|---|" + "---|" * len(algos),
-    ]
-    for key in present:
-        cells = [
-            stats.format_values([value(m, key) for m in evaluations[a]["per_seed"]]) for a in algos
-        ]
-        lines.append(f"| {key} | " + " | ".join(cells) + " |")
-    conv_cells = []
-    for a in algos:
-        conv = evaluations[a].get("converged_at") or []
-        conv_cells.append(
-            stats.summarize_steps(None if c is None else c["env_steps"] for c in conv).text()
-        )
-    lines.append("| convergence (env steps) | " + " | ".join(conv_cells) + " |")
-    lines.append("| seeds | " + " | ".join(str(len(evaluations[a]["seeds"])) for a in algos) + " |")
-    lines.append(
-        "| env steps per seed | "
-        + " | ".join(str(evaluations[a]["train_env_steps"]) for a in algos)
-        + " |"
-    )
-    lines.append(
-        "| training wall-clock (s, all seeds) | "
-        + " | ".join(f"{evaluations[a]['train_wall_s']:.1f}" for a in algos)
-        + " |"
-    )
-    definition = next(iter(evaluations.values())).get("convergence_definition", "")
-    lines += [
-        "",
-        f"Convergence: {definition}; mean ± CI over the seeds that converged, the others "
-        "counted as not reached.",
-        "Wall-clock is the training time of all seeds of one algorithm trained together "
-        "(compilation included), on this machine.",
-    ]
-    text = "\n".join(lines) + "\n"
-    (run_dir / "comparison.md").write_text(text)
-    return text
 
 
 if __name__ == "__main__":

@@ -277,7 +277,7 @@ def _run_all(session: cli.Session, defaults: ExperimentDefaults, args) -> int:
     `study.json` in `<out>` records the options, so that `--resume --out <out>` reloads
     the algorithms that finished, continues the interrupted one and trains the rest.
     """
-    from experiments.ablation import write_comparison
+    from experiments.report import write_comparison
     from nddqn_jax.runtime import is_main_process
 
     out = Path(args.out) if args.out else _default_out(defaults)

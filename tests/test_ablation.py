@@ -11,7 +11,7 @@ from pathlib import Path
 
 import pytest
 
-from experiments import ablation, outputs
+from experiments import ablation, outputs, report
 from nddqn_jax.presets import LABELS, PRESETS
 
 REPO = Path(__file__).resolve().parents[1]
@@ -126,7 +126,7 @@ def test_comparison_table_is_mean_and_ci_over_seeds(tmp_path):
                [5.0, None, 7.0, 9.0, 11.0], 1000,
                [{"env_steps": 100}, None, {"env_steps": 300}, None, None])  # fmt: skip
     _eval_json(tmp_path / "ppo", [0.5, 0.5], [1.0, 3.0], [None, None], 1000, [None, None])
-    text = ablation.write_comparison(tmp_path, ["nddqn", "ppo"], "grid10")
+    text = report.write_comparison(tmp_path, ["nddqn", "ppo"], "grid10")
     assert text == (tmp_path / "comparison.md").read_text()
     # [1..5]: 3 ± 1.9632; [1, 3]: 2 ± 12.7062; path lengths of nddqn: 4 finite of 5.
     assert "| success_rate | 3.0 ± 2.0 | 0.50 ± 0.00 |" in text
@@ -136,7 +136,7 @@ def test_comparison_table_is_mean_and_ci_over_seeds(tmp_path):
     assert "not reached (0/2)" in text
     assert "the same 1000 env steps per seed" in text
     with pytest.raises(FileNotFoundError, match="dqn"):
-        ablation.write_comparison(tmp_path, ["nddqn", "dqn"], "grid10")
+        report.write_comparison(tmp_path, ["nddqn", "dqn"], "grid10")
 
 
 def test_algo_all_trains_each_algorithm_in_its_own_directory(tmp_path, monkeypatch):
