@@ -117,13 +117,28 @@ def execute(name: str, runs: str | os.PathLike, fig_dir: str | os.PathLike, time
     return notebook
 
 
-def main(argv: Sequence[str] | None = None) -> int:
+def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="python -m experiments.figures", description=__doc__)
     parser.add_argument("runs", help="a run directory, a parent of runs, or a glob")
     parser.add_argument("--out", default=None, help="figure directory (default: beside the runs)")
     parser.add_argument(
         "--notebooks", default=",".join(NAMES), help=f"comma-separated, from {','.join(NAMES)}"
     )
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Exit codes: 0 done, 1 a notebook failed, 2 bad input or missing packages, 130 Ctrl-C."""
+    try:
+        return _main(argv)
+    except KeyboardInterrupt:
+        # Nothing trains here, so nothing is lost: the figures written so far stay.
+        print("interrupted: stopped by SIGINT; run the same command again", file=sys.stderr)
+        return 130
+
+
+def _main(argv: Sequence[str] | None) -> int:
+    parser = build_parser()
     args = parser.parse_args(argv)
     names = [n for n in args.notebooks.split(",") if n]
     unknown = sorted(set(names) - set(NAMES))

@@ -1,0 +1,55 @@
+"""The README's commands: each one is tried by CI (`.ci/readme_commands.py`), none is stale.
+
+Running them all takes minutes, so `.ci/run` does that after the tests; here only what
+is cheap: every documented experiment command has smoke options (so CI runs it), and
+every option it uses exists in that CLI's parser.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import shlex
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+spec = importlib.util.spec_from_file_location(
+    "readme_commands", REPO / ".ci" / "readme_commands.py"
+)
+readme_commands = importlib.util.module_from_spec(spec)
+spec.loader.exec_module(readme_commands)
+
+COMMANDS = [
+    command
+    for command, reason in readme_commands.commands((REPO / "README.md").read_text())
+    if command.startswith("python -m experiments.") and reason is None
+]
+
+
+def _parser(module: str, words: list[str]):
+    from experiments import ablation, common, defaults, figures, grid
+
+    if module == "experiments.ablation":
+        return ablation.build_parser()
+    if module == "experiments.grid":
+        return common.build_parser(defaults.grid_defaults(10), "", grid._add_options)
+    if module in ("experiments.e1", "experiments.e2"):
+        return common.build_parser(getattr(defaults, module[-2:].upper()), "")
+    if module == "experiments.figures":
+        return figures.build_parser()
+    return None
+
+
+def test_the_readme_documents_the_main_commands():
+    modules = {shlex.split(c)[2] for c in COMMANDS}
+    assert {"experiments.e1", "experiments.grid", "experiments.ablation"} <= modules
+
+
+@pytest.mark.parametrize("command", COMMANDS)
+def test_each_documented_command_parses_and_has_smoke_options(command):
+    readme_commands.smoke_options(command)  # raises for a command CI would not know
+    words = shlex.split(command)
+    parser = _parser(words[2], words)
+    if parser is not None:
+        parser.parse_args(words[3:])  # SystemExit (usage error) on a stale option
