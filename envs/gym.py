@@ -59,7 +59,7 @@ from gymnasium.vector.utils import batch_space
 import envs as _envs
 from envs import robot as rb
 
-RENDER_FPS = 1  # each action is held for 1 s (SPEC §1)
+RENDER_FPS = 1  # each action is held for 1 s (docs/robot.md)
 _RENDER_SIZE_INCHES = (4.0, 4.0)
 _RENDER_DPI = 100
 _ROBOT_COLOUR = "tab:orange"

@@ -1,6 +1,6 @@
 """After training: greedy evaluation, eval.json, the figures and summary.md of a run.
 
-Definitions (SPEC §5), per evaluation episode: *time* is steps × 1 s; *path length*
+Definitions (docs/metrics.md), per evaluation episode: *time* is steps × 1 s; *path length*
 the sum of travelled arc lengths; a *turn* a maximal run of steps with ω ≠ 0;
 *average curvature* the mean |ω|/v over the steps; *length ratio* the path length
 over the shortest collision-free path of the map (A* under the robot's radius; grid
@@ -54,7 +54,7 @@ def _nan_to_none(tree):
 
 
 def episode_metrics(result, shortest_length: float | None, action_duration: float = 1.0):
-    """SPEC §5 metrics of one seed's evaluation (numpy arrays of [N] leaves)."""
+    """The metrics of one seed's evaluation (docs/metrics.md); numpy arrays of [N] leaves."""
     outcome = np.asarray(result.outcome)
     success = outcome == 0
     path = result.path

@@ -4,8 +4,9 @@
 `evaluate(params, key) -> EvalResult` that resets `num_episodes` fresh envs, runs the
 greedy policy until every one of them has finished its first episode (at most
 `max_steps` steps; the env's own time-out ends an episode earlier) and reports, per
-episode, the return, the outcome and the SPEC §5 path metrics the env accumulated
-(`info["path"]`, a `PathMetrics`), plus the trajectory of robot poses for figures.
+episode, the return, the outcome and the path metrics the env accumulated
+(`info["path"]`, a `PathMetrics`; defined in docs/metrics.md), plus the trajectory
+of robot poses for figures.
 """
 
 from __future__ import annotations

@@ -8,7 +8,7 @@ Two views of the same quantity (paper eq. 15-16, Sutton & Barto §7.1):
   environments stepping in lock-step into n-step transitions for the replay buffer,
   one per environment per step, delayed by n - 1 steps.
 
-Termination and truncation stay distinct (STYLE §8): a termination cuts the sum and
+Termination and truncation stay distinct (docs/env-contract.md): a termination cuts the sum and
 zeroes the bootstrap; a truncation (time-out) cuts the sum and bootstraps from the
 *true* last observation of the episode, never from the first observation of the next
 episode that an auto-reset put in its place.

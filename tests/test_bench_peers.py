@@ -193,7 +193,7 @@ def test_settings_from_our_config():
 
     config = dqn.DQNConfig(learning_starts=123, beta0=0.3, n_step=5)
     settings = peers.settings_from_config(config, train_freq=4)
-    # The paper's Table 1 values (SPEC §4), written out independently of DQNConfig.
+    # The paper's Table 1 values (docs/training.md), written out independently of DQNConfig.
     assert settings.hidden_sizes == (256, 256, 128)
     assert (settings.batch_size, settings.capacity) == (64, 50_000)
     assert (settings.gamma, settings.learning_rate, settings.tau) == (0.95, 5e-4, 0.001)

@@ -4,7 +4,7 @@ Each timed call is one jitted `lax.scan` of `--steps` steps of `vmap(env.step)` 
 envs (auto-reset on), with uniformly random actions drawn inside the scan, so the
 number counts everything an agent's rollout pays for except the agent. With
 `--devices D > 1` the env batch is sharded over D forced XLA host devices (XLA runs
-one computation on about one core, see LESSONS.md); N must then be a multiple of D
+one computation on about one core, so D devices use D cores); N must then be a multiple of D
 (N = 1 runs on one device). "per CPU-s" is env-steps per CPU-second of this process,
 a figure that other load on a shared machine disturbs less than wall-clock time.
 

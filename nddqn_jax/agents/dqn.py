@@ -43,18 +43,18 @@ import optax
 
 from nddqn_jax import losses, networks, replay, returns
 from nddqn_jax import validation as v
-from nddqn_jax.presets import PRESETS, SWITCH_NAMES
 from nddqn_jax.episodes import (  # noqa: F401  (OUTCOMES, EpisodeRecords re-exported)
     OUTCOMES,
     EpisodeRecords,
     episode_totals,
     outcome_code,
 )
+from nddqn_jax.presets import PRESETS, SWITCH_NAMES
 
 
 @dataclasses.dataclass(frozen=True)
 class DQNConfig:
-    """Hyper-parameters of the DQN family; defaults are the paper's NDDQN (SPEC §4).
+    """Hyper-parameters of the DQN family; defaults are NDDQN (docs/training.md).
 
     Step counts (`epsilon_decay_steps`, `beta_steps`, `learning_starts`) are in
     environment steps summed over all envs of one seed.

@@ -42,7 +42,7 @@ What the shared records mean here:
   of the policy), used for evaluation; `Agent.q_values(params, obs)` returns the
   policy *logits* `[..., A]`, not action values: PPO learns no Q-function.
 
-Termination vs truncation (STYLE §8): a time-out bootstraps from the critic's value
+Termination vs truncation (docs/env-contract.md): a time-out bootstraps from the critic's value
 of `info["last_obs"]`, the true last observation of the finished episode; a
 termination (collision, goal) bootstraps from 0; in both cases the advantage
 recursion stops at the episode boundary, so the first observation of the next
@@ -74,7 +74,8 @@ class PPOConfig:
 
     * `gamma = 0.95`: the discount of the DQN family (paper Table 1), so PPO and
       NDDQN optimise the same discounted return and the comparison is between
-      algorithms, not objectives (the env's progress reward is tuned for 0.95).
+      algorithms, not objectives; a shaped reward must also use the learner's own
+      discount, which `make_train` checks (`env.check_gamma`; docs/reward.md).
     * `gae_lambda = 0.95`, `clip_eps = 0.2`, `vf_coef = 0.5`, `ent_coef = 0.01`,
       `learning_rate = 3e-4`, `max_grad_norm = 0.5`, `update_epochs = 4`,
       `num_minibatches = 4`, `rollout_length = 128`: the common PPO settings (PPO
@@ -442,6 +443,7 @@ def make_train(config: PPOConfig, env) -> Agent:
     Returns:
       a `dqn.Agent` (see the module docstring for what each function means here).
     """
+    getattr(env, "check_gamma", lambda gamma: None)(config.gamma)  # shaped reward's γ
     num_envs = config.num_envs
     obs_size = int(env.observation_size)
     num_actions = int(env.action_size)
