@@ -58,12 +58,9 @@ from experiments.defaults import (  # noqa: F401  (re-exported: older imports)
 from nddqn_jax.presets import canonical, label
 
 training_exit = cli.training_exit
-FINAL_FRACTION = 0.1
-MOVING_WINDOW_CHUNKS = 5
-FINAL_DEFINITION = (
-    f"episode-weighted mean training return over the last {FINAL_FRACTION:.0%} of chunks "
-    "(at least the last chunk) of each seed"
-)
+FINAL_FRACTION = stats.FINAL_FRACTION
+MOVING_WINDOW_CHUNKS = stats.MOVING_WINDOW_CHUNKS
+FINAL_DEFINITION = stats.FINAL_DEFINITION
 # The options that shape a study: what `--resume` reads back from its ablation.json.
 STUDY_OPTIONS = (
     "env", "seeds", "seed", "total_steps", "num_envs", "return_threshold",
@@ -187,10 +184,8 @@ def write_tables(
         "",
         "Definitions:",
         f"- *final return*: {FINAL_DEFINITION}.",
-        f"- *steps to return ≥ {threshold:g}*: env steps (per seed, summed over its envs) at "
-        "the first chunk where the moving mean episode return (episode-weighted over the "
-        f"last {MOVING_WINDOW_CHUNKS} chunks) is at or above {threshold:g}; the mean ± CI is "
-        "over the seeds that reached it, and the seeds that never did are counted as not "
+        f"- *steps to return ≥ {threshold:g}*: {stats.steps_definition(threshold)}; the mean "
+        "± CI is over the seeds that reached it, and the seeds that never did are counted as not "
         "reached (never replaced by the budget).",
         "- *greedy success rate*: the fraction of greedy evaluation episodes that complete "
         "the task, per seed.",

@@ -24,9 +24,10 @@ padded with NaN, and the band statistics skip the NaNs. A band of a rate (succes
 clipped to [0, 1] (`plot_band(..., bounds=(0, 1))`): mean ± std of rates can leave the
 range a rate can take, the rates themselves cannot.
 
-*Steps to a return threshold*: per seed, the env steps of the first chunk after which the chunk mean
-return stays at or above the threshold until the end of training; a seed that never
-gets there counts as "not reached", never as the budget.
+*Steps to a return threshold* and *final return*: `experiments.stats`' definitions, the
+same as the ablation runner's (first chunk whose 5-chunk moving mean return reaches
+the threshold; episode-weighted mean return over the last 10 % of chunks); a seed that
+never reaches the threshold counts as "not reached", never as the budget.
 """
 
 from __future__ import annotations
@@ -44,6 +45,7 @@ from typing import Any
 
 import numpy as np
 
+from experiments import stats
 from nddqn_jax import presets
 
 ENV_VAR = "NDDQN_RUN_DIR"
@@ -625,28 +627,37 @@ def plot_band(
 # -- tables -----------------------------------------------------------------------
 
 
-def steps_to_threshold(runs: Run | Sequence[Run], threshold: float) -> list[float]:
-    """Per seed: env steps of the first chunk after which the chunk mean return stays
-    >= `threshold` to the end of training; NaN for "not reached"."""
-    x, values = seed_curves(runs, "mean_return", "env_steps")
-    _, steps = seed_curves(runs, "env_steps", "env_steps")
+def history(run: Run) -> list[dict[str, Any]]:
+    """metrics.csv as the training loop's history rows (what `experiments.stats` reads)."""
+    metrics = run.metrics
+    keys = [k for k in ("chunk", "seed", "env_steps", "episodes", "mean_return") if k in metrics]
+    return [{k: metrics[k][i].item() for k in keys} for i in range(len(metrics["chunk"]))]
+
+
+def _per_seed(runs: Run | Sequence[Run], fn) -> list[float]:
+    runs = [runs] if isinstance(runs, Run) else list(runs)
     out = []
-    for row, step_row in zip(values, steps, strict=True):
-        valid = np.isfinite(row)
-        row, step_row = row[valid], step_row[valid]
-        below = np.flatnonzero(~(row >= threshold))
-        first = 0 if below.size == 0 else below[-1] + 1
-        out.append(float(step_row[first]) if first < row.size else math.nan)
+    for run in runs:
+        rows = history(run)
+        out.extend(fn(rows, seed) for seed in run.seeds)
     return out
 
 
-def _mean_std(values: Sequence[float]) -> tuple[float, float, int]:
-    values = np.asarray(values, dtype=float)
-    finite = values[np.isfinite(values)]
-    if finite.size == 0:
-        return math.nan, math.nan, 0
-    std = float(np.std(finite, ddof=1)) if finite.size > 1 else math.nan
-    return float(np.mean(finite)), std, int(finite.size)
+def steps_to_threshold(runs: Run | Sequence[Run], threshold: float) -> list[float]:
+    """Per seed: `experiments.stats.steps_to_threshold` (the first chunk whose moving mean
+    return reaches `threshold`, the definition of the ablation runner); NaN for "not
+    reached"."""
+
+    def steps(rows, seed):
+        found = stats.steps_to_threshold(rows, seed, threshold)
+        return math.nan if found is None else float(found)
+
+    return _per_seed(runs, steps)
+
+
+def final_returns(runs: Run | Sequence[Run]) -> list[float]:
+    """Per seed: `experiments.stats.final_return` (episode-weighted, last 10 % of chunks)."""
+    return _per_seed(runs, stats.final_return)
 
 
 def final_values(runs: Run | Sequence[Run], y: str = "mean_return", last: int = 1) -> list[float]:
@@ -689,46 +700,45 @@ def study_threshold(runs: Sequence[Run]) -> float:
 
 
 def summary_row(runs: Sequence[Run], return_threshold: float, last: int = 1) -> dict[str, Any]:
-    """One configuration's Table 5 row over all seeds of `runs` (mean, sample std, n)."""
+    """One configuration's Table 5 row: per-seed values over all seeds of `runs`.
+
+    Final return and steps to threshold are `experiments.stats`' definitions (those of
+    the ablation runner); final train success is the moving success rate averaged over
+    the last `last` chunks; eval values come from eval.json."""
     runs = list(runs)
     steps = steps_to_threshold(runs, return_threshold)
     return {
         "seeds": sum(len(run.seeds) for run in runs),
-        "final_return": _mean_std(final_values(runs, "mean_return", last)),
-        "final_success": _mean_std(final_values(runs, "moving_success", last)),
-        "eval_return": _mean_std(eval_values(runs, "mean_return")),
-        "eval_success": _mean_std(eval_values(runs, "success_rate")),
-        "steps_to_threshold": _mean_std(steps),
+        "final_return": final_returns(runs),
+        "final_success": final_values(runs, "moving_success", last),
+        "eval_return": eval_values(runs, "mean_return"),
+        "eval_success": eval_values(runs, "success_rate"),
+        "steps_to_threshold": steps,
         "reached": int(np.sum(np.isfinite(steps))),
         "env_steps": max(float(np.nanmax(run.metrics["env_steps"])) for run in runs),
     }
 
 
-def format_mean_std(stat: tuple[float, float, int], spec: str = ".3g") -> str:
-    """(mean, std, n) -> "m ± s" ("m" for one value, "n/a" for none); `spec` is the
-    format of both numbers (".0f" for step counts)."""
-    mean, std, n = stat
-    if n == 0 or not math.isfinite(mean):
-        return "n/a"
-    if n < 2 or not math.isfinite(std):
-        return f"{mean:{spec}}"
-    return f"{mean:{spec}} ± {std:{spec}}"
-
-
 def markdown_table(rows: Mapping[str, Mapping[str, Any]], return_threshold: float) -> str:
-    """The ablation table (one `summary_row` per configuration) as Markdown."""
+    """The ablation table (one `summary_row` per configuration) as Markdown.
+
+    Every cell is mean ± 95 % confidence interval over seeds (`experiments.stats`, the
+    same formatter as the runner's tables); steps count only the seeds that reached the
+    threshold and say how many did not.
+    """
     lines = [
         "| configuration | seeds | final return | final train success | eval return | "
-        f"eval success | steps until the return stays ≥ {return_threshold:g} | reached |",
-        "|---|---|---|---|---|---|---|---|",
+        f"eval success | steps to return ≥ {return_threshold:g} |",
+        "|---|---|---|---|---|---|---|",
     ]
     for name, row in rows.items():
+        steps = [None if not math.isfinite(v) else int(v) for v in row["steps_to_threshold"]]
         lines.append(
-            f"| {name} | {row['seeds']} | {format_mean_std(row['final_return'])} | "
-            f"{format_mean_std(row['final_success'])} | {format_mean_std(row['eval_return'])} | "
-            f"{format_mean_std(row['eval_success'])} | "
-            f"{format_mean_std(row['steps_to_threshold'], '.0f')} | "
-            f"{row['reached']}/{row['seeds']} |"
+            f"| {name} | {row['seeds']} | {stats.format_values(row['final_return'])} | "
+            f"{stats.format_values(row['final_success'], decimals=2)} | "
+            f"{stats.format_values(row['eval_return'])} | "
+            f"{stats.format_values(row['eval_success'], decimals=2)} | "
+            f"{stats.summarize_steps(steps).text()} |"
         )
     return "\n".join(lines) + "\n"
 

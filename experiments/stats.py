@@ -98,6 +98,25 @@ def format_values(
     return text
 
 
+# The one definition of each training summary (the ablation runner, the notebooks and
+# RESULTS.md all use these functions; docs/metrics.md describes them).
+FINAL_FRACTION = 0.1  # final return: the last 10 % of a seed's chunks
+MOVING_WINDOW_CHUNKS = 5  # steps to threshold: a 5-chunk moving mean return
+FINAL_DEFINITION = (
+    f"episode-weighted mean training return over the last {FINAL_FRACTION:.0%} of chunks "
+    "(at least the last chunk) of each seed"
+)
+
+
+def steps_definition(threshold: float) -> str:
+    """The words for `steps_to_threshold` at `threshold`, for tables."""
+    return (
+        f"env steps (per seed, summed over its envs) at the first chunk where the moving "
+        f"mean episode return (episode-weighted over the last {MOVING_WINDOW_CHUNKS} chunks) "
+        f"is at or above {threshold:g}"
+    )
+
+
 def _is_finite(value: Any) -> bool:
     return value is not None and isinstance(value, int | float) and math.isfinite(value)
 
@@ -131,7 +150,10 @@ def _seed_rows(history: Sequence[Mapping[str, Any]], seed: int) -> list[Mapping[
 
 
 def steps_to_threshold(
-    history: Sequence[Mapping[str, Any]], seed: int, threshold: float, window: int = 5
+    history: Sequence[Mapping[str, Any]],
+    seed: int,
+    threshold: float,
+    window: int = MOVING_WINDOW_CHUNKS,
 ) -> int | None:
     """Env steps at the first chunk whose moving mean return is >= threshold, else None."""
     rows = _seed_rows(history, seed)
@@ -141,7 +163,9 @@ def steps_to_threshold(
     return None
 
 
-def final_return(history: Sequence[Mapping[str, Any]], seed: int, fraction: float = 0.1) -> float:
+def final_return(
+    history: Sequence[Mapping[str, Any]], seed: int, fraction: float = FINAL_FRACTION
+) -> float:
     """Episode-weighted mean return over the last `fraction` of the seed's chunks.
 
     At least the last chunk; NaN when no episode finished in those chunks.

@@ -9,6 +9,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from experiments import ablation, outputs, report
@@ -50,6 +51,12 @@ def test_ablation_runner_writes_both_tables_for_all_five_configs(tmp_path):
     # One ordinary run per configuration, as the notebooks read them.
     runs = outputs.select_runs(str(out))
     assert sorted(run.algo for run in runs) == sorted(PRESETS)
+    # The notebook's table reads the same numbers as the runner's (one definition each).
+    for r in rows:
+        run = next(run for run in runs if run.algo == r["config"])
+        row = outputs.summary_row([run], -1000.0)
+        assert np.mean(row["final_return"]) == pytest.approx(float(r["final_return_mean"]))
+        assert row["steps_to_threshold"] == [256.0, 256.0]
     assert all(run.env_name == "grid10" and len(run.seeds) == 2 for run in runs)
     config = json.loads((out / "ablation.json").read_text())
     # Identical hyperparameters: the agents differ only in the three switches.

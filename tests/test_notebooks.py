@@ -152,14 +152,21 @@ def test_seed_curves_band_and_steps_to_threshold(tmp_path):
     np.testing.assert_allclose(stats["mean"], [0.5, 3.0, 2.0, 6.0])
     np.testing.assert_allclose(stats["std"], [0.5, 2.0, 0.0, 0.0])
     np.testing.assert_array_equal(stats["n"], [2, 2, 2, 1])
-    steps = outputs.steps_to_threshold(run, 5.0)
-    assert steps[0] == 400 and math.isnan(steps[1])
+    # The ablation runner's definitions (experiments.stats), hand-computed: the 5-chunk
+    # moving mean return of seed 0 is 1, 3, 8/3, 3.5 (reaches 3 at chunk 2, env step
+    # 200); seed 1's is 0, 0.5, 1 (never). Final return: the last 10 % of 4 (3) chunks,
+    # at least one, so the last chunk.
+    steps = outputs.steps_to_threshold(run, 3.0)
+    assert steps[0] == 200 and math.isnan(steps[1])
+    assert outputs.final_returns(run) == [6.0, 2.0]
     assert outputs.final_values(run) == [6.0, 2.0]
-    row = outputs.summary_row([run], 5.0)
+    row = outputs.summary_row([run], 3.0)
     assert row["seeds"] == 2 and row["reached"] == 1
-    assert row["final_return"] == (4.0, pytest.approx(math.sqrt(8)), 2)
-    table = outputs.markdown_table({"NDDQN": row}, 5.0)
-    assert "| NDDQN | 2 | 4 ± 2.83 |" in table and "| 400 | 1/2 |" in table
+    assert row["final_return"] == [6.0, 2.0]
+    table = outputs.markdown_table({"NDDQN": row}, 3.0)
+    # mean ± 95 % t-interval: 4 ± 12.71 * sqrt(8) / sqrt(2)
+    assert "| NDDQN | 2 | 4 ± 25 |" in table, table
+    assert "(1/2 reached, 1 not reached)" in table, table
 
 
 def test_study_threshold_comes_from_the_ablation_json(tmp_path):
