@@ -318,6 +318,120 @@ class StopSignals:
         return False
 
 
+@dataclasses.dataclass
+class HostBook:
+    """What the host keeps between chunks (and saves in every checkpoint to resume).
+
+    Attributes:
+      chunk: chunks trained so far.
+      wall_s: wall-clock seconds of training so far (over resumes).
+      totals: per seed, episodes finished so far.
+      windows: per seed, the outcomes (1 success, 0 not) of the last `success_window`
+        episodes: the moving success rate.
+      history: the metrics.csv rows so far.
+      rows: rows of metrics.csv / episodes.csv at the last save (a resumed run cuts its
+        logs back to them); None for a fresh run.
+    """
+
+    chunk: int
+    wall_s: float
+    totals: list[int]
+    windows: list[collections.deque]
+    history: list[dict[str, Any]]
+    rows: dict[str, int] | None = None
+
+    @classmethod
+    def fresh(cls, num_seeds: int, window: int) -> HostBook:
+        windows = [collections.deque(maxlen=window) for _ in range(num_seeds)]
+        return cls(chunk=0, wall_s=0.0, totals=[0] * num_seeds, windows=windows, history=[])
+
+    @classmethod
+    def from_meta(cls, host: dict[str, Any], window: int) -> HostBook:
+        """The bookkeeping of a checkpoint's `host` metadata (the format of `to_meta`)."""
+        windows = [collections.deque(saved, maxlen=window) for saved in host["windows"]]
+        return cls(
+            chunk=host["chunk"],
+            wall_s=host["wall_s"],
+            totals=list(host["totals"]),
+            windows=windows,
+            history=host["history"],
+            rows=host["rows"],
+        )
+
+    def to_meta(self, rows: dict[str, int]) -> dict[str, Any]:
+        """JSON-able metadata for a checkpoint; `rows`: the logs' row counts now."""
+        return {
+            "chunk": self.chunk,
+            "wall_s": self.wall_s,
+            "totals": self.totals,
+            "windows": [list(w) for w in self.windows],
+            "rows": rows,
+            "history": self.history,
+        }
+
+    def converged(self, threshold: float) -> bool:
+        """Every seed's window is full and its moving success rate >= threshold."""
+        return all(len(w) == w.maxlen and np.mean(w) >= threshold for w in self.windows)
+
+    def log_chunk(self, metrics, records, seed0: int, sps: float, episodes_log) -> list[dict]:
+        """Per-seed metrics rows of the chunk just trained (`self.chunk`, `self.wall_s`);
+        writes its finished episodes to `episodes_log` and updates totals and windows."""
+        rows = []
+        nan = float("nan")
+        for k in range(len(self.totals)):
+            seed = seed0 + k
+            done = records.done[k]  # [C, E]
+            steps_end = int(metrics.env_steps[k])
+            num_iter, num_envs = done.shape
+            episode_rows = []
+            for t, e in zip(*np.nonzero(done), strict=True):
+                self.totals[k] += 1
+                outcome = int(records.outcome[k, t, e])
+                self.windows[k].append(1.0 if outcome == 0 else 0.0)
+                episode_rows.append(
+                    {
+                        "seed": seed,
+                        "episode": self.totals[k],
+                        "env_steps": steps_end - (num_iter - 1 - int(t)) * num_envs,
+                        "return": f"{float(records.episode_return[k, t, e]):.6g}",
+                        "length": int(records.length[k, t, e]),
+                        "outcome": OUTCOMES[outcome],
+                    }
+                )
+            episodes_log.write(episode_rows)
+            episodes = int(metrics.episodes[k])
+            updates = int(metrics.updates[k])
+
+            def per_episode(total, episodes=episodes):
+                return total / episodes if episodes else nan
+
+            window = self.windows[k]
+            rows.append(
+                {
+                    "chunk": self.chunk,
+                    "seed": seed,
+                    "env_steps": steps_end,
+                    "num_updates": int(metrics.num_updates[k]),
+                    "episodes": episodes,
+                    "total_episodes": self.totals[k],
+                    "mean_return": per_episode(float(metrics.return_sum[k])),
+                    "mean_length": per_episode(int(metrics.length_sum[k])),
+                    "success_rate": per_episode(int(metrics.successes[k])),
+                    "collision_rate": per_episode(int(metrics.collisions[k])),
+                    "timeout_rate": per_episode(int(metrics.timeouts[k])),
+                    "moving_success": float(np.mean(window)) if window else nan,
+                    "loss": float(metrics.loss_sum[k]) / updates if updates else nan,
+                    "mean_abs_td": float(metrics.abs_td_sum[k]) / updates if updates else nan,
+                    "epsilon": float(metrics.epsilon[k]),
+                    "beta": float(metrics.beta[k]),
+                    "wall_s": round(self.wall_s, 3),
+                    "env_steps_per_s": round(sps * 1.0, 1),
+                }
+            )
+        self.history.extend(rows)
+        return rows
+
+
 def converged_at(history: list[dict[str, Any]], seed: int, threshold: float):
     """First chunk after which the seed's moving success rate stays >= threshold.
 
@@ -382,23 +496,13 @@ def run(
         donate_argnums=0,
     )
 
-    windows = [collections.deque(maxlen=run_config.success_window) for _ in range(num_seeds)]
-    totals = [0] * num_seeds
-    chunk = 0
-    wall_offset = 0.0
-    history: list[dict[str, Any]] = []
-    keep_rows = None
+    window = run_config.success_window
+    book = HostBook.fresh(num_seeds, window)
     if resume:
         latest, state, host = _from_main_process(
             lambda: _load_for_resume(ckpt_dir, state_shape, run_meta, several)
         )
-        chunk = host["chunk"]
-        wall_offset = host["wall_s"]
-        totals = list(host["totals"])
-        for window, saved_window in zip(windows, host["windows"], strict=True):
-            window.extend(saved_window)
-        keep_rows = host["rows"]
-        history = host["history"]
+        book = HostBook.from_meta(host, window)
         if several:
             state = _from_host(state, shardings)
     else:
@@ -406,6 +510,7 @@ def run(
         state = jax.jit(init_fn, out_shardings=shardings)(keys)
     if shardings is not None and not several:
         state = jax.device_put(state, shardings)
+    keep_rows = book.rows
     open_log = CsvLog.open if writer else lambda _path, _fields, rows: _NoLog(rows)
     metrics_log = open_log(
         out_dir / "metrics.csv", METRIC_FIELDS, keep_rows and keep_rows["metrics"]
@@ -414,21 +519,14 @@ def run(
         out_dir / "episodes.csv", EPISODE_FIELDS, keep_rows and keep_rows["episodes"]
     )
 
-    def save(state, chunk, wall_s):
+    def save(state):
         """Checkpoint (process 0 writes it; with several processes all gather)."""
-        path = checkpoint.step_path(ckpt_dir, chunk)
+        path = checkpoint.step_path(ckpt_dir, book.chunk)
         if several:
             state = _to_host(state, replicate_fn)
         if not writer:
             return path
-        host = {
-            "chunk": chunk,
-            "wall_s": wall_s,
-            "totals": totals,
-            "windows": [list(w) for w in windows],
-            "rows": {"metrics": metrics_log.rows, "episodes": episodes_log.rows},
-            "history": history,
-        }
+        host = book.to_meta({"metrics": metrics_log.rows, "episodes": episodes_log.rows})
         path = checkpoint.save(path, state, {"run_meta": run_meta, "host": host})
         checkpoint.prune(ckpt_dir, run_config.keep_checkpoints)
         return path
@@ -439,24 +537,25 @@ def run(
 
         bar = tqdm(
             total=total_chunks * steps_per_chunk,
-            initial=chunk * steps_per_chunk,
+            initial=book.chunk * steps_per_chunk,
             unit="step",
             unit_scale=True,
             dynamic_ncols=True,
         )
-    start = time.perf_counter() - wall_offset
+    start = time.perf_counter() - book.wall_s
     last_ckpt = latest if resume else None
     if resume and writer:
-        print(f"resumed from chunk {chunk} of {total_chunks} ({latest})", flush=True)
+        print(f"resumed from chunk {book.chunk} of {total_chunks} ({latest})", flush=True)
     outer = StopSignals.active()
     try:
         with contextlib.nullcontext(outer) if outer is not None else StopSignals() as stopper:
-            while chunk < total_chunks:
+            while book.chunk < total_chunks:
                 tick = time.perf_counter()
                 state, metrics, records = chunk_fn(state)
                 metrics, records = _to_host((metrics, records), replicate_fn)
-                chunk += 1
-                wall_s = time.perf_counter() - start
+                book.chunk += 1
+                book.wall_s = time.perf_counter() - start
+                chunk = book.chunk
                 chunk_s = time.perf_counter() - tick
                 if np.any(metrics.nonfinite):
                     bad = [k for k in range(num_seeds) if metrics.nonfinite[k]]
@@ -466,19 +565,9 @@ def run(
                         f"{[run_config.seed + k for k in bad]}; last good checkpoint: "
                         f"{last_ckpt or 'none'}"
                     )
-                rows = _log_chunk(
-                    chunk,
-                    metrics,
-                    records,
-                    windows,
-                    totals,
-                    run_config,
-                    wall_s,
-                    steps_per_chunk / max(chunk_s, 1e-9),
-                    episodes_log,
-                )
+                sps = steps_per_chunk / max(chunk_s, 1e-9)
+                rows = book.log_chunk(metrics, records, run_config.seed, sps, episodes_log)
                 metrics_log.write(rows)
-                history.extend(rows)
                 if on_chunk is not None:
                     on_chunk(chunk, rows)
                 if bar is not None:
@@ -490,14 +579,11 @@ def run(
                         refresh=False,
                     )
                 done = chunk >= total_chunks
-                if run_config.stop_at_threshold and all(
-                    len(w) == w.maxlen and np.mean(w) >= run_config.success_threshold
-                    for w in windows
-                ):
+                if run_config.stop_at_threshold and book.converged(run_config.success_threshold):
                     done = True
                 signal_name = _agreed_signal(stopper.signal_name)
                 if done or chunk % run_config.checkpoint_every == 0 or signal_name:
-                    last_ckpt = save(state, chunk, wall_s)
+                    last_ckpt = save(state)
                 if signal_name:
                     # Also after the last chunk: the signal asked to stop, so whatever
                     # would come next (evaluation, the next configuration) must not run.
@@ -520,10 +606,10 @@ def run(
     if several:
         state = _to_host(state, replicate_fn)
     conv = [
-        converged_at(history, run_config.seed + k, run_config.success_threshold)
+        converged_at(book.history, run_config.seed + k, run_config.success_threshold)
         for k in range(num_seeds)
     ]
-    return RunResult(state, history, conv, wall_s, chunk, out_dir)
+    return RunResult(state, book.history, conv, wall_s, book.chunk, out_dir)
 
 
 def _load_for_resume(ckpt_dir: Path, state_shape, run_meta, to_numpy: bool):
@@ -546,57 +632,3 @@ def _load_for_resume(ckpt_dir: Path, state_shape, run_meta, to_numpy: bool):
     if to_numpy:
         state = jax.device_get(state)
     return latest, state, meta["host"]
-
-
-def _log_chunk(
-    chunk, metrics, records, windows, totals, run_config, wall_s, sps, episodes_log
-) -> list[dict[str, Any]]:
-    """Per-seed metrics rows; writes the finished episodes and updates the windows."""
-    rows = []
-    for k in range(run_config.num_seeds):
-        seed = run_config.seed + k
-        done = records.done[k]  # [C, E]
-        steps_end = int(metrics.env_steps[k])
-        num_iter, num_envs = done.shape
-        episode_rows = []
-        for t, e in zip(*np.nonzero(done), strict=True):
-            totals[k] += 1
-            outcome = int(records.outcome[k, t, e])
-            windows[k].append(1.0 if outcome == 0 else 0.0)
-            episode_rows.append(
-                {
-                    "seed": seed,
-                    "episode": totals[k],
-                    "env_steps": steps_end - (num_iter - 1 - int(t)) * num_envs,
-                    "return": f"{float(records.episode_return[k, t, e]):.6g}",
-                    "length": int(records.length[k, t, e]),
-                    "outcome": OUTCOMES[outcome],
-                }
-            )
-        episodes_log.write(episode_rows)
-        episodes = int(metrics.episodes[k])
-        updates = int(metrics.updates[k])
-        nan = float("nan")
-        rows.append(
-            {
-                "chunk": chunk,
-                "seed": seed,
-                "env_steps": steps_end,
-                "num_updates": int(metrics.num_updates[k]),
-                "episodes": episodes,
-                "total_episodes": totals[k],
-                "mean_return": float(metrics.return_sum[k]) / episodes if episodes else nan,
-                "mean_length": int(metrics.length_sum[k]) / episodes if episodes else nan,
-                "success_rate": int(metrics.successes[k]) / episodes if episodes else nan,
-                "collision_rate": int(metrics.collisions[k]) / episodes if episodes else nan,
-                "timeout_rate": int(metrics.timeouts[k]) / episodes if episodes else nan,
-                "moving_success": float(np.mean(windows[k])) if windows[k] else nan,
-                "loss": float(metrics.loss_sum[k]) / updates if updates else nan,
-                "mean_abs_td": float(metrics.abs_td_sum[k]) / updates if updates else nan,
-                "epsilon": float(metrics.epsilon[k]),
-                "beta": float(metrics.beta[k]),
-                "wall_s": round(wall_s, 3),
-                "env_steps_per_s": round(sps * 1.0, 1),
-            }
-        )
-    return rows
