@@ -34,6 +34,8 @@ SMOKE_OPTIONS = {
     "experiments.grid": EXPERIMENT,
     "experiments.ablation": EXPERIMENT,
     "experiments.figures": (),
+    "experiments.export": (),
+    "experiments.replay": ("--episodes", "1", "--stride", "4"),
     "experiments.bench sumtree": (
         "--sizes",
         "4096:64",

@@ -244,6 +244,12 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--devices", type=int, default=None, help="host CPU devices to shard over")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument(
+        "--tensorboard",
+        action="store_true",
+        help="also write each configuration's per-chunk metrics as TensorBoard event files "
+        "in <out>/<configuration>/tensorboard/ (needs tensorboardX)",
+    )
     return p
 
 
@@ -274,7 +280,7 @@ def run_ablation(args, session: cli.Session | None = None, given: set[str] = fro
     """Trains and evaluates every configuration of `args`; writes the tables."""
     import envs
     from experiments import report
-    from nddqn_jax import checkpoint, train
+    from nddqn_jax import checkpoint, tensorboard, train
     from nddqn_jax.agents import dqn
 
     session = session or cli.Session("python -m experiments.ablation")
@@ -324,6 +330,9 @@ def run_ablation(args, session: cli.Session | None = None, given: set[str] = fro
         stop_at_threshold=False,
     )
     configs = {name: agent_config(defaults, name, total, num_envs, quick) for name in args.configs}
+    use_tensorboard = bool(getattr(args, "tensorboard", False))
+    if use_tensorboard:
+        tensorboard.require()  # one line, before the envs are built
     # The configs validate before the envs are built (an MJX scene takes a while).
     env_overrides = {} if args.mode is None or args.env.startswith("grid") else {"mode": args.mode}
     session.check("before training (nothing trained yet)")
@@ -393,14 +402,16 @@ def run_ablation(args, session: cli.Session | None = None, given: set[str] = fro
             )
         )
         try:
-            result = train.run(
-                agent,
-                run_config,
-                sub,
-                resume=resume,
-                progress=not args.no_progress,
-                metadata={"algo": name},
-            )
+            with tensorboard.chunk_logger(sub, use_tensorboard) as on_chunk:
+                result = train.run(
+                    agent,
+                    run_config,
+                    sub,
+                    resume=resume,
+                    progress=not args.no_progress,
+                    metadata={"algo": name},
+                    **({} if on_chunk is None else {"on_chunk": on_chunk}),
+                )
         except train.TrainingInterrupted as err:
             # The message names the configuration; the hint names the whole study.
             raise train.TrainingInterrupted(f"{name} {err.where}", f"{name} {err.where}") from None

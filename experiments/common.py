@@ -178,6 +178,12 @@ def build_parser(
         "--process-id", type=int, default=None, help="this process, 0 .. num-processes - 1"
     )
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument(
+        "--tensorboard",
+        action="store_true",
+        help="also write the per-chunk metrics as TensorBoard event files in "
+        "<run dir>/tensorboard/ (needs tensorboardX; metrics.csv is written either way)",
+    )
     return p
 
 
@@ -307,7 +313,7 @@ def _run_all(session: cli.Session, defaults: ExperimentDefaults, args) -> int:
 
 def _run(session: cli.Session, defaults: ExperimentDefaults, args) -> int:
     import envs
-    from nddqn_jax import checkpoint, train
+    from nddqn_jax import checkpoint, tensorboard, train
     from nddqn_jax.agents import dqn, ppo
     from nddqn_jax.runtime import is_main_process
 
@@ -348,6 +354,9 @@ def _run(session: cli.Session, defaults: ExperimentDefaults, args) -> int:
     out = Path(args.out) if args.out else _default_out(defaults)
     ckpt_dir = out / "checkpoints"
     resume = bool(args.resume) and checkpoint.latest(ckpt_dir) is not None
+    use_tensorboard = bool(getattr(args, "tensorboard", False))
+    if use_tensorboard:
+        tensorboard.require()  # one line, before the envs are built
     session.check("before training (nothing trained yet)")
     env = envs.make(args.env, **env_overrides, **train_overrides)
     eval_env = envs.make(args.env, **env_overrides, **eval_overrides)
@@ -386,7 +395,11 @@ def _run(session: cli.Session, defaults: ExperimentDefaults, args) -> int:
         if args.resume and not resume:
             print(f"no checkpoint in {ckpt_dir} yet: training from the start", flush=True)
     session.check("before training (nothing trained yet)")
-    result = train.run(agent, run_config, out, resume=resume, progress=not args.no_progress)
+    with tensorboard.chunk_logger(out, use_tensorboard and main_process) as on_chunk:
+        hooks = {} if on_chunk is None else {"on_chunk": on_chunk}
+        result = train.run(
+            agent, run_config, out, resume=resume, progress=not args.no_progress, **hooks
+        )
     session.check("after training, before the evaluation (training checkpoint kept)")
     if not main_process:
         return 0
