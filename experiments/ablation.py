@@ -279,9 +279,8 @@ def saved_options(saved: dict[str, Any]) -> dict[str, Any]:
 def run_ablation(args, session: cli.Session | None = None, given: set[str] = frozenset()) -> str:
     """Trains and evaluates every configuration of `args`; writes the tables."""
     import envs
-    from experiments import report
-    from nddqn_jax import checkpoint, tensorboard, train
-    from nddqn_jax.agents import dqn
+    from experiments import pipeline
+    from nddqn_jax import tensorboard, train
 
     session = session or cli.Session("python -m experiments.ablation")
     if args.resume:
@@ -336,8 +335,6 @@ def run_ablation(args, session: cli.Session | None = None, given: set[str] = fro
     # The configs validate before the envs are built (an MJX scene takes a while).
     env_overrides = {} if args.mode is None or args.env.startswith("grid") else {"mode": args.mode}
     session.check("before training (nothing trained yet)")
-    env = envs.make(args.env, **env_overrides, **dict(defaults.train_env_overrides))
-    eval_env = envs.make(args.env, **env_overrides, **dict(defaults.eval_env_overrides))
     out = Path(args.out) if args.out else Path("runs") / "ablation" / time.strftime("%Y%m%d-%H%M%S")
     out.mkdir(parents=True, exist_ok=True)
     common = {
@@ -381,45 +378,27 @@ def run_ablation(args, session: cli.Session | None = None, given: set[str] = fro
     for name, config in configs.items():
         session.check(f"before {name} (the configurations before it are complete)")
         print(f"== {label(name)} ({name})", flush=True)
-        agent = dqn.make_train(config, env)
-        sub = out / name
-        sub.mkdir(exist_ok=True)
-        latest = checkpoint.latest(sub / "checkpoints") if args.resume else None
-        resume = latest is not None
-        if resume:
-            print(f"   continuing from {latest}", flush=True)
-        (sub / "config.json").write_text(
-            json.dumps(
-                {
-                    **common,
-                    "algo": name,
-                    "agent": config.to_dict(),
-                    "run": dataclasses.asdict(run_config),
-                    "eval_episodes": eval_episodes,
-                    "quick": quick,
-                },
-                indent=2,
-            )
+        spec = pipeline.RunSpec(
+            experiment="ablation",
+            env=args.env,
+            env_overrides=env_overrides,
+            train_env_overrides=dict(defaults.train_env_overrides),
+            eval_env_overrides=dict(defaults.eval_env_overrides),
+            algo=name,
+            agent=config,
+            run=run_config,
+            eval_episodes=eval_episodes,
+            quick=quick,
         )
-        try:
-            with tensorboard.chunk_logger(sub, use_tensorboard) as on_chunk:
-                result = train.run(
-                    agent,
-                    run_config,
-                    sub,
-                    resume=resume,
-                    progress=not args.no_progress,
-                    metadata={"algo": name},
-                    **({} if on_chunk is None else {"on_chunk": on_chunk}),
-                )
-        except train.TrainingInterrupted as err:
-            # The message names the configuration; the hint names the whole study.
-            raise train.TrainingInterrupted(f"{name} {err.where}", f"{name} {err.where}") from None
-        session.check(f"after training {name}, before its evaluation (checkpoint kept)")
-        evaluation = report.evaluate_and_write(
-            sub, agent, eval_env, result, eval_episodes, run_config
+        result, evaluation = pipeline.train_and_evaluate(
+            session,
+            spec,
+            out / name,
+            resume=bool(args.resume),
+            progress=not args.no_progress,
+            tensorboard=use_tensorboard,
+            report=False,
         )
-        session.check(f"during the evaluation of {name} (its training is complete)")
         results.append(summarize_run(name, result, evaluation, threshold))
     text = write_tables(out, results, args.env, threshold, eval_episodes)
     session.check("while writing the tables (every configuration is complete)")

@@ -109,6 +109,7 @@ class Session:
         self.prog = prog
         self.out: Path | None = None  # set once the run directory is known and written
         self.stopper = None
+        self.envs: dict[str, Any] = {}  # envs built by this command (experiments.pipeline)
 
     def check(self, moment: str) -> None:
         """Raise `TrainingInterrupted` if a stop signal arrived (before/after `moment`)."""

@@ -312,10 +312,9 @@ def _run_all(session: cli.Session, defaults: ExperimentDefaults, args) -> int:
 
 
 def _run(session: cli.Session, defaults: ExperimentDefaults, args) -> int:
-    import envs
-    from nddqn_jax import checkpoint, tensorboard, train
-    from nddqn_jax.agents import dqn, ppo
-    from nddqn_jax.runtime import is_main_process
+    """One algorithm's run of the experiment: `args` to a `RunSpec`, then the pipeline."""
+    from experiments import pipeline
+    from nddqn_jax import train
 
     # Explicit sizes are checked before --quick replaces them.
     for name in ("total_steps", "num_envs", "eval_episodes", "seeds"):
@@ -333,14 +332,6 @@ def _run(session: cli.Session, defaults: ExperimentDefaults, args) -> int:
 
     # Everything that validates cheaply comes before building the envs (MJX: slow).
     total = sizes["total_steps"]
-    config = agent_config(defaults, args.algo, total, sizes["num_envs"], args.quick)
-    run_config = train.RunConfig(
-        total_env_steps=total,
-        num_seeds=args.seeds,
-        seed=args.seed,
-        success_threshold=args.threshold,
-        stop_at_threshold=defaults.stop_at_threshold,
-    )
     env_overrides = {}
     if args.mode is not None and not args.env.startswith("grid"):
         env_overrides["mode"] = args.mode
@@ -349,70 +340,33 @@ def _run(session: cli.Session, defaults: ExperimentDefaults, args) -> int:
             raise ValueError(f"--map needs a grid env, got --env {args.env}")
         env_overrides["map_path"] = args.map
     same_env = args.env == defaults.env  # the scene-specific task overrides apply
-    train_overrides = dict(defaults.train_env_overrides) if same_env else {}
-    eval_overrides = dict(defaults.eval_env_overrides) if same_env else {}
-    out = Path(args.out) if args.out else _default_out(defaults)
-    ckpt_dir = out / "checkpoints"
-    resume = bool(args.resume) and checkpoint.latest(ckpt_dir) is not None
-    use_tensorboard = bool(getattr(args, "tensorboard", False))
-    if use_tensorboard:
-        tensorboard.require()  # one line, before the envs are built
-    session.check("before training (nothing trained yet)")
-    env = envs.make(args.env, **env_overrides, **train_overrides)
-    eval_env = envs.make(args.env, **env_overrides, **eval_overrides)
-    agent = (ppo if args.algo == "ppo" else dqn).make_train(config, env)
-    main_process = is_main_process()  # only process 0 of a multi-process run writes
-    if main_process:
-        out.mkdir(parents=True, exist_ok=True)
-    if main_process and not (args.resume and (out / "config.json").is_file()):
-        (out / "config.json").write_text(
-            json.dumps(
-                {
-                    "experiment": defaults.name,
-                    "env": args.env,
-                    "env_overrides": env_overrides,
-                    "train_env_overrides": train_overrides,
-                    "eval_env_overrides": eval_overrides,
-                    "algo": args.algo,
-                    "agent": config.to_dict(),
-                    "run": dataclasses.asdict(run_config),
-                    "eval_episodes": sizes["eval_episodes"],
-                    "quick": args.quick,
-                    "cli": _run_options(args),
-                },
-                indent=2,
-            )
-        )
-    if session.out is None:
-        session.out = out
-    if main_process:
-        env_label = args.env + (f" ({Path(args.map).name})" if args.map is not None else "")
-        print(
-            f"{defaults.name}: training {args.algo} on {env_label} ({args.seeds} seed(s), "
-            f"{sizes['num_envs']} envs, budget {total} steps/seed); outputs in {out}",
-            flush=True,
-        )
-        if args.resume and not resume:
-            print(f"no checkpoint in {ckpt_dir} yet: training from the start", flush=True)
-    session.check("before training (nothing trained yet)")
-    with tensorboard.chunk_logger(out, use_tensorboard and main_process) as on_chunk:
-        hooks = {} if on_chunk is None else {"on_chunk": on_chunk}
-        result = train.run(
-            agent, run_config, out, resume=resume, progress=not args.no_progress, **hooks
-        )
-    session.check("after training, before the evaluation (training checkpoint kept)")
-    if not main_process:
-        return 0
-
-    from experiments import report
-
-    evaluation = report.evaluate_and_write(
-        out, agent, eval_env, result, sizes["eval_episodes"], run_config
+    spec = pipeline.RunSpec(
+        experiment=defaults.name,
+        env=args.env,
+        env_overrides=env_overrides,
+        train_env_overrides=dict(defaults.train_env_overrides) if same_env else {},
+        eval_env_overrides=dict(defaults.eval_env_overrides) if same_env else {},
+        algo=args.algo,
+        agent=agent_config(defaults, args.algo, total, sizes["num_envs"], args.quick),
+        run=train.RunConfig(
+            total_env_steps=total,
+            num_seeds=args.seeds,
+            seed=args.seed,
+            success_threshold=args.threshold,
+            stop_at_threshold=defaults.stop_at_threshold,
+        ),
+        eval_episodes=sizes["eval_episodes"],
+        quick=args.quick,
+        cli=_run_options(args),
+        label=args.env + (f" ({Path(args.map).name})" if args.map is not None else ""),
     )
-    session.check("during the evaluation (training is complete)")
-    report.write_figures(out, eval_env, result, evaluation, args.algo)
-    summary = report.write_summary(out, args, result, evaluation, run_config)
-    session.check("while writing the figures (training is complete)")
-    print(summary)
-    print(f"outputs: {out}")
+    out = Path(args.out) if args.out else _default_out(defaults)
+    pipeline.train_and_evaluate(
+        session,
+        spec,
+        out,
+        resume=bool(args.resume),
+        progress=not args.no_progress,
+        tensorboard=bool(getattr(args, "tensorboard", False)),
+    )
     return 0

@@ -202,7 +202,8 @@ def write_figures(out: Path, env, result, evaluation, label: str) -> None:
     )
 
 
-def write_summary(out: Path, args, result, evaluation, run_config) -> str:
+def write_summary(out: Path, algo: str, env_name: str, result, evaluation, run_config) -> str:
+    """summary.md of a run (mean ± sample std over seeds); returns its text."""
     agg = evaluation["aggregate"]
 
     def cell(key: str, digits: int = 3) -> str:
@@ -212,7 +213,7 @@ def write_summary(out: Path, args, result, evaluation, run_config) -> str:
         return f"{m:.{digits}g} ± {s:.{digits}g}" if agg[key]["n"] > 1 else f"{m:.{digits}g}"
 
     lines = [
-        f"# {args.algo} on {args.env}",
+        f"# {label(algo)} on {env_name}",
         "",
         f"Seeds {evaluation['seeds']}; {evaluation['train_env_steps']} env steps per seed in "
         f"{result.wall_s:.1f} s wall-clock; greedy evaluation over "

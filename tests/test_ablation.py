@@ -81,7 +81,7 @@ def test_ablation_runner_writes_both_tables_for_all_five_configs(tmp_path):
         timeout=300,
     )  # fmt: skip
     assert proc.returncode == 0, proc.stderr[-3000:]
-    assert proc.stdout.count("continuing from") == len(PRESETS) - 1
+    assert proc.stdout.count("resumed from chunk") == len(PRESETS) - 1
     assert {p: p.stat().st_mtime_ns for p in ckpts} == ckpts
     assert list(csv.DictReader((out / "ablation_seeds.csv").open())) == seeds
 

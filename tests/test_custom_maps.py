@@ -219,7 +219,8 @@ def test_experiment_cli_trains_on_the_map_file(tmp_path, monkeypatch):
     argv = ["--map", str(path), "--quick", "--no-progress", "--out", str(tmp_path / "run")]
     with pytest.raises(Stop):
         grid_experiment.cli(["--devices", str(jax.local_device_count()), *argv])
-    assert [name for name, _ in captured["envs"]] == ["grid-file", "grid-file"]  # train, eval
+    # Train and eval envs are the same here, so the pipeline builds it once.
+    assert [name for name, _ in captured["envs"]] == ["grid-file"]
     for _, env in captured["envs"]:
         assert env.config.map_path == str(path)
         np.testing.assert_array_equal(env.occupancy, maps.load_layout("grid10").occupancy)

@@ -1,0 +1,166 @@
+"""One run from a spec to its outputs: build the envs, train, evaluate, write the report.
+
+`train_and_evaluate(session, spec, out)` is the one training pipeline: a single
+experiment (`experiments.common`), each algorithm of `--algo all` and each
+configuration of the ablation (`experiments.ablation`) are a `RunSpec` passed to it.
+It writes `config.json` (what `--resume` reads back), trains with `nddqn_jax.train.run`
+(continuing from the newest checkpoint when resuming), evaluates greedily and writes
+`eval.json`, `eval_paths.npz` and, unless `report=False`, the figures and
+`summary.md`. Between the phases it checks the CLI's stop signal
+(`experiments.cli.Session.check`). Envs are built once per command for each
+(name, overrides) (`make_env`, cached on the session): an MJX scene takes seconds to
+build, and an ablation trains five configurations on the same envs.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from pathlib import Path
+from typing import Any
+
+from experiments import cli
+
+
+@dataclasses.dataclass(frozen=True)
+class RunSpec:
+    """Everything that makes one run (one algorithm, its seeds) and what it records.
+
+    Attributes:
+      experiment: the experiment that wrote it (`e1`, `grid`, `ablation`, ...).
+      env: registered env name; `env_overrides` apply to training and evaluation,
+        `train_env_overrides` / `eval_env_overrides` to one of them (e.g. the task).
+      algo: `nddqn`, an ablation preset, `dqn` or `ppo`; `agent` its validated config.
+      run: the `nddqn_jax.train.RunConfig`.
+      eval_episodes: greedy evaluation episodes per seed.
+      quick: whether this is a `--quick` smoke run (recorded for the readers).
+      cli: the command-line options to record for `--resume` (None: none).
+      label: how the env is named in messages (e.g. with the map file's name).
+    """
+
+    experiment: str
+    env: str
+    env_overrides: dict[str, Any]
+    train_env_overrides: dict[str, Any]
+    eval_env_overrides: dict[str, Any]
+    algo: str
+    agent: Any
+    run: Any
+    eval_episodes: int
+    quick: bool = False
+    cli: dict[str, Any] | None = None
+    label: str | None = None
+
+    def config_json(self) -> dict[str, Any]:
+        """config.json of the run (what `experiments.outputs` and `--resume` read)."""
+        config = {
+            "experiment": self.experiment,
+            "env": self.env,
+            "env_overrides": self.env_overrides,
+            "train_env_overrides": self.train_env_overrides,
+            "eval_env_overrides": self.eval_env_overrides,
+            "algo": self.algo,
+            "agent": self.agent.to_dict(),
+            "run": dataclasses.asdict(self.run),
+            "eval_episodes": self.eval_episodes,
+            "quick": self.quick,
+        }
+        if self.cli is not None:
+            config["cli"] = self.cli
+        return config
+
+
+def make_env(session: cli.Session, name: str, **overrides: Any):
+    """`envs.make(name, **overrides)`, built once per command for the same arguments."""
+    import envs
+
+    key = json.dumps([name, overrides], sort_keys=True, default=str)
+    if key not in session.envs:
+        session.envs[key] = envs.make(name, **overrides)
+    return session.envs[key]
+
+
+def make_agent(spec: RunSpec, env):
+    from nddqn_jax.agents import dqn, ppo
+
+    return (ppo if spec.algo == "ppo" else dqn).make_train(spec.agent, env)
+
+
+def train_and_evaluate(
+    session: cli.Session,
+    spec: RunSpec,
+    out: Path,
+    *,
+    resume: bool = False,
+    progress: bool = True,
+    tensorboard: bool = False,
+    report: bool = True,
+):
+    """Train and evaluate `spec` in `out`; returns `(train.RunResult, evaluation dict)`.
+
+    `resume`: continue from the newest checkpoint in `out/checkpoints` (training from
+    the start when there is none yet) and keep `out/config.json` if there is one.
+    On a multi-process run only process 0 evaluates; the others return
+    `(result, None)`. A stop signal raises `train.TrainingInterrupted` naming `spec.algo`.
+    """
+    from experiments import report as reports
+    from nddqn_jax import checkpoint, train
+    from nddqn_jax import tensorboard as tb
+    from nddqn_jax.runtime import is_main_process
+
+    out = Path(out)
+    ckpt_dir = out / "checkpoints"
+    from_checkpoint = resume and checkpoint.latest(ckpt_dir) is not None
+    if tensorboard:
+        tb.require()  # one line, before the envs are built
+    session.check("before training (nothing trained yet)")
+    env = make_env(session, spec.env, **spec.env_overrides, **spec.train_env_overrides)
+    eval_env = make_env(session, spec.env, **spec.env_overrides, **spec.eval_env_overrides)
+    agent = make_agent(spec, env)
+    main_process = is_main_process()  # only process 0 of a multi-process run writes
+    if main_process:
+        out.mkdir(parents=True, exist_ok=True)
+        if not (resume and (out / "config.json").is_file()):
+            (out / "config.json").write_text(json.dumps(spec.config_json(), indent=2))
+    if session.out is None:
+        session.out = out
+    if main_process:
+        run = spec.run
+        print(
+            f"{spec.experiment}: training {spec.algo} on {spec.label or spec.env} "
+            f"({run.num_seeds} seed(s), {spec.agent.num_envs} envs, budget "
+            f"{run.total_env_steps} steps/seed); outputs in {out}",
+            flush=True,
+        )
+        if resume and not from_checkpoint:
+            print(f"no checkpoint in {ckpt_dir} yet: training from the start", flush=True)
+    session.check("before training (nothing trained yet)")
+    try:
+        with tb.chunk_logger(out, tensorboard and main_process) as on_chunk:
+            hooks = {} if on_chunk is None else {"on_chunk": on_chunk}
+            result = train.run(
+                agent,
+                spec.run,
+                out,
+                resume=from_checkpoint,
+                progress=progress,
+                metadata={"algo": spec.algo},
+                **hooks,
+            )
+    except train.TrainingInterrupted as err:
+        where = f"{spec.algo} {err.where}"
+        raise train.TrainingInterrupted(where, where) from None
+    session.check(f"after training {spec.algo}, before its evaluation (checkpoint kept)")
+    if not main_process:
+        return result, None
+    evaluation = reports.evaluate_and_write(
+        out, agent, eval_env, result, spec.eval_episodes, spec.run
+    )
+    session.check(f"during the evaluation of {spec.algo} (its training is complete)")
+    if report:
+        reports.write_figures(out, eval_env, result, evaluation, spec.algo)
+        summary = reports.write_summary(out, spec.algo, spec.env, result, evaluation, spec.run)
+        session.check(f"while writing the figures of {spec.algo} (its training is complete)")
+        print(summary)
+        print(f"outputs: {out}")
+    return result, evaluation
