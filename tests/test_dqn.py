@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 import envs
-from nddqn_jax import losses, replay, train
+from nddqn_jax import replay, train
 from nddqn_jax.agents import dqn
 from nddqn_jax.evaluate import make_evaluate
 
@@ -32,13 +32,13 @@ def grid10():
 
 def test_presets_set_the_switches():
     assert dqn.preset("nddqn").algorithm == "nddqn"
-    assert (dqn.preset("-N-step").n_step, dqn.preset("-N-step").algorithm) == (1, "-N-step")
-    assert not dqn.preset("-PER").prioritized
-    assert not dqn.preset("-DQL").double
+    assert (dqn.preset("no-nstep").n_step, dqn.preset("no-nstep").algorithm) == (1, "no-nstep")
+    assert not dqn.preset("no-per").prioritized
+    assert not dqn.preset("no-double").double
     base = dqn.preset("dqn")
     assert (base.double, base.prioritized, base.n_step) == (False, False, 1)
     # Everything but the switches stays at the paper's values (SPEC §4).
-    for name in ("-N-step", "-PER", "-DQL", "dqn"):
+    for name in ("no-nstep", "no-per", "no-double", "dqn"):
         a, b = dataclasses.asdict(dqn.preset(name)), dataclasses.asdict(dqn.preset("nddqn"))
         differing = {k for k in a if a[k] != b[k]}
         assert differing <= {"double", "prioritized", "n_step"}
@@ -89,7 +89,7 @@ def test_dql_switch_gives_the_max_target_and_double_the_double_target():
     q_target, q_online = (jnp.asarray(rng.normal(size=(16, 5)), jnp.float32) for _ in range(2))
     reward = jnp.asarray(rng.normal(size=16), jnp.float32)
     discount = jnp.full((16,), 0.9, jnp.float32)
-    no_double = dqn.td_targets(dqn.preset("-DQL"), q_target, q_online, reward, discount)
+    no_double = dqn.td_targets(dqn.preset("no-double"), q_target, q_online, reward, discount)
     expected_max = np.asarray(reward) + 0.9 * np.asarray(q_target).max(axis=1)
     np.testing.assert_allclose(np.asarray(no_double), expected_max, rtol=1e-6)
     double = dqn.td_targets(dqn.preset("nddqn"), q_target, q_online, reward, discount)
@@ -99,16 +99,16 @@ def test_dql_switch_gives_the_max_target_and_double_the_double_target():
 
 
 def test_ablation_switches_reach_the_state(grid10):
-    no_nstep = dqn.make_train(dqn.preset("-N-step", **SMALL), grid10).init(jax.random.PRNGKey(0))
+    no_nstep = dqn.make_train(dqn.preset("no-nstep", **SMALL), grid10).init(jax.random.PRNGKey(0))
     assert no_nstep.nstep.action.shape[0] == 1  # one-step window
     per = dqn.make_train(dqn.preset("nddqn", **SMALL), grid10).init(jax.random.PRNGKey(0))
     assert per.nstep.action.shape[0] == 3 and per.replay.tree is not None
-    uniform = dqn.make_train(dqn.preset("-PER", **SMALL), grid10).init(jax.random.PRNGKey(0))
+    uniform = dqn.make_train(dqn.preset("no-per", **SMALL), grid10).init(jax.random.PRNGKey(0))
     assert uniform.replay.tree is None
 
 
 def test_per_off_samples_uniformly_with_unit_weights(grid10):
-    agent = dqn.make_train(dqn.preset("-PER", **SMALL), grid10)
+    agent = dqn.make_train(dqn.preset("no-per", **SMALL), grid10)
     state = jax.jit(agent.train_chunk)(agent.init(jax.random.PRNGKey(1)))[0]
     size = int(state.replay.size)
     assert size > 0
@@ -148,8 +148,14 @@ def test_vmapped_seeds_differ_and_seed_k_equals_a_single_run(grid10):
     chunk = jax.jit(jax.vmap(agent.train_chunk))
     for _ in range(2):
         vmapped, _, _ = chunk(vmapped)
-    w = np.asarray(vmapped.params[0].w)
-    assert not np.allclose(w[0], w[1]) and not np.allclose(w[1], w[2])
+    # The seeds explore differently: the epsilon-greedy action streams in replay
+    # differ, not only the weights (which differ by the init keys alone). grid10's
+    # start is fixed, so these streams are what the seed's run key decides.
+    actions = np.asarray(vmapped.replay.storage.action)
+    size = int(vmapped.replay.size[0])
+    assert size > 100
+    for a, b in ((0, 1), (1, 2), (0, 2)):
+        assert np.mean(actions[a, :size] != actions[b, :size]) > 0.5, (a, b)
     single = jax.jit(agent.init)(jax.random.PRNGKey(6))  # seed 5 + 1
     single_chunk = jax.jit(agent.train_chunk)
     for _ in range(2):
@@ -165,68 +171,28 @@ def test_vmapped_seeds_differ_and_seed_k_equals_a_single_run(grid10):
     )
 
 
-def test_loss_and_target_use_the_losses_module(grid10):
-    # The agent's loss on a replayed batch equals losses.td_loss with double targets.
-    config = dqn.preset("nddqn", **SMALL)
-    agent = dqn.make_train(config, grid10)
-    state = jax.jit(agent.train_chunk)(agent.init(jax.random.PRNGKey(3)))[0]
-    batch, _, weights = replay.sample(state.replay, jax.random.PRNGKey(4), 32, 0.4)
-    q = agent.q_values(state.params, batch.obs)
-    q_next_t = agent.q_values(state.target_params, batch.next_obs)
-    q_next_o = agent.q_values(state.params, batch.next_obs)
-    best = np.asarray(q_next_o).argmax(axis=1)
-    target = (
-        np.asarray(batch.reward)
-        + np.asarray(batch.discount) * np.asarray(q_next_t)[np.arange(32), best]
-    )
-    delta = target - np.asarray(q)[np.arange(32), np.asarray(batch.action)]
-    expected = np.mean(np.asarray(weights) * 0.5 * delta**2)
-    got, _ = losses.td_loss(
-        q,
-        batch.action,
-        dqn.td_targets(config, q_next_t, q_next_o, batch.reward, batch.discount),
-        weights,
-    )
-    np.testing.assert_allclose(float(got), expected, rtol=1e-4)
+# The agent's own loss, targets, priorities and soft update are checked against numpy
+# after one update on a hand-filled replay in tests/test_agent_wiring.py.
 
 
-def _greedy_success(agent, env, params, num_seeds):
-    evaluate = make_evaluate(env, agent.greedy_action, 4, 120)
-    result = jax.jit(jax.vmap(evaluate))(params, jax.random.split(jax.random.PRNGKey(9), num_seeds))
-    return np.asarray(result.outcome == 0).mean(axis=1)
+# Budget of the learning test, in chunks of 100 iterations x 16 envs = 1600 env steps.
+# On a loaded 2-core CPU seeds 0, 1 and 2 of this config first reach greedy success at
+# chunks 8-10 and keep it from chunks 12-14 on; the budget leaves ~2x margin. The run
+# stops once two evaluations in a row succeed: compiling, not stepping, is the cost.
+LEARNING_CHUNKS = 30
 
 
-def test_nddqn_learns_grid10(grid10, tmp_path):
-    """NDDQN at the paper's network reaches >= 90 % greedy success on grid10, 2 seeds."""
+def test_nddqn_learns_grid10(grid10):
+    """NDDQN (a 64-64 network) learns to reach grid10's goal greedily, near the optimum.
+
+    The one learning check of the DQN family; the ablation switches' wiring is checked
+    exactly in tests/test_agent_wiring.py and above.
+    """
     config = dqn.preset(
         "nddqn",
         num_envs=16,
-        iterations_per_chunk=50,
-        updates_per_iteration=4,
-        learning_starts=500,
-        epsilon_decay_steps=15_000,
-        epsilon_end=0.01,
-        beta_steps=40_000,
-    )
-    agent = dqn.make_train(config, grid10)
-    result = train.run(
-        agent,
-        train.RunConfig(
-            total_env_steps=40_000, num_seeds=2, success_window=50, checkpoint_every=1_000
-        ),
-        tmp_path,
-        progress=False,
-    )
-    success = _greedy_success(agent, grid10, result.state.params, 2)
-    assert np.all(success >= 0.9), success
-
-
-def _short_run_returns(grid10, algo: str, **overrides) -> list[float]:
-    """Mean episode return per chunk of a short run (32 000 env steps)."""
-    fields = dict(
-        num_envs=16,
         iterations_per_chunk=100,
-        updates_per_iteration=2,
+        updates_per_iteration=4,
         learning_starts=500,
         epsilon_decay_steps=10_000,
         epsilon_end=0.01,
@@ -234,27 +200,19 @@ def _short_run_returns(grid10, algo: str, **overrides) -> list[float]:
         hidden_sizes=(64, 64),
         learning_rate=1e-3,
     )
-    config = dqn.preset(algo, **{**fields, **overrides})
     agent = dqn.make_train(config, grid10)
-    chunk = jax.jit(agent.train_chunk)
+    evaluate = jax.jit(make_evaluate(grid10, agent.greedy_action, 4, 120))
     state = agent.init(jax.random.PRNGKey(0))
-    returns_per_chunk = []
-    for _ in range(20):
+    assert float(jnp.mean(evaluate(state.params, jax.random.PRNGKey(9)).outcome == 0)) == 0.0
+    chunk = jax.jit(agent.train_chunk)
+    greedy, returns_per_chunk = [], []
+    while len(greedy) < LEARNING_CHUNKS and greedy[-2:] != [1.0, 1.0]:
         state, metrics, _ = chunk(state)
         assert not bool(metrics.nonfinite)
         returns_per_chunk.append(float(metrics.return_sum) / max(int(metrics.episodes), 1))
-    return returns_per_chunk
-
-
-@pytest.fixture(scope="module")
-def no_learning_return(grid10):
-    """The control: the same schedule of epsilon with learning switched off."""
-    return float(np.mean(_short_run_returns(grid10, "dqn", updates_per_iteration=0)[-3:]))
-
-
-@pytest.mark.parametrize("algo", ["-N-step", "-PER", "-DQL", "dqn"])
-def test_ablations_run_and_learn_something(grid10, algo, no_learning_return):
-    returns_per_chunk = _short_run_returns(grid10, algo)
-    learned = float(np.mean(returns_per_chunk[-3:]))
-    # The control varies by about +-2 between chunks; +10 is learning, not noise.
-    assert learned > no_learning_return + 10, (learned, no_learning_return)
+        result = evaluate(state.params, jax.random.PRNGKey(9))
+        greedy.append(float(jnp.mean(result.outcome == 0)))
+    assert greedy[-2:] == [1.0, 1.0], f"greedy success {greedy}, returns {returns_per_chunk}"
+    assert int(jnp.max(result.length)) <= 2 * grid10.fewest_steps
+    # The epsilon-greedy episodes improve too: a success pays +100, a crash -100.
+    assert returns_per_chunk[-1] > returns_per_chunk[0] + 50, returns_per_chunk

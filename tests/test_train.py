@@ -74,7 +74,7 @@ def test_resume_equals_uninterrupted_run(agent, tmp_path):
 
 def test_resume_refuses_another_config(agent, tmp_path):
     _run(agent, tmp_path, 1)
-    other = dqn.make_train(dqn.preset("-PER", **SMALL), envs.make("grid10"))
+    other = dqn.make_train(dqn.preset("no-per", **SMALL), envs.make("grid10"))
     with pytest.raises(checkpoint.CheckpointError):
         _run(other, tmp_path, 2, resume=True)
     with pytest.raises(FileNotFoundError, match="no checkpoint"):
@@ -99,16 +99,36 @@ def test_sigint_finishes_the_chunk_and_checkpoints(agent, tmp_path):
     )
 
 
-def test_nonfinite_loss_stops_with_the_last_good_checkpoint(tmp_path):
-    # An absurd learning rate drives the Q-values to inf within a few updates.
-    bad = dqn.make_train(
-        dqn.preset("nddqn", **{**SMALL, "learning_rate": 1e30}), envs.make("grid10")
+def test_nonfinite_loss_stops_with_the_last_good_checkpoint(agent, tmp_path):
+    # The online weights turn NaN at the start of chunk 3, after chunks 1 and 2 were
+    # checkpointed (checkpoint_every=1): the run must stop there, name chunk 2's
+    # checkpoint as the last good one, and that checkpoint must load, finite.
+    def poisoned_chunk(state):
+        poison = state.env_steps >= 2 * CHUNK_STEPS
+        params = jax.tree_util.tree_map(lambda p: jnp.where(poison, jnp.nan, p), state.params)
+        return agent.train_chunk(state._replace(params=params))
+
+    config = train.RunConfig(
+        total_env_steps=6 * CHUNK_STEPS,
+        num_seeds=2,
+        checkpoint_every=1,
+        success_window=10,
+        stop_at_threshold=False,
     )
-    with pytest.raises(train.NonFiniteError, match="non-finite"):
-        _run(bad, tmp_path, 20)
-    for _, path in checkpoint.list_checkpoints(tmp_path / "checkpoints"):
-        state, _ = checkpoint.load(path)
-        assert all(np.all(np.isfinite(v)) for k, v in state.items() if "params" in k)
+    with pytest.raises(train.NonFiniteError, match="non-finite") as err:
+        train.run(agent._replace(train_chunk=poisoned_chunk), config, tmp_path, progress=False)
+    message = str(err.value)
+    assert "in chunk 3 " in message and "seed(s) [0, 1]" in message, message
+    # Nothing of chunk 3 was written: no checkpoint, no metrics rows.
+    ckpt_dir = tmp_path / "checkpoints"
+    assert [chunk for chunk, _ in checkpoint.list_checkpoints(ckpt_dir)] == [1, 2]
+    assert len(read_csv(tmp_path / "metrics.csv")) == 2 * 2  # chunks 1-2 x seeds
+    named = Path(message.split("last good checkpoint: ")[1].strip())
+    assert named == checkpoint.latest(ckpt_dir), message
+    state, meta = checkpoint.load(named)
+    assert meta["host"]["chunk"] == 2
+    params = [v for k, v in state.items() if "params" in k]
+    assert params and all(np.all(np.isfinite(v)) for v in params)
 
 
 def test_converged_at_needs_the_rate_to_stay_above():
