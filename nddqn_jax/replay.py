@@ -47,17 +47,14 @@ def _is_number(value: Any) -> bool:
 class ReplayConfig:
     """Replay buffer settings. Defaults: the paper's capacity and batch, PER per Schaul.
 
-    beta_steps: learner steps over which beta anneals linearly from beta0 to beta_final;
-    set it to the run's length (the default suits about 10^5 updates).
+    The importance-sampling exponent beta is an argument of `sample`; its schedule
+    belongs to the learner (`nddqn_jax.agents.dqn.beta_schedule`, in env steps).
     """
 
     capacity: int = 50_000
     batch_size: int = 64
     prioritized: bool = True
     alpha: float = 0.6
-    beta0: float = 0.4
-    beta_final: float = 1.0
-    beta_steps: int = 100_000
     priority_eps: float = 1e-6
 
     def __post_init__(self) -> None:
@@ -72,12 +69,8 @@ class ReplayConfig:
             )
         if not isinstance(self.prioritized, bool):
             raise ValueError(f"prioritized must be a bool, got {self.prioritized!r}")
-        for name in ("alpha", "beta0", "beta_final"):
-            value = getattr(self, name)
-            if not _is_number(value) or not 0.0 <= value <= 1.0:
-                raise ValueError(f"{name} must be a number in [0, 1], got {value!r}")
-        if not _is_int(self.beta_steps) or self.beta_steps < 1:
-            raise ValueError(f"beta_steps must be an int >= 1, got {self.beta_steps!r}")
+        if not _is_number(self.alpha) or not 0.0 <= self.alpha <= 1.0:
+            raise ValueError(f"alpha must be a number in [0, 1], got {self.alpha!r}")
         eps = self.priority_eps
         # eps > 0 keeps every written item sampleable even when its TD error is 0.
         if not _is_number(eps) or not 0.0 < eps < float("inf"):
@@ -249,12 +242,3 @@ def update_priorities(state: ReplayState, indices: jax.Array, td_errors: jax.Arr
     tree = sum_tree.update(state.tree, jnp.where(valid, indices, -1), priorities)
     written = jnp.where(valid, sum_tree.get(tree, indices), 0.0)  # the duplicates' winners
     return state._replace(tree=tree, max_priority=jnp.maximum(state.max_priority, written.max()))
-
-
-def beta_schedule(config: ReplayConfig, step: jax.Array | int) -> jax.Array:
-    """beta at learner `step`, [] f32: linear from beta0 (step <= 0) to beta_final
-    (step >= beta_steps). Written as (1 - f) * beta0 + f * beta_final so that both
-    endpoints are exact in float32.
-    """
-    fraction = jnp.clip(jnp.asarray(step, jnp.float32) / config.beta_steps, 0.0, 1.0)
-    return (1.0 - fraction) * config.beta0 + fraction * config.beta_final

@@ -47,9 +47,6 @@ def leaf_priorities(state: replay.ReplayState) -> np.ndarray:
         ("prioritized", 1),
         ("alpha", -0.1),
         ("alpha", 1.5),
-        ("beta0", 1.01),
-        ("beta_final", -1.0),
-        ("beta_steps", 0),
         ("priority_eps", 0.0),
         ("priority_eps", float("nan")),
         ("priority_eps", float("inf")),
@@ -206,21 +203,6 @@ def test_importance_weights_match_numpy_reference(beta):
         probability = p / p.sum()
         w = (size * probability[indices]) ** -beta
         np.testing.assert_allclose(weights, w / w.max(), rtol=2e-5)
-
-
-def test_beta_schedule_endpoints_are_exact():
-    config = ReplayConfig(capacity=10, batch_size=2, beta0=0.4, beta_final=1.0, beta_steps=1000)
-    schedule = jax.jit(replay.beta_schedule, static_argnums=0)
-    for fn in (replay.beta_schedule, schedule):
-        assert float(fn(config, 0)) == float(np.float32(0.4))
-        assert float(fn(config, -5)) == float(np.float32(0.4))
-        assert float(fn(config, 1000)) == 1.0
-        assert float(fn(config, 10**7)) == 1.0
-        assert float(fn(config, jnp.int32(500))) == pytest.approx(0.7, abs=1e-7)
-        assert float(fn(config, 250)) == pytest.approx(0.55, abs=1e-7)
-    odd = ReplayConfig(capacity=10, batch_size=2, beta0=0.123, beta_final=0.987, beta_steps=7)
-    assert float(replay.beta_schedule(odd, 7)) == float(np.float32(0.987))
-    assert float(replay.beta_schedule(odd, 0)) == float(np.float32(0.123))
 
 
 @pytest.mark.parametrize("prioritized", [False, True])

@@ -227,9 +227,6 @@ def replay_config(config: DQNConfig) -> replay.ReplayConfig:
         capacity=config.capacity,
         batch_size=config.batch_size,
         alpha=config.alpha,
-        beta0=config.beta0,
-        beta_final=config.beta_final,
-        beta_steps=max(config.beta_steps, 1),
         priority_eps=config.priority_eps,
         prioritized=config.prioritized,
     )
@@ -306,8 +303,9 @@ def make_train(config: DQNConfig, env) -> Agent:
         target = td_targets(config, q_next_target, q_next_online, batch.reward, batch.discount)
         return target, jnp.all(jnp.isfinite(q_next_target))
 
-    def gradient_update(carry, key):
-        params, target_params, opt_state, buffer, beta = carry
+    def gradient_update(carry, key, beta):
+        """One sampled batch: TD loss, Adam step, new priorities, soft target update."""
+        params, target_params, opt_state, buffer = carry
         batch, indices, weights = replay.sample(buffer, key, batch_size, beta)
         target, target_finite = bootstrap_targets(params, target_params, batch)
         (loss, (abs_td, finite)), grads = jax.value_and_grad(loss_fn, has_aux=True)(
@@ -324,71 +322,90 @@ def make_train(config: DQNConfig, env) -> Agent:
         # Soft target update every gradient step (tau, paper Table 1).
         target_params = optax.incremental_update(params, target_params, config.tau)
         finite = finite & jnp.isfinite(loss) & jnp.all(jnp.isfinite(abs_td))
-        return (params, target_params, opt_state, buffer, beta), (loss, jnp.mean(abs_td), finite)
+        return (params, target_params, opt_state, buffer), (loss, jnp.mean(abs_td), finite)
 
-    def iteration(state: TrainState, _):
-        key, explore_key, action_key, learn_key = jax.random.split(state.key, 4)
-        env_state = state.env_state
-        obs = env_state.obs  # [E, O]
+    # One iteration in four named steps: act, store, learn, record.
+
+    def act(state: TrainState, explore_key: jax.Array, action_key: jax.Array):
+        """Epsilon-greedy actions in all envs and one env step -> (env_state, action, eps)."""
+        obs = state.env_state.obs  # [E, O]
         epsilon = epsilon_fn(state.env_steps)
         greedy = greedy_action(state.params, obs)
         random_action = jax.random.randint(action_key, (num_envs,), 0, num_actions, jnp.int32)
         explore = jax.random.uniform(explore_key, (num_envs,)) < epsilon
         action = jnp.where(explore, random_action, greedy)
+        return env_step(state.env_state, action), action, epsilon
 
-        env_state = env_step(env_state, action)
+    def store(state: TrainState, env_state, action):
+        """The step into the n-step accumulator, and its emitted transitions into replay.
+
+        A time-out bootstraps from `info["last_obs"]`; a termination does not."""
         done = env_state.done > 0
         truncated = env_state.info["truncation"] > 0
-        terminated = done & ~truncated
         reward = env_state.reward.astype(jnp.float32)
         nstep, transition, valid = returns.nstep_push(
             state.nstep,
-            obs,
+            state.env_state.obs,
             action,
             reward,
-            terminated,
+            done & ~truncated,
             truncated,
             env_state.info["last_obs"],
             config.gamma,
         )
         # `valid` is all-or-nothing: only the first n - 1 pushes are incomplete.
         buffer = jax.lax.cond(
-            valid[0],
-            lambda b: replay.add(b, transition),
-            lambda b: b,
-            state.replay,
+            valid[0], lambda b: replay.add(b, transition), lambda b: b, state.replay
         )
-        env_steps = state.env_steps + num_envs
-        beta = beta_fn(env_steps)
+        return nstep, buffer
 
-        def learn(operand):
-            carry, keys = operand
-            carry, (loss, abs_td, finite) = jax.lax.scan(gradient_update, carry, keys)
-            return carry, jnp.sum(loss), jnp.sum(abs_td), jnp.all(finite), keys.shape[0]
+    def learn(state: TrainState, buffer, beta, key: jax.Array):
+        """`updates_per_iteration` gradient updates once replay holds enough transitions.
 
-        def skip(operand):
-            carry, _ = operand
-            zero = jnp.zeros((), jnp.float32)
+        Returns ((params, target_params, opt_state, buffer), loss sum, |TD| sum, all
+        finite, number of updates)."""
+        carry = (state.params, state.target_params, state.opt_state, buffer)
+        num_updates = config.updates_per_iteration
+        zero = jnp.zeros((), jnp.float32)
+        if num_updates == 0:
+            return carry, zero, zero, jnp.ones((), bool), jnp.zeros((), jnp.int32)
+
+        def run(carry):
+            keys = jax.random.split(key, num_updates)
+            update = lambda c, k: gradient_update(c, k, beta)  # noqa: E731
+            carry, (loss, abs_td, finite) = jax.lax.scan(update, carry, keys)
+            return carry, jnp.sum(loss), jnp.sum(abs_td), jnp.all(finite), num_updates
+
+        def skip(carry):
             return carry, zero, zero, jnp.ones((), bool), 0
 
         ready = buffer.size >= max(config.learning_starts, batch_size)
-        num_updates = config.updates_per_iteration
-        carry = (state.params, state.target_params, state.opt_state, buffer, beta)
-        if num_updates > 0:
-            keys = jax.random.split(learn_key, num_updates)
-            carry, loss_sum, abs_td_sum, finite, count = jax.lax.cond(
-                ready, learn, skip, (carry, keys)
-            )
-        else:
-            loss_sum = abs_td_sum = jnp.zeros((), jnp.float32)
-            finite, count = jnp.ones((), bool), jnp.zeros((), jnp.int32)
-        params, target_params, opt_state, buffer, _ = carry
-        count = jnp.asarray(count, jnp.int32)
+        carry, loss_sum, abs_td_sum, finite, count = jax.lax.cond(ready, run, skip, carry)
+        return carry, loss_sum, abs_td_sum, finite, jnp.asarray(count, jnp.int32)
 
-        episode_return = state.episode_return + reward
+    def record(state: TrainState, env_state):
+        """The episode bookkeeping: returns and lengths so far, and this step's records."""
+        done = env_state.done > 0
+        episode_return = state.episode_return + env_state.reward.astype(jnp.float32)
         episode_length = state.episode_length + 1
-        metrics = env_state.metrics
-        record = EpisodeRecords(done, episode_return, episode_length, outcome_code(metrics))
+        outcome = outcome_code(env_state.metrics)
+        records = EpisodeRecords(done, episode_return, episode_length, outcome)
+        return (
+            records,
+            jnp.where(done, 0.0, episode_return),
+            jnp.where(done, 0, episode_length),
+        )
+
+    def iteration(state: TrainState, _):
+        key, explore_key, action_key, learn_key = jax.random.split(state.key, 4)
+        env_state, action, epsilon = act(state, explore_key, action_key)
+        nstep, buffer = store(state, env_state, action)
+        env_steps = state.env_steps + num_envs
+        beta = beta_fn(env_steps)
+        (params, target_params, opt_state, buffer), loss_sum, abs_td_sum, finite, count = learn(
+            state, buffer, beta, learn_key
+        )
+        records, episode_return, episode_length = record(state, env_state)
         new_state = TrainState(
             params=params,
             target_params=target_params,
@@ -399,11 +416,10 @@ def make_train(config: DQNConfig, env) -> Agent:
             key=key,
             env_steps=env_steps,
             num_updates=state.num_updates + count,
-            episode_return=jnp.where(done, 0.0, episode_return),
-            episode_length=jnp.where(done, 0, episode_length),
+            episode_return=episode_return,
+            episode_length=episode_length,
         )
-        step_stats = (loss_sum, abs_td_sum, count, finite, epsilon, beta)
-        return new_state, (record, step_stats)
+        return new_state, (records, (loss_sum, abs_td_sum, count, finite, epsilon, beta))
 
     def train_chunk(state: TrainState):
         """`iterations_per_chunk` iterations in one scan -> (state, metrics, records)."""
