@@ -45,6 +45,8 @@ from typing import Any
 
 import numpy as np
 
+from envs.outcomes import NAMES as outcome_names
+from envs.outcomes import Outcome
 from experiments import stats
 from nddqn_jax import presets
 
@@ -52,7 +54,7 @@ ENV_VAR = "NDDQN_RUN_DIR"
 FIG_ENV_VAR = "NDDQN_FIG_DIR"
 REPO_ROOT = Path(__file__).resolve().parents[1]
 DEFAULT_ROOT = REPO_ROOT / "runs"
-OUTCOMES = ("success", "collision", "timeout", "other")  # eval outcome codes 0..3
+OUTCOMES = outcome_names  # index = eval outcome code (envs.outcomes)
 _HOW_TO = "make one with e.g. `python -m experiments.grid --quick`"
 
 
@@ -759,13 +761,13 @@ def eval_trajectory(run: Run, seed_index: int = 0, episode: int = 0) -> np.ndarr
 
 
 def eval_outcome(run: Run, seed_index: int = 0, episode: int = 0) -> str:
-    """ "success", "collision", "timeout" or "other" for one evaluation episode."""
+    """ "success", "collision", "timeout" or "unfinished" for one evaluation episode."""
     return OUTCOMES[int(run.eval_paths["outcome"][seed_index, episode])]
 
 
 def best_episode(run: Run, seed_index: int = 0) -> int:
     """Index of the seed's first successful evaluation episode (0 if none succeeded)."""
-    hits = np.flatnonzero(run.eval_paths["outcome"][seed_index] == 0)
+    hits = np.flatnonzero(run.eval_paths["outcome"][seed_index] == Outcome.SUCCESS)
     return int(hits[0]) if hits.size else 0
 
 

@@ -27,8 +27,9 @@ from typing import Any
 
 import numpy as np
 
+from envs.outcomes import name as outcome_name
+
 FORMATS = ("gif", "mp4", "html")
-OUTCOMES = ("success", "collision", "timeout", "unfinished")  # eval outcome codes 0..3
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -254,7 +255,7 @@ def replay(args) -> list[Path]:
     for episode in range(count):
         track = episode_poses(poses, k, episode)
         beams = None if ranges is None else ranges[: len(track), episode]
-        result = OUTCOMES[int(outcome[k, episode])] if int(outcome[k, episode]) < 4 else "?"
+        result = outcome_name(int(outcome[k, episode]))
         path = out_dir / f"replay_seed{seed}_ep{episode + 1}.{fmt}"
         if fmt == "html":
             from envs.mjx_scene import rollout_html

@@ -19,6 +19,8 @@ from typing import Any
 import jax
 import numpy as np
 
+from envs.outcomes import Outcome
+from envs.outcomes import name as outcome_name
 from experiments import stats
 from nddqn_jax.evaluate import make_evaluate
 from nddqn_jax.presets import label
@@ -56,7 +58,7 @@ def _nan_to_none(tree):
 def episode_metrics(result, shortest_length: float | None, action_duration: float = 1.0):
     """The metrics of one seed's evaluation (docs/metrics.md); numpy arrays of [N] leaves."""
     outcome = np.asarray(result.outcome)
-    success = outcome == 0
+    success = outcome == Outcome.SUCCESS
     path = result.path
     steps = np.asarray(path.num_steps, dtype=float)
     length = np.asarray(path.path_length, dtype=float)
@@ -65,8 +67,8 @@ def episode_metrics(result, shortest_length: float | None, action_duration: floa
     metrics = {
         "episodes": int(outcome.size),
         "success_rate": float(np.mean(success)),
-        "collision_rate": float(np.mean(outcome == 1)),
-        "timeout_rate": float(np.mean(outcome == 2)),
+        "collision_rate": float(np.mean(outcome == Outcome.COLLISION)),
+        "timeout_rate": float(np.mean(outcome == Outcome.TIMEOUT)),
         "mean_return": _mean(result.episode_return),
         "time_s": _mean(steps[success] * action_duration),
         "path_length_m": _mean(length[success]),
@@ -150,7 +152,6 @@ def write_figures(out: Path, env, result, evaluation, label: str) -> None:
     episode in its label.
     """
     from envs import render
-    from nddqn_jax.episodes import OUTCOMES
     from nddqn_jax.presets import label as display_label
 
     name = display_label(label)
@@ -189,7 +190,7 @@ def write_figures(out: Path, env, result, evaluation, label: str) -> None:
     trajectories, colours = {}, {}
     for k, seed in enumerate(seeds[:5]):
         track = poses[k, :, 0, :2]
-        key = f"seed {seed} ({OUTCOMES[int(outcome[k, 0])]})"
+        key = f"seed {seed} ({outcome_name(int(outcome[k, 0]))})"
         trajectories[key] = track[np.all(np.isfinite(track), axis=1)]
         colours[key] = styles[f"seed {seed}"]["color"]
     scene = env.scene_drawing() if hasattr(env, "scene_drawing") else {}

@@ -11,9 +11,8 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-# Index = outcome code. "other" marks an episode that ended for none of the three
-# reasons (or has not ended, in evaluation).
-OUTCOMES = ("success", "collision", "timeout", "other")
+from envs.outcomes import NAMES as OUTCOMES  # noqa: F401  (index = code; re-exported)
+from envs.outcomes import Outcome
 
 
 def outcome_code(metrics: dict[str, jax.Array]) -> jax.Array:
@@ -21,8 +20,12 @@ def outcome_code(metrics: dict[str, jax.Array]) -> jax.Array:
     metrics ([...] f32 0/1; success wins over collision, collision over time-out)."""
     return jnp.where(
         metrics["success"] > 0,
-        0,
-        jnp.where(metrics["collision"] > 0, 1, jnp.where(metrics["timeout"] > 0, 2, 3)),
+        Outcome.SUCCESS,
+        jnp.where(
+            metrics["collision"] > 0,
+            Outcome.COLLISION,
+            jnp.where(metrics["timeout"] > 0, Outcome.TIMEOUT, Outcome.UNFINISHED),
+        ),
     ).astype(jnp.int8)
 
 
@@ -32,7 +35,7 @@ class EpisodeRecords(NamedTuple):
     done: jax.Array  # [C, E] bool
     episode_return: jax.Array  # [C, E] f32
     length: jax.Array  # [C, E] i32
-    outcome: jax.Array  # [C, E] i8, an index into OUTCOMES
+    outcome: jax.Array  # [C, E] i8, an `envs.outcomes.Outcome` code
 
 
 def episode_totals(records: EpisodeRecords) -> dict[str, jax.Array]:
@@ -47,7 +50,7 @@ def episode_totals(records: EpisodeRecords) -> dict[str, jax.Array]:
         "episodes": count(done),
         "return_sum": jnp.sum(jnp.where(done, records.episode_return, 0.0)),
         "length_sum": count(jnp.where(done, records.length, 0)),
-        "successes": count(done & (records.outcome == 0)),
-        "collisions": count(done & (records.outcome == 1)),
-        "timeouts": count(done & (records.outcome == 2)),
+        "successes": count(done & (records.outcome == Outcome.SUCCESS)),
+        "collisions": count(done & (records.outcome == Outcome.COLLISION)),
+        "timeouts": count(done & (records.outcome == Outcome.TIMEOUT)),
     }

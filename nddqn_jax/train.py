@@ -46,9 +46,10 @@ import jax.numpy as jnp
 import numpy as np
 from jax.experimental import multihost_utils
 
+from envs.outcomes import NAMES as OUTCOMES
+from envs.outcomes import Outcome
 from nddqn_jax import checkpoint
 from nddqn_jax.agents.dqn import Agent
-from nddqn_jax.episodes import OUTCOMES
 from nddqn_jax.logs import CsvLog
 
 METRIC_FIELDS = (
@@ -387,7 +388,7 @@ class HostBook:
             for t, e in zip(*np.nonzero(done), strict=True):
                 self.totals[k] += 1
                 outcome = int(records.outcome[k, t, e])
-                self.windows[k].append(1.0 if outcome == 0 else 0.0)
+                self.windows[k].append(1.0 if outcome == Outcome.SUCCESS else 0.0)
                 episode_rows.append(
                     {
                         "seed": seed,
