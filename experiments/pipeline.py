@@ -153,8 +153,19 @@ def train_and_evaluate(
     session.check(f"after training {spec.algo}, before its evaluation (checkpoint kept)")
     if not main_process:
         return result, None
+    # A tour evaluated on its own, and on random goals like those it trained on.
+    tour_from_random_goals = (
+        spec.train_env_overrides.get("task") == "random-goals"
+        and spec.eval_env_overrides.get("task") == "tour"
+    )
     evaluation = reports.evaluate_and_write(
-        out, agent, eval_env, result, spec.eval_episodes, spec.run
+        out,
+        agent,
+        eval_env,
+        result,
+        spec.eval_episodes,
+        spec.run,
+        random_goals_env=env if tour_from_random_goals else None,
     )
     session.check(f"during the evaluation of {spec.algo} (its training is complete)")
     if report:

@@ -17,6 +17,7 @@ from pathlib import Path
 from typing import Any
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 
 from envs.outcomes import Outcome
@@ -28,6 +29,7 @@ from nddqn_jax.presets import label
 # The evaluation metrics, in the order every table shows them.
 METRICS = (
     "success_rate",
+    "per_leg_success",
     "collision_rate",
     "timeout_rate",
     "mean_return",
@@ -75,6 +77,13 @@ def episode_metrics(result, shortest_length: float | None, action_duration: floa
         "turns": _mean(turns[success]),
         "average_curvature": _mean(curvature[success]),
     }
+    legs = getattr(result, "legs_reached", None)
+    if legs is not None:
+        legs = np.asarray(legs, dtype=float)
+        attempted = legs + (~success).astype(float)  # a failed episode failed one more leg
+        metrics["legs_reached"] = float(np.sum(legs))
+        metrics["legs_attempted"] = float(np.sum(attempted))
+        metrics["per_leg_success"] = float(np.sum(legs) / max(np.sum(attempted), 1.0))
     if shortest_length:
         metrics["length_ratio"] = _mean(length[success] / shortest_length)
         metrics["spl"] = float(
@@ -103,26 +112,126 @@ def _episode_limit(env) -> int:
     return int(getattr(robot, "max_episode_steps", 800))
 
 
-def evaluate_and_write(out: Path, agent, env, result, num_episodes: int, run_config):
-    """Greedy evaluation of every seed; writes eval.json and eval_paths.npz."""
-    max_steps = _episode_limit(env) + 1
-    evaluate = make_evaluate(env, agent.greedy_action, num_episodes, max_steps)
-    num_seeds = run_config.num_seeds
-    keys = np.stack(
-        [np.asarray(jax.random.PRNGKey(10_000 + run_config.seed + k)) for k in range(num_seeds)]
+# Evaluations beyond the main one (docs/metrics.md). Their episodes come from one
+# fixed key, the same for every seed and never drawn by training (whose keys are
+# PRNGKey(seed + k) and their splits), so seeds are compared on the same episodes.
+EVAL_KEY = 20_261_215
+RANDOM_GOAL_EPISODES = 200
+NOISE_STDS = (0.01, 0.05, 0.08)  # metres, on the observed ranges
+JITTER = (0.3, 0.5)  # start jitter: up to 0.3 m from the start, up to 0.5 rad of heading
+
+
+def _seed_keys(seed: int, num_seeds: int) -> np.ndarray:
+    return np.stack([np.asarray(jax.random.PRNGKey(seed + k)) for k in range(num_seeds)])
+
+
+def _evaluator(agent, env, num_episodes: int, **options):
+    """`run(params [S, ...], keys [S, 2], noise_std=0.0)`: the evaluation of every seed,
+    jitted once (the noise level is traced, so every level reuses the compilation)."""
+    evaluate = make_evaluate(
+        env, agent.greedy_action, num_episodes, _episode_limit(env) + 1, **options
     )
-    results = jax.device_get(jax.jit(jax.vmap(evaluate))(result.state.params, keys))
+    batched = jax.jit(jax.vmap(evaluate, in_axes=(0, 0, None)))
+
+    def run(params, keys, noise_std: float = 0.0):
+        return jax.device_get(batched(params, keys, np.float32(noise_std)))
+
+    return run
+
+
+def _per_seed_metrics(results, num_seeds: int, shortest: float | None) -> list[dict]:
+    return [
+        episode_metrics(jax.tree_util.tree_map(lambda x, k=k: x[k], results), shortest)
+        for k in range(num_seeds)
+    ]
+
+
+def pooled(results) -> dict[str, Any]:
+    """Success and per-leg success over every episode of every seed, with 95 % Wilson
+    score intervals over episodes (legs)."""
+    outcome = np.asarray(results.outcome).ravel()
+    successes = int(np.sum(outcome == Outcome.SUCCESS))
+    out = {"episodes": int(outcome.size), "successes": successes,
+           "success_wilson95": list(stats.wilson_interval(successes, outcome.size))}  # fmt: skip
+    if results.legs_reached is not None:
+        legs = np.asarray(results.legs_reached).ravel()
+        attempted = int(np.sum(legs) + np.sum(outcome != Outcome.SUCCESS))
+        out.update(
+            legs_reached=int(np.sum(legs)),
+            legs_attempted=attempted,
+            per_leg_wilson95=list(stats.wilson_interval(int(np.sum(legs)), attempted)),
+        )
+    return out
+
+
+def _section(results, num_seeds: int, shortest: float | None, episodes: int) -> dict:
+    per_seed = _per_seed_metrics(results, num_seeds, shortest)
+    return {
+        "episodes_per_seed": episodes,
+        "per_seed": per_seed,
+        "aggregate": aggregate(per_seed),
+        "pooled": pooled(results),
+    }
+
+
+def jittered_reset(env, radius: float, max_angle: float):
+    """`reset_fn(key)` for `make_evaluate`: the env's first pose, moved by up to `radius`
+    metres (uniform over the disc) and turned by up to `max_angle` radians; None for
+    envs that cannot start at a given pose (only the MJX scenes have `reset_at(pose)`)."""
+    if not hasattr(env, "reset_at") or "pose" not in env.reset_at.__code__.co_varnames:
+        return None
+
+    def reset(key):
+        key, offset_key = jax.random.split(key)
+        start = env.reset(key).info["robot"].pose
+        r_key, phi_key, theta_key = jax.random.split(offset_key, 3)
+        r = radius * jnp.sqrt(jax.random.uniform(r_key))
+        phi = jax.random.uniform(phi_key, minval=-jnp.pi, maxval=jnp.pi)
+        turn = jax.random.uniform(theta_key, minval=-max_angle, maxval=max_angle)
+        offset = jnp.stack([r * jnp.cos(phi), r * jnp.sin(phi), turn]).astype(start.dtype)
+        return env.reset_at(key, pose=start + offset)
+
+    return reset
+
+
+def evaluate_and_write(
+    out: Path,
+    agent,
+    env,
+    result,
+    num_episodes: int,
+    run_config,
+    *,
+    random_goals_env=None,
+    robustness: bool = True,
+):
+    """Greedy evaluation of every seed; writes eval.json and eval_paths.npz.
+
+    The main evaluation runs `num_episodes` on `env` (the experiment's task: the tour
+    for E1/E2, the map's start and target on a grid). Then, each on episodes from the
+    fixed `EVAL_KEY`:
+    - `random_goals`: `RANDOM_GOAL_EPISODES` episodes of `random_goals_env` (E1/E2:
+      a random start and 7 random goals), when given;
+    - `robustness`: the main task under range noise of each of `NOISE_STDS`, and from
+      a jittered start (`JITTER`, MJX scenes only), `num_episodes` each;
+      `robustness=False` skips it.
+    Per-leg success counts the targets reached over the targets attempted (a failed
+    episode attempted one more); `pooled` adds 95 % Wilson intervals over episodes.
+    """
+    params = result.state.params
+    num_seeds = run_config.num_seeds
     shortest = getattr(env, "shortest_length", None)
     shortest = float(shortest) if np.ndim(shortest) == 0 and shortest else None
-    per_seed = []
-    for k in range(num_seeds):
-        seed_result = jax.tree_util.tree_map(lambda x, k=k: x[k], results)
-        per_seed.append(episode_metrics(seed_result, shortest))
+    run_main = _evaluator(agent, env, num_episodes)
+    results = run_main(params, _seed_keys(10_000 + run_config.seed, num_seeds))
+    per_seed = _per_seed_metrics(results, num_seeds, shortest)
+    fixed_keys = np.stack([np.asarray(jax.random.PRNGKey(EVAL_KEY))] * num_seeds)
     evaluation = {
         "episodes_per_seed": num_episodes,
         "seeds": [run_config.seed + k for k in range(num_seeds)],
         "per_seed": per_seed,
         "aggregate": aggregate(per_seed),
+        "pooled": pooled(results),
         "converged_at": result.converged_at,
         "threshold": run_config.success_threshold,
         "convergence_definition": (
@@ -134,6 +243,23 @@ def evaluate_and_write(out: Path, agent, env, result, num_episodes: int, run_con
         "train_env_steps": int(np.max(np.asarray(result.state.env_steps))),
         "shortest_length_m": shortest,
     }
+    if random_goals_env is not None:
+        goals = _evaluator(agent, random_goals_env, RANDOM_GOAL_EPISODES)(params, fixed_keys)
+        evaluation["random_goals"] = _section(goals, num_seeds, None, RANDOM_GOAL_EPISODES)
+    if robustness:
+        rows = {}
+        for std in NOISE_STDS:
+            noisy = run_main(params, fixed_keys, std)
+            rows[f"noise_{std:g}"] = _section(noisy, num_seeds, shortest, num_episodes)
+        reset_fn = jittered_reset(env, *JITTER)
+        if reset_fn is not None:
+            jittered = _evaluator(agent, env, num_episodes, reset_fn=reset_fn)(params, fixed_keys)
+            rows["start_jitter"] = _section(jittered, num_seeds, shortest, num_episodes)
+        evaluation["robustness"] = {
+            "noise_stds_m": list(NOISE_STDS),
+            "jitter": {"radius_m": JITTER[0], "max_angle_rad": JITTER[1]},
+            **rows,
+        }
     (out / "eval.json").write_text(json.dumps(_nan_to_none(evaluation), indent=2))
     np.savez_compressed(
         out / "eval_paths.npz", poses=np.asarray(results.poses), outcome=results.outcome
@@ -203,6 +329,48 @@ def write_figures(out: Path, env, result, evaluation, label: str) -> None:
     )
 
 
+def _wilson_text(low_high) -> str:
+    low, high = low_high
+    return f"[{low:.3f}, {high:.3f}]"
+
+
+def _section_row(name: str, section: dict[str, Any]) -> str:
+    agg, pool = section["aggregate"], section["pooled"]
+    success = f"{pool['successes'] / max(pool['episodes'], 1):.3f}"
+    legs = "n/a"
+    if "legs_attempted" in pool:
+        legs = f"{pool['legs_reached'] / max(pool['legs_attempted'], 1):.3f} "
+        legs += _wilson_text(pool["per_leg_wilson95"])
+    collision = agg.get("collision_rate", {}).get("mean", math.nan)
+    return (
+        f"| {name} | {pool['episodes']} | {success} {_wilson_text(pool['success_wilson95'])} "
+        f"| {legs} | {collision:.3f} |"
+    )
+
+
+def _sections_markdown(evaluation: dict[str, Any]) -> list[str]:
+    """The tables of summary.md beyond the main metrics: pooled success, random goals,
+    robustness (rates over every episode of every seed, 95 % Wilson intervals)."""
+    lines = [
+        "",
+        "Over every episode of every seed (95 % Wilson score intervals over episodes):",
+        "",
+        "| evaluation | episodes | success | per-leg success | collision rate |",
+        "|---|---|---|---|---|",
+        _section_row("main task", {**evaluation, "pooled": evaluation["pooled"]}),
+    ]
+    if "random_goals" in evaluation:
+        lines.append(_section_row("random start, 7 random goals", evaluation["random_goals"]))
+    robustness = evaluation.get("robustness", {})
+    for std in robustness.get("noise_stds_m", []):
+        lines.append(_section_row(f"range noise σ = {std:g} m", robustness[f"noise_{std:g}"]))
+    if "start_jitter" in robustness:
+        jitter = robustness["jitter"]
+        name = f"start jitter ≤ {jitter['radius_m']:g} m, ≤ {jitter['max_angle_rad']:g} rad"
+        lines.append(_section_row(name, robustness["start_jitter"]))
+    return lines
+
+
 def write_summary(out: Path, algo: str, env_name: str, result, evaluation, run_config) -> str:
     """summary.md of a run (mean ± sample std over seeds); returns its text."""
     agg = evaluation["aggregate"]
@@ -236,6 +404,7 @@ def write_summary(out: Path, algo: str, env_name: str, result, evaluation, run_c
                 f"- seed {seed}: {conv['env_steps']} env steps, {conv['total_episodes']} "
                 f"episodes, {conv['wall_s']:.1f} s"
             )
+    lines += _sections_markdown(evaluation)
     text = "\n".join(lines) + "\n"
     (out / "summary.md").write_text(text)
     return text

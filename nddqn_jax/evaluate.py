@@ -17,6 +17,7 @@ from typing import Any, NamedTuple
 import jax
 import jax.numpy as jnp
 
+from envs.outcomes import Outcome
 from nddqn_jax.episodes import outcome_code
 
 
@@ -25,11 +26,26 @@ class EvalResult(NamedTuple):
 
     episode_return: jax.Array  # [N] f32
     length: jax.Array  # [N] i32 steps
-    outcome: jax.Array  # [N] i8: 0 success, 1 collision, 2 time-out, 3 unfinished
+    outcome: jax.Array  # [N] i8 `envs.outcomes.Outcome` (UNFINISHED: cut at max_steps)
     path: Any  # PathMetrics with [N] leaves, as the env reported at the episode end
     poses: (
         jax.Array
     )  # [T + 1, N, 3] f32 start pose, then the pose after each step; NaN after the end
+    # [N] i32 targets reached in the episode (a tour's legs; one for a single target).
+    legs_reached: Any = None
+
+
+def noisy_observation(
+    obs: jax.Array, key: jax.Array, noise_std, num_ranges: int, max_range: float
+) -> jax.Array:
+    """`obs [..., O]` with Gaussian noise of std `noise_std` metres on its first
+    `num_ranges` entries (ranges / `max_range`), clipped to [0, 1]: the observation the
+    env itself gives with `RobotConfig.range_noise_std = noise_std` (same draw from
+    `key`); unchanged when `noise_std` is 0."""
+    noise = jax.random.normal(key, obs[..., :num_ranges].shape, obs.dtype)
+    scale = jnp.asarray(noise_std, obs.dtype) / max_range
+    ranges = jnp.clip(obs[..., :num_ranges] + noise * scale, 0.0, 1.0)
+    return jnp.where(noise_std > 0, obs.at[..., :num_ranges].set(ranges), obs)
 
 
 def make_evaluate(
@@ -37,14 +53,37 @@ def make_evaluate(
     policy_fn: Callable[[Any, jax.Array], jax.Array],
     num_episodes: int,
     max_steps: int,
-) -> Callable[[Any, jax.Array], EvalResult]:
-    """Bind the evaluation of `policy_fn(params, obs [N, O]) -> [N] i32` on `env`."""
+    *,
+    reset_fn: Callable[[jax.Array], Any] | None = None,
+) -> Callable[..., EvalResult]:
+    """Bind the evaluation of `policy_fn(params, obs [N, O]) -> [N] i32` on `env`.
+
+    Returns `evaluate(params, key, range_noise_std=0.0)`. `range_noise_std` ([] f32,
+    metres; a traced value, so every level shares one compilation) adds Gaussian
+    noise to the range part of every observation the policy sees, clipped to [0, max
+    range], as the env's own `RobotConfig.range_noise_std` does (the env's dynamics,
+    safety and reward still see the true ranges); it needs an env with `config.robot`.
+    `reset_fn(key) -> State` replaces `env.reset` for the first episode (e.g. a start
+    pose with jitter).
+    """
     if num_episodes < 1:
         raise ValueError(f"num_episodes must be >= 1, got {num_episodes}")
     if max_steps < 1:
         raise ValueError(f"max_steps must be >= 1, got {max_steps}")
-    env_reset = jax.vmap(env.reset)
+    env_reset = jax.vmap(env.reset if reset_fn is None else reset_fn)
     env_step = jax.vmap(env.step)
+    robot = getattr(getattr(env, "config", None), "robot", None)
+
+    def observe(obs: jax.Array, key: jax.Array, noise_std) -> jax.Array:
+        if robot is None:  # an env without the robot's sensors: nothing to perturb
+            return obs
+        return noisy_observation(obs, key, noise_std, len(robot.sensor_angles), robot.max_range)
+
+    def legs_of(state) -> jax.Array:
+        legs = state.info.get("legs")
+        if legs is None:  # one target: reached iff the episode succeeded
+            return (state.metrics["success"] > 0).astype(jnp.int32)
+        return jnp.sum(legs.reached, axis=-1).astype(jnp.int32)
 
     def pose_of(state) -> jax.Array:
         return state.info["robot"].pose.astype(jnp.float32)
@@ -55,7 +94,8 @@ def make_evaluate(
         pose = state.info.get("last_pose", state.info["robot"].pose)
         return pose.astype(jnp.float32)
 
-    def evaluate(params, key: jax.Array) -> EvalResult:
+    def evaluate(params, key: jax.Array, range_noise_std=0.0) -> EvalResult:
+        noise_key = jax.random.fold_in(key, 1)  # the reset keys stay those of `key`
         state = env_reset(jax.random.split(key, num_episodes))
         path0 = jax.tree_util.tree_map(jnp.zeros_like, state.info["path"])
         zeros = jnp.zeros((num_episodes,), jnp.float32)
@@ -64,28 +104,33 @@ def make_evaluate(
             jnp.zeros((num_episodes,), bool),  # finished
             zeros,  # return
             jnp.zeros((num_episodes,), jnp.int32),  # length
-            jnp.full((num_episodes,), 3, jnp.int8),  # outcome
+            jnp.full((num_episodes,), Outcome.UNFINISHED, jnp.int8),  # outcome
             path0,
+            jnp.zeros((num_episodes,), jnp.int32),  # legs reached
         )
 
-        def body(carry, _):
-            state, finished, ret, length, outcome, path = carry
-            state = env_step(state, policy_fn(params, state.obs))
+        def body(carry, step_key):
+            state, finished, ret, length, outcome, path, legs = carry
+            obs = observe(state.obs, step_key, range_noise_std)
+            state = env_step(state, policy_fn(params, obs))
             running = ~finished
             ret = ret + jnp.where(running, state.reward, 0.0)
             length = length + running.astype(jnp.int32)
             ends = running & (state.done > 0)
             outcome = jnp.where(ends, outcome_code(state.metrics), outcome)
+            legs = jnp.where(ends, legs_of(state), legs)
             path = jax.tree_util.tree_map(
                 lambda new, old: jnp.where(ends, new, old), state.info["path"], path
             )
             recorded = jnp.where(running[:, None], pose_after_step(state), jnp.nan)
-            return (state, finished | ends, ret, length, outcome, path), recorded
+            return (state, finished | ends, ret, length, outcome, path, legs), recorded
 
         first = pose_of(state)[None]
-        (state, finished, ret, length, outcome, path), poses = jax.lax.scan(
-            body, carry0, None, length=max_steps
+        step_keys = jax.random.split(noise_key, max_steps)
+        (state, finished, ret, length, outcome, path, legs), poses = jax.lax.scan(
+            body, carry0, step_keys
         )
-        return EvalResult(ret, length, outcome, path, jnp.concatenate([first, poses], axis=0))
+        poses = jnp.concatenate([first, poses], axis=0)
+        return EvalResult(ret, length, outcome, path, poses, legs)
 
     return evaluate

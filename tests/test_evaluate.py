@@ -168,6 +168,11 @@ def test_episode_metrics_of_the_scripted_evaluation(evaluated):
         # 2 / max(2.25, 2) and 2 / max(0.75, 2) = 1 (a path under the A* length, which
         # the continuous robot can take, never scores above 1); 0 for failures.
         "spl": (2.0 / 2.25 + 1.0) / 5,
+        # One target per episode (no "legs" info): a leg reached per success, and every
+        # failed episode failed its one leg.
+        "legs_reached": 2,
+        "legs_attempted": 5,
+        "per_leg_success": 0.4,
     }
     assert metrics.keys() == expected.keys()
     for key, value in expected.items():

@@ -1,0 +1,100 @@
+"""The evaluation protocol beyond one task: per-leg success, pooled Wilson intervals,
+range noise and start jitter (experiments/report.py, nddqn_jax/evaluate.py).
+
+Every expected value is computed by hand or by an independent formula in the test.
+"""
+
+from __future__ import annotations
+
+import math
+from types import SimpleNamespace
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from envs import robot as rb
+from envs.outcomes import Outcome
+from experiments import report, stats
+from nddqn_jax.evaluate import noisy_observation
+
+
+def _result(outcomes, legs, lengths=None):
+    n = len(outcomes)
+    path = SimpleNamespace(
+        num_steps=np.full(n, 10),
+        path_length=np.asarray(lengths if lengths is not None else [8.0] * n),
+        num_turns=np.zeros(n),
+        curvature_sum=np.zeros(n),
+    )
+    return SimpleNamespace(
+        outcome=np.asarray(outcomes, np.int8),
+        episode_return=np.zeros(n, np.float32),
+        path=path,
+        legs_reached=np.asarray(legs, np.int32),
+    )
+
+
+def test_per_leg_success_counts_the_leg_a_failed_episode_was_on():
+    # A tour of 7 legs done; a crash on leg 4 (3 done); a time-out on leg 1 (0 done):
+    # 10 legs reached of 7 + 4 + 1 = 12 attempted.
+    result = _result([Outcome.SUCCESS, Outcome.COLLISION, Outcome.TIMEOUT], [7, 3, 0])
+    metrics = report.episode_metrics(result, None)
+    assert metrics["per_leg_success"] == pytest.approx(10 / 12)
+    assert (metrics["legs_reached"], metrics["legs_attempted"]) == (10, 12)
+    assert metrics["success_rate"] == pytest.approx(1 / 3)
+    pooled = report.pooled(result)
+    assert (pooled["episodes"], pooled["successes"]) == (3, 1)
+    assert (pooled["legs_reached"], pooled["legs_attempted"]) == (10, 12)
+    # Wilson score interval, written out: (p + z²/2n ± z √(p(1-p)/n + z²/4n²)) / (1 + z²/n)
+    z, p, n = 1.959963984540054, 10 / 12, 12
+    centre, half = p + z * z / (2 * n), z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n))
+    low, high = (centre - half) / (1 + z * z / n), (centre + half) / (1 + z * z / n)
+    assert pooled["per_leg_wilson95"] == pytest.approx([low, high])
+    assert pooled["success_wilson95"] == pytest.approx(list(stats.wilson_interval(1, 3)))
+
+
+def test_a_single_target_has_one_leg():
+    result = _result([Outcome.SUCCESS, Outcome.COLLISION], [1, 0])
+    assert report.episode_metrics(result, None)["per_leg_success"] == 0.5
+
+
+def test_noisy_observation_is_the_envs_own_range_noise():
+    robot = rb.RobotConfig()
+    num_ranges, max_range = len(robot.sensor_angles), robot.max_range
+    true_ranges = jnp.asarray([0.3, 1.0, 4.0, 2.5, 0.05], jnp.float32)
+    obs = jnp.concatenate([true_ranges / max_range, jnp.asarray([0.5, 0.0, 1.0, 0.8, 0.0])])
+    key = jax.random.PRNGKey(4)
+    for std in (0.01, 0.05, 0.08, 1.0):
+        noisy_env = rb.noisy_ranges(rb.RobotConfig(range_noise_std=std), true_ranges, key)
+        ours = noisy_observation(obs, key, std, num_ranges, max_range)
+        np.testing.assert_allclose(ours[:num_ranges], noisy_env / max_range, atol=1e-6)
+        np.testing.assert_array_equal(ours[num_ranges:], obs[num_ranges:])
+        assert np.all((ours >= 0) & (ours <= 1))
+    np.testing.assert_array_equal(noisy_observation(obs, key, 0.0, num_ranges, max_range), obs)
+
+
+class _PoseEnv:
+    """reset() at a fixed start; reset_at(rng, pose) records the pose it was given."""
+
+    START = jnp.asarray([1.0, 2.0, 0.5], jnp.float32)
+
+    def reset(self, key):
+        return SimpleNamespace(info={"robot": SimpleNamespace(pose=self.START)})
+
+    def reset_at(self, rng, pose=None, movers=None):
+        return pose
+
+
+def test_start_jitter_stays_within_its_radius_and_angle():
+    reset = report.jittered_reset(_PoseEnv(), 0.3, 0.5)
+    poses = np.asarray(jax.vmap(reset)(jax.random.split(jax.random.PRNGKey(0), 2000)))
+    offset = poses - np.asarray(_PoseEnv.START)
+    distance = np.hypot(offset[:, 0], offset[:, 1])
+    assert distance.max() <= 0.3 + 1e-6 and np.abs(offset[:, 2]).max() <= 0.5 + 1e-6
+    # Uniform over the disc: a quarter of the draws within half the radius.
+    assert abs(np.mean(distance < 0.15) - 0.25) < 0.04
+    assert np.abs(offset[:, 2]).max() > 0.45 and distance.max() > 0.28
+    # Envs that cannot start at a given pose (the grid maps) get no jitter.
+    assert report.jittered_reset(SimpleNamespace(reset=None), 0.3, 0.5) is None
