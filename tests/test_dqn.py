@@ -37,7 +37,7 @@ def test_presets_set_the_switches():
     assert not dqn.preset("no-double").double
     base = dqn.preset("dqn")
     assert (base.double, base.prioritized, base.n_step) == (False, False, 1)
-    # Everything but the switches stays at the paper's values (SPEC §4).
+    # Everything but the switches stays at the paper's values (its Table 1; docs/training.md).
     for name in ("no-nstep", "no-per", "no-double", "dqn"):
         a, b = dataclasses.asdict(dqn.preset(name)), dataclasses.asdict(dqn.preset("nddqn"))
         differing = {k for k in a if a[k] != b[k]}

@@ -1,4 +1,4 @@
-"""Greedy evaluation and the SPEC §5 metrics, on hand-computed cases.
+"""Greedy evaluation and the metrics of docs/metrics.md, on hand-computed cases.
 
 `make_evaluate` runs a scripted env whose episodes (length, outcome, path) are set
 by the action, so every field of `EvalResult` is known by hand, including that only

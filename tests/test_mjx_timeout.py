@@ -4,7 +4,7 @@
 S. The agents bootstrap a time-out from `info["last_obs"]` (tests/test_agent_wiring.py
 checks that wiring on a scripted env), so here the env must supply it: the
 observation at the pose where the episode ended, computed from a closed-form arc
-(SPEC §1), MuJoCo's C `mj_ray` and the target, while `obs` is already the next
+(docs/robot.md), MuJoCo's C `mj_ray` and the target, while `obs` is already the next
 episode's first observation. One small compiled function: a scan of three steps.
 """
 
@@ -29,7 +29,7 @@ ACTIONS = (1, 2, 0)
 
 
 def arc(pose, v, omega, t=1.0):
-    """Closed-form pose after holding (v, omega) for t seconds (SPEC §1)."""
+    """Closed-form pose after holding (v, omega) for t seconds (docs/robot.md)."""
     x, y, theta = pose
     if omega == 0:
         return np.array([x + v * t * math.cos(theta), y + v * t * math.sin(theta), theta])
