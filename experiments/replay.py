@@ -12,9 +12,10 @@ from `config.json` as `experiments.outputs.make_eval_env` does:
   the page loads the viewer's script from a CDN, so it needs a network to display.
 
 One file per episode, `<out>/replay_seed<K>_ep<E>.<format>` (`--out` default
-`RUN_DIR/replays`). What eval_paths.npz does not record is not drawn: E2's moving
-cylinders (the GIF leaves them out, the viewer shows them at their start), and, for
-a random-map pool (`grid*-random`), which map an episode had (its first map is drawn).
+`RUN_DIR/replays`). E2's moving cylinders come from eval_paths.npz's `movers` (runs
+evaluated before it recorded them show none). What it does not record is not drawn:
+for a random-map pool (`grid*-random`), which map an episode had (its first map is
+drawn).
 Errors are one line `error: ...` and exit code 2.
 """
 
@@ -105,11 +106,13 @@ def animate(
     fps: float = 8.0,
     stride: int = 1,
     ranges: np.ndarray | None = None,
+    movers: np.ndarray | None = None,
     dpi: int = 80,
 ) -> int:
     """Write one episode's top-down animation; returns the number of frames.
 
-    `poses [T+1, 3]`; `ranges [T+1, S]` (`beam_ranges`) draws the range beams."""
+    `poses [T+1, 3]`; `ranges [T+1, S]` (`beam_ranges`) draws the range beams;
+    `movers [T+1, M, 2]` the moving obstacles (E2) at each step."""
     from matplotlib.animation import FFMpegWriter, FuncAnimation, PillowWriter
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.collections import LineCollection
@@ -166,6 +169,13 @@ def animate(
     beams = LineCollection([], colors="tab:orange", linewidths=1.0, alpha=0.8, zorder=4)
     ax.add_collection(beams)
     text = ax.set_title(title)
+    layout = getattr(getattr(env, "config", None), "layout", None)
+    mover_radius = float(getattr(layout, "mover_radius", 0.25))
+    mover_patches = []
+    for m in range(0 if movers is None else movers.shape[1]):
+        patch = Circle(tuple(movers[0, m]), mover_radius, color="0.35", alpha=0.8, zorder=5)
+        ax.add_patch(patch)
+        mover_patches.append(patch)
     frames = frame_indices(len(poses), stride)
     steps = len(poses) - 1
 
@@ -180,8 +190,11 @@ def animate(
             world = theta + angles
             ends = np.stack([x + ranges[t] * np.cos(world), y + ranges[t] * np.sin(world)], axis=1)
             beams.set_segments([[(x, y), tuple(end)] for end in ends])
+        for m, patch in enumerate(mover_patches):
+            if np.all(np.isfinite(movers[t, m])):
+                patch.center = tuple(movers[t, m])
         text.set_text(f"{title}\nstep {t}/{steps}")
-        return trail, body, heading, beams, text
+        return trail, body, heading, beams, text, *mover_patches
 
     animation = FuncAnimation(fig, update, frames=frames, interval=1000.0 / fps, blit=False)
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -230,6 +243,7 @@ def replay(args) -> list[Path]:
         )
     with np.load(paths_file) as data:
         poses, outcome = data["poses"], data["outcome"]
+        movers = data["movers"] if "movers" in data else None  # [S, T+1, N, M, 2] (E2)
     k = seeds.index(seed)
     if k >= poses.shape[0]:
         raise ValueError(
@@ -260,16 +274,18 @@ def replay(args) -> list[Path]:
         if fmt == "html":
             from envs.mjx_scene import rollout_html
 
-            path.write_text(rollout_html(env, track))
+            mover_xy = None if movers is None else movers[k, : len(track), episode]
+            path.write_text(rollout_html(env, track, mover_xy))
             frames = len(track)
         else:
             title = (
                 f"{label(str(config.get('algo', '?')))} on {config['env']} · seed {seed} · "
                 f"episode {episode + 1}: {result}"
             )
+            mover_xy = None if movers is None else movers[k, : len(track), episode]
             frames = animate(
                 path, env, track, title=title, fmt=fmt, fps=args.fps, stride=args.stride,
-                ranges=beams,
+                ranges=beams, movers=mover_xy,
             )  # fmt: skip
         print(f"wrote {path} ({frames} frames, {len(track) - 1} steps, {result})")
         written.append(path)

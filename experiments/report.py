@@ -261,8 +261,9 @@ def evaluate_and_write(
             **rows,
         }
     (out / "eval.json").write_text(json.dumps(_nan_to_none(evaluation), indent=2))
+    movers = {} if results.movers is None else {"movers": np.asarray(results.movers)}
     np.savez_compressed(
-        out / "eval_paths.npz", poses=np.asarray(results.poses), outcome=results.outcome
+        out / "eval_paths.npz", poses=np.asarray(results.poses), outcome=results.outcome, **movers
     )
     return evaluation
 

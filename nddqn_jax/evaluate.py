@@ -33,6 +33,10 @@ class EvalResult(NamedTuple):
     )  # [T + 1, N, 3] f32 start pose, then the pose after each step; NaN after the end
     # [N] i32 targets reached in the episode (a tour's legs; one for a single target).
     legs_reached: Any = None
+    # [T + 1, N, M, 2] f32 centres of the env's M moving obstacles (E2), as the poses
+    # (NaN after the end; the final step shows the movers where they were one step
+    # before, since the auto-reset has already moved them); None for envs without.
+    movers: Any = None
 
 
 def noisy_observation(
@@ -79,6 +83,12 @@ def make_evaluate(
             return obs
         return noisy_observation(obs, key, noise_std, len(robot.sensor_angles), robot.max_range)
 
+    def movers_of(state) -> jax.Array | None:
+        movers = state.info.get("movers")
+        if movers is None or movers.pos.shape[-2] == 0:
+            return None
+        return movers.pos.astype(jnp.float32)
+
     def legs_of(state) -> jax.Array:
         legs = state.info.get("legs")
         if legs is None:  # one target: reached iff the episode succeeded
@@ -108,9 +118,11 @@ def make_evaluate(
             path0,
             jnp.zeros((num_episodes,), jnp.int32),  # legs reached
         )
+        movers0 = movers_of(state)
 
         def body(carry, step_key):
             state, finished, ret, length, outcome, path, legs = carry
+            movers_tm1 = movers_of(state)
             obs = observe(state.obs, step_key, range_noise_std)
             state = env_step(state, policy_fn(params, obs))
             running = ~finished
@@ -123,14 +135,21 @@ def make_evaluate(
                 lambda new, old: jnp.where(ends, new, old), state.info["path"], path
             )
             recorded = jnp.where(running[:, None], pose_after_step(state), jnp.nan)
+            if movers0 is not None:
+                movers = jnp.where(ends[:, None, None], movers_tm1, movers_of(state))
+                recorded = (recorded, jnp.where(running[:, None, None], movers, jnp.nan))
             return (state, finished | ends, ret, length, outcome, path, legs), recorded
 
         first = pose_of(state)[None]
         step_keys = jax.random.split(noise_key, max_steps)
-        (state, finished, ret, length, outcome, path, legs), poses = jax.lax.scan(
+        (state, finished, ret, length, outcome, path, legs), recorded = jax.lax.scan(
             body, carry0, step_keys
         )
-        poses = jnp.concatenate([first, poses], axis=0)
-        return EvalResult(ret, length, outcome, path, poses, legs)
+        movers = None
+        if movers0 is not None:
+            recorded, movers = recorded
+            movers = jnp.concatenate([movers0[None], movers], axis=0)
+        poses = jnp.concatenate([first, recorded], axis=0)
+        return EvalResult(ret, length, outcome, path, poses, legs, movers)
 
     return evaluate

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import math
 from types import SimpleNamespace
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -17,7 +18,8 @@ import pytest
 from envs import robot as rb
 from envs.outcomes import Outcome
 from experiments import report, stats
-from nddqn_jax.evaluate import noisy_observation
+from nddqn_jax.evaluate import make_evaluate, noisy_observation
+from tests.test_evaluate import ScriptedEvalEnv, action_for
 
 
 def _result(outcomes, legs, lengths=None):
@@ -98,3 +100,44 @@ def test_start_jitter_stays_within_its_radius_and_angle():
     assert np.abs(offset[:, 2]).max() > 0.45 and distance.max() > 0.28
     # Envs that cannot start at a given pose (the grid maps) get no jitter.
     assert report.jittered_reset(SimpleNamespace(reset=None), 0.3, 0.5) is None
+
+
+class _Movers(NamedTuple):
+    pos: jax.Array  # [M, 2]
+    vel: jax.Array
+
+
+class _MoverEnv(ScriptedEvalEnv):
+    """The scripted env of tests/test_evaluate.py with two movers at (p, -p) and
+    (10 + p, 0) after p steps of an episode; an auto-reset puts them back at p = 0."""
+
+    @staticmethod
+    def _movers(phase):
+        p = phase.astype(jnp.float32)
+        pos = jnp.stack([jnp.stack([p, -p]), jnp.stack([10.0 + p, 0.0 * p])])
+        return _Movers(pos, jnp.zeros_like(pos))
+
+    def reset(self, rng):
+        state = super().reset(rng)
+        return state.replace(info={**state.info, "movers": self._movers(state.info["phase"])})
+
+    def step(self, state, action):
+        state = super().step(state, action)
+        return state.replace(info={**state.info, "movers": self._movers(state.info["phase"])})
+
+
+def test_evaluation_records_the_movers_as_the_poses():
+    evaluate = make_evaluate(_MoverEnv(), lambda params, obs: jnp.full(obs.shape[:1], params), 2, 6)
+    # A 3-step collision episode in both envs (action 3 * 2 + 1).
+    result = jax.jit(evaluate)(jnp.int32(action_for(3, 1)), jax.random.PRNGKey(0))
+    movers = np.asarray(result.movers)  # [T + 1, N, M, 2]
+    assert movers.shape == (7, 2, 2, 2)
+    for t in range(3):  # the start, then after steps 1 and 2
+        np.testing.assert_array_equal(movers[t, :, 0], [[t, -t]] * 2)
+        np.testing.assert_array_equal(movers[t, :, 1], [[10 + t, 0]] * 2)
+    # After the last step the env has reset them: the frame repeats the step before.
+    np.testing.assert_array_equal(movers[3], movers[2])
+    assert np.all(np.isnan(movers[4:]))
+    # An env without movers records none.
+    assert make_evaluate(ScriptedEvalEnv(), lambda p, o: jnp.zeros(o.shape[:1], jnp.int32),
+                         1, 3)(None, jax.random.PRNGKey(0)).movers is None  # fmt: skip
