@@ -389,6 +389,7 @@ def run_ablation(args, session: cli.Session | None = None, given: set[str] = fro
             run=run_config,
             eval_episodes=eval_episodes,
             quick=quick,
+            extra_evaluations=not quick,
         )
         result, evaluation = pipeline.train_and_evaluate(
             session,

@@ -157,7 +157,8 @@ def build_parser(
     p.add_argument(
         "--quick",
         action="store_true",
-        help="a tiny budget for smoke runs (overrides the sizes above)",
+        help="a tiny budget for smoke runs (overrides the sizes above; the main "
+        "evaluation only, without random goals, noise and jitter)",
     )
     p.add_argument(
         "--devices",
@@ -359,6 +360,7 @@ def _run(session: cli.Session, defaults: ExperimentDefaults, args) -> int:
         quick=args.quick,
         cli=_run_options(args),
         label=args.env + (f" ({Path(args.map).name})" if args.map is not None else ""),
+        extra_evaluations=not args.quick,
     )
     out = Path(args.out) if args.out else _default_out(defaults)
     pipeline.train_and_evaluate(

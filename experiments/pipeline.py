@@ -36,6 +36,9 @@ class RunSpec:
       quick: whether this is a `--quick` smoke run (recorded for the readers).
       cli: the command-line options to record for `--resume` (None: none).
       label: how the env is named in messages (e.g. with the map file's name).
+      extra_evaluations: also evaluate on random goals and under noise and start
+        jitter (`experiments.report.evaluate_and_write`); off for `--quick` runs, whose
+        untrained policies these would only time.
     """
 
     experiment: str
@@ -50,6 +53,7 @@ class RunSpec:
     quick: bool = False
     cli: dict[str, Any] | None = None
     label: str | None = None
+    extra_evaluations: bool = True
 
     def config_json(self) -> dict[str, Any]:
         """config.json of the run (what `experiments.outputs` and `--resume` read)."""
@@ -165,7 +169,8 @@ def train_and_evaluate(
         result,
         spec.eval_episodes,
         spec.run,
-        random_goals_env=env if tour_from_random_goals else None,
+        random_goals_env=env if tour_from_random_goals and spec.extra_evaluations else None,
+        robustness=spec.extra_evaluations,
     )
     session.check(f"during the evaluation of {spec.algo} (its training is complete)")
     if report:

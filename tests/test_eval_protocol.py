@@ -141,3 +141,29 @@ def test_evaluation_records_the_movers_as_the_poses():
     # An env without movers records none.
     assert make_evaluate(ScriptedEvalEnv(), lambda p, o: jnp.zeros(o.shape[:1], jnp.int32),
                          1, 3)(None, jax.random.PRNGKey(0)).movers is None  # fmt: skip
+
+
+def test_evaluate_and_write_adds_the_robustness_sections(tmp_path):
+    import envs
+    from nddqn_jax import train
+    from nddqn_jax.agents import dqn
+
+    env = envs.make("grid10")
+    agent = dqn.make_train(dqn.preset("nddqn", num_envs=2, hidden_sizes=(8,)), env)
+    state = jax.vmap(agent.init)(jax.random.split(jax.random.PRNGKey(0), 2))
+    result = SimpleNamespace(state=state, converged_at=[None, None], wall_s=1.0)
+    run = train.RunConfig(total_env_steps=10, num_seeds=2)
+    evaluation = report.evaluate_and_write(tmp_path, agent, env, result, 3, run)
+    robustness = evaluation["robustness"]
+    assert [k for k in robustness if k.startswith("noise_0")] == ["noise_0.01", "noise_0.05",
+                                                                  "noise_0.08"]  # fmt: skip
+    assert "start_jitter" not in robustness  # a grid map cannot start at a given pose
+    for key in ("noise_0.01", "noise_0.08"):
+        section = robustness[key]
+        assert section["pooled"]["episodes"] == 6 and len(section["per_seed"]) == 2
+    # The main evaluation is a separate set of episodes, with the per-leg counts.
+    assert evaluation["pooled"]["episodes"] == 6
+    assert "per_leg_success" in evaluation["per_seed"][0]
+    assert (tmp_path / "eval.json").is_file()
+    text = "\n".join(report._sections_markdown(evaluation))
+    assert "range noise σ = 0.05 m" in text and "main task" in text

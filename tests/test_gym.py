@@ -141,7 +141,11 @@ def test_collision_terminates_and_blocks_step(grid):
         num_steps += 1
     assert terminated and not truncated
     assert info["collision"] == 1.0 and info["timeout"] == 0.0
-    assert reward <= -100.0 + 10.0
+    # The collision term is paid; the shaping term pays back -Φ(s) = k d(s), since
+    # Φ = 0 at a terminal state (docs/reward.md), so the total is the sum of the parts.
+    assert info["reward_collision"] == -100.0
+    parts = [v for k, v in info.items() if k.startswith("reward_")]
+    assert reward == pytest.approx(sum(parts), abs=1e-4)
     assert num_steps == 5  # 0.8 m steps from (1.5, 1.5) along the diagonal
     with pytest.raises(gymnasium.error.ResetNeeded):
         grid.step(0)
