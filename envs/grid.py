@@ -1,4 +1,4 @@
-"""Pure-JAX occupancy-grid maps (SPEC §3): cell geometry and the brax ``Env`` over it.
+"""Pure-JAX occupancy-grid maps: cell geometry and the brax ``Env`` over it.
 
 Geometry conventions: 1 m square cells, ``occupancy[j, i]`` is the cell spanning
 ``[i, i+1] × [j, j+1]`` (row 0 at y = 0, origin at the lower-left corner); an
@@ -37,10 +37,19 @@ time-out from, is ``info["last_obs"]`` (equal to ``obs`` on steps that do not en
 episode), its final pose ``info["last_pose"]`` and its path metrics ``info["path"]``
 (a ``robot.PathMetrics``).
 
+Reward distance: with the default reward (``robot.RewardConfig``, ``distance =
+"geodesic"``) the env computes, when it is built, one distance field per layout
+(``planning.distance_field``: Dijkstra on a 0.1 m lattice over the free space inflated
+by the robot radius, about 0.1 s for a 30 x 30 map) and stacks them on the device
+(``distance_fields [M, NY, NX]``); the step reads the robot's distance to the target
+from it by bilinear interpolation (``field_lookup``). ``distance = "euclidean"``, or
+a reward without distance terms, builds no field.
+
 ``state.metrics`` holds, per step, f32: ``reward_collision``, ``reward_goal``,
-``reward_safety``, ``reward_progress`` (the parts of SPEC §2) and ``success``,
-``collision``, ``timeout`` (0/1). ``state.info``: ``robot`` (``RobotState``), ``map``
-([] i32 layout index), ``key``, ``truncation``, ``last_obs``, ``last_pose``, ``path``.
+``reward_safety``, ``reward_progress``, ``reward_shaping`` (the parts of
+``robot.RewardParts``) and ``success``, ``collision``, ``timeout`` (0/1).
+``state.info``: ``robot`` (``RobotState``), ``map`` ([] i32 layout index), ``key``,
+``truncation``, ``last_obs``, ``last_pose``, ``path``.
 """
 
 from __future__ import annotations
@@ -227,6 +236,29 @@ def pose_ranges(
     )
 
 
+def field_lookup(
+    fields: jax.Array, xy: jax.Array, resolution: float, map_index: jax.Array | int = 0
+) -> jax.Array:
+    """Bilinear interpolation of a distance field at ``xy [..., 2]``: ``[...]`` f32.
+
+    ``fields``: ``[NY, NX]`` or ``[M, NY, NX]`` (layout ``map_index``), nodes at
+    ``((a + ½) res, (b + ½) res)``; positions beyond the outer nodes read the edge.
+    Four gathers, so it is cheap inside a jitted step.
+    """
+    fields = fields[None] if fields.ndim == 2 else fields
+    _, ny, nx = fields.shape
+    u = xy[..., 0] / resolution - 0.5
+    v = xy[..., 1] / resolution - 0.5
+    a0 = jnp.clip(jnp.floor(u), 0, nx - 2).astype(jnp.int32)
+    b0 = jnp.clip(jnp.floor(v), 0, ny - 2).astype(jnp.int32)
+    fu = jnp.clip(u - a0.astype(u.dtype), 0.0, 1.0)
+    fv = jnp.clip(v - b0.astype(v.dtype), 0.0, 1.0)
+    at = lambda b, a: fields[map_index, b, a]
+    low = at(b0, a0) * (1 - fu) + at(b0, a0 + 1) * fu
+    high = at(b0 + 1, a0) * (1 - fu) + at(b0 + 1, a0 + 1) * fu
+    return (low * (1 - fv) + high * fv).astype(jnp.float32)
+
+
 # ---------------------------------------------------------------------------
 # Map cells of the task
 # ---------------------------------------------------------------------------
@@ -357,7 +389,7 @@ class GridEnv(Env):
     """
 
     def __init__(self, config: GridConfig):
-        from envs import maps
+        from envs import maps, planning
 
         self.config = config
         if config.random_maps:
@@ -389,6 +421,24 @@ class GridEnv(Env):
             self.target = target_point(shape)
         self._layouts = jnp.asarray(self.layouts)
         self._codes = vertex_codes(self._layouts)
+        # The reward's geodesic distance: one field per layout, computed once here.
+        self.field_resolution = planning.FIELD_RESOLUTION
+        if config.reward.uses_distance and config.reward.distance == "geodesic":
+            self.distance_fields = np.stack(
+                [
+                    planning.distance_field(
+                        p.occupancy,
+                        self.target,
+                        radius=config.robot.radius,
+                        resolution=self.field_resolution,
+                    )
+                    for p in pool
+                ]
+            )  # [M, NY, NX] f32
+            self._fields = jnp.asarray(self.distance_fields)
+        else:
+            self.distance_fields = None
+            self._fields = None
         self._start_pose = jnp.asarray(self.start_pose)
         self._target = jnp.asarray(self.target)
         # True ranges at the start of every layout: a reset is then a lookup.
@@ -447,6 +497,23 @@ class GridEnv(Env):
         pose = jnp.asarray(pose, dtype=jnp.float32)
         return disc_collides_codes(self._codes, pose[..., :2], self.config.robot.radius, map_index)
 
+    def distance_at(self, pose: jax.Array, map_index: int | jax.Array = 0) -> jax.Array:
+        """The reward's distance to the target (metres) at poses ``[..., 3]`` (or
+        ``[..., 2]``): the geodesic field's, or the straight line's. ``[...]`` f32."""
+        xy = jnp.asarray(pose, dtype=jnp.float32)[..., :2]
+        if self._fields is None:
+            return rb.target_distance(xy, self._target)
+        return field_lookup(self._fields, xy, self.field_resolution, map_index)
+
+    def potential_at(self, pose: jax.Array, map_index: int | jax.Array = 0) -> jax.Array:
+        """The reward's potential ``Φ`` of live states at poses ``[..., 3]``: ``[...]`` f32."""
+        return rb.potential(self.config.reward, self.distance_at(pose, map_index))
+
+    def check_gamma(self, gamma: float) -> None:
+        """ValueError when the reward is shaped with another discount than the learner's
+        ``gamma`` (the agents' ``make_train`` calls this)."""
+        rb.check_learner_gamma(self.config.reward, gamma)
+
     # -- brax Env contract ----------------------------------------------------
 
     @property
@@ -473,23 +540,46 @@ class GridEnv(Env):
         radius = self.config.robot.radius
         return lambda poses: disc_collides_codes(self._codes, poses[:, :2], radius, map_index)
 
-    def _new_episode(self, key: jax.Array) -> tuple[rb.RobotState, jax.Array, jax.Array]:
-        """A fresh episode from ``key``: (robot state, obs ``[O]``, map index ``[]`` i32)."""
+    def _distance_fn(self, map_index):
+        """``pose [3] -> []``: the reward's distance (None: Euclidean, ``robot``'s default)."""
+        if self._fields is None:
+            return None
+        return lambda pose: field_lookup(self._fields, pose[:2], self.field_resolution, map_index)
+
+    def _new_episode(
+        self, key: jax.Array, map_index: jax.Array | int | None = None
+    ) -> tuple[rb.RobotState, jax.Array, jax.Array]:
+        """A fresh episode from ``key``: (robot state, obs ``[O]``, map index ``[]`` i32).
+
+        ``map_index``: the layout (default: drawn from ``key`` in random mode).
+        """
         map_key, noise_key = jax.random.split(key)
-        if self.num_maps > 1:
+        if map_index is not None:
+            map_index = jnp.asarray(map_index, jnp.int32)
+        elif self.num_maps > 1:
             map_index = jax.random.randint(map_key, (), 0, self.num_maps, dtype=jnp.int32)
         else:
             map_index = jnp.zeros((), jnp.int32)
         ranges = self._start_ranges[map_index]
         robot_state, obs = rb.robot_reset(
-            self.config.robot, self._start_pose, self._target, noise_key, lambda _: ranges
+            self.config.robot,
+            self._start_pose,
+            self._target,
+            noise_key,
+            lambda _: ranges,
+            self._distance_fn(map_index),
         )
         return robot_state, obs, map_index
 
     def reset(self, rng: jax.Array) -> State:
         """Start an episode. ``rng``: a PRNG key. Returns a ``State`` with ``obs [O]`` f32."""
+        return self.reset_at(rng)
+
+    def reset_at(self, rng: jax.Array, map_index: jax.Array | int | None = None) -> State:
+        """``reset`` on layout ``map_index`` of the pool (default: drawn, in random mode);
+        later auto-resets draw as usual."""
         episode_key, carry_key = jax.random.split(rng)
-        robot_state, obs, map_index = self._new_episode(episode_key)
+        robot_state, obs, map_index = self._new_episode(episode_key, map_index)
         zero = jnp.zeros((), jnp.float32)
         metrics = {name: zero for name in _METRIC_NAMES}
         info = {
@@ -524,6 +614,7 @@ class GridEnv(Env):
             noise_key,
             self._ranges_fn(map_index),
             self._collides_fn(map_index),
+            self._distance_fn(map_index),
         )
         done = out.terminated | out.truncated
         f32 = lambda b: b.astype(jnp.float32)
@@ -532,6 +623,7 @@ class GridEnv(Env):
             "reward_goal": out.parts.goal,
             "reward_safety": out.parts.safety,
             "reward_progress": out.parts.progress,
+            "reward_shaping": out.parts.shaping,
             "success": f32(out.reached),
             "collision": f32(out.collided),
             "timeout": f32(out.truncated),
@@ -563,6 +655,7 @@ _METRIC_NAMES = (
     "reward_goal",
     "reward_safety",
     "reward_progress",
+    "reward_shaping",
     "success",
     "collision",
     "timeout",

@@ -1,13 +1,13 @@
 """The E1/E2 scene layouts as data: arena, boxes, start, waypoints and moving obstacles.
 
 The paper gives no coordinates for its Gazebo scenes (§4.1, §4.4), so this table is
-ours, built to SPEC §3: a 12 m x 12 m inner arena (lower-left inner corner at the
-origin, x east, y north), 13 static axis-aligned boxes 0.5-2.5 m on a side, a start
-``S`` near the lower-left corner and six waypoints ``P1..P6`` in free space. The MJCF
-scene, the figures and the tests all read this one source.
+ours, built to the paper's description: a 12 m x 12 m inner arena (lower-left inner
+corner at the origin, x east, y north), 13 static axis-aligned boxes 0.5-2.5 m on a
+side, a start ``S`` near the lower-left corner and six waypoints ``P1..P6`` in free
+space. The MJCF scene, the figures and the tests all read this one source.
 
-Why the layout passes SPEC §3 by construction, not only along one route: every two
-boxes, and every box and the wall it does not touch, are at least 1.8 m apart
+Why the layout meets these constraints by construction, not only along one route:
+every two boxes, and every box and the wall it does not touch, are at least 1.8 m apart
 (``check_layout``), so every passage anywhere in the arena is at least 1.8 m wide;
 the robot (radius 0.2 m, turning radius 0.8 m at ω = 1 rad/s) can turn around in any
 of them. Boxes either stand free or touch a wall (a wall-side cabinet), never leave a
@@ -172,7 +172,7 @@ def check_layout(
     min_point_clearance: float = 1.0,
     tolerance: float = 1e-6,
 ) -> list[str]:
-    """SPEC §3's constraints on a layout; returns the violations (empty when it passes).
+    """The scene constraints above on a layout; returns the violations (empty when it passes).
 
     A passage is the gap between two boxes or between a box and a wall; a gap of 0
     (touching) closes it and is allowed, anything in ``(0, min_passage)`` is not.

@@ -1,6 +1,6 @@
 """E1/E2 as MuJoCo MJX scenes: MJCF from the layout table, ray-cast ranges, the brax env.
 
-The scene (SPEC §3) is generated from ``envs/layouts.py``: a floor, four wall boxes
+The scene is generated from ``envs/layouts.py``: a floor, four wall boxes
 around the 12 m x 12 m arena, the 13 static boxes, sites for ``S`` and ``P1..P6``,
 E2's moving capsules as mocap bodies, and the robot: a body on planar joints
 (slide x, slide y, hinge yaw) whose collision geom is a frictionless sphere of the
@@ -23,9 +23,10 @@ body excluded and the floor excluded by geom group; no hit or a hit beyond
 
 Tasks (``SceneConfig.task``): ``tour`` is the evaluation task ``S -> P1 -> ... -> P6
 -> S``: reaching a waypoint pays the goal reward and makes the next one the target
-(the observation always describes the current target); reaching ``S`` again ends the
-episode with success. ``random-goals`` (training) starts at a random free pose and
-draws each next target from free space, ``num_goals`` targets per episode.
+(the observation and the reward's potential always describe the current target);
+reaching ``S`` again ends the episode with success. ``random-goals`` (training)
+starts at a random free pose and draws each next target from free space,
+``num_goals`` targets per episode.
 
 Episodes, auto-reset, ``state.metrics`` and ``state.info`` follow ``envs/grid.py``:
 ``done`` ends an episode, ``info["truncation"]`` marks a time-out, ``obs`` is already
@@ -111,6 +112,11 @@ def _default_robot() -> rb.RobotConfig:
     return rb.RobotConfig(distance_scale=12.0)
 
 
+def _default_reward() -> rb.RewardConfig:
+    """``RewardConfig``'s default with the Euclidean distance (see ``SceneConfig``)."""
+    return rb.RewardConfig(distance="euclidean")
+
+
 @dataclasses.dataclass(frozen=True)
 class SceneConfig:
     """An E1/E2 env.
@@ -120,7 +126,14 @@ class SceneConfig:
       mode: ``"kinematic"`` (exact arcs, geometric collisions) or ``"dynamic"``
         (``mjx.step`` physics with velocity servos).
       task: ``"tour"`` (S -> P1..P6 -> S) or ``"random-goals"``.
-      robot, reward: the shared robot and reward configs (``envs/robot.py``).
+      robot, reward: the shared robot and reward configs (``envs/robot.py``). The
+        reward's distance must be Euclidean here: ``random-goals`` (training) draws
+        each goal from 329 candidate points (E1/E2 at ``goal_clearance = 1``), so a
+        geodesic field per goal would cost about 19 MB and several seconds at every
+        env build; E2's movers would not be in a static field anyway; and the 13
+        boxes are convex and at least 1.8 m apart, so the straight line is a fair
+        guide. The shaping stays exactly potential-based (policy-invariant); only its
+        potential is less informed than on the grid maps.
       physics_substeps: ``mjx.step`` calls per action in dynamic mode (timestep =
         ``action_duration / physics_substeps``).
       servo_gain: velocity-servo stiffness as ``kv * timestep / mass``; the implicit
@@ -146,7 +159,7 @@ class SceneConfig:
     mode: str = "kinematic"
     task: str = "tour"
     robot: rb.RobotConfig = dataclasses.field(default_factory=_default_robot)
-    reward: rb.RewardConfig = dataclasses.field(default_factory=rb.RewardConfig)
+    reward: rb.RewardConfig = dataclasses.field(default_factory=_default_reward)
     physics_substeps: int = 8
     servo_gain: float = 50.0
     solver_iterations: int = 2
@@ -170,6 +183,11 @@ class SceneConfig:
         _check(
             isinstance(self.reward, rb.RewardConfig),
             f"reward must be a RewardConfig, got {type(self.reward).__name__}",
+        )
+        _check(
+            not (self.reward.uses_distance and self.reward.distance == "geodesic"),
+            "the MJX scenes have no geodesic distance field (random goals, moving "
+            "obstacles); use the reward's distance='euclidean'",
         )
         _check(
             isinstance(self.physics_substeps, int) and self.physics_substeps >= 1,
@@ -660,6 +678,11 @@ class MjxSceneEnv(Env):
         """Whether the robot at positions ``[..., 2]`` (or poses) overlaps an obstacle."""
         return self.clearance_at(xy, mover_xy) < 0
 
+    def check_gamma(self, gamma: float) -> None:
+        """ValueError when the reward is shaped with another discount than the learner's
+        ``gamma`` (the agents' ``make_train`` calls this)."""
+        rb.check_learner_gamma(self.config.reward, gamma)
+
     # -- brax Env contract -----------------------------------------------------
 
     @property
@@ -906,6 +929,8 @@ class MjxSceneEnv(Env):
         """Turn ``robot_step``'s "target reached" into the task's leg switch or success.
 
         ``length_tm1``: ``[]`` f32 path length before the step (for the leg's length).
+        At a switch the shaping term's ``Φ(s')`` becomes the new target's
+        (``robot.continue_after_waypoint``); the returned ``out`` carries it.
         """
         config = self.config
         last_leg = config.num_legs - 1
@@ -924,10 +949,10 @@ class MjxSceneEnv(Env):
         pose = out.state.pose
         next_target = self._next_target(key, task, pose)
         target = jnp.where(advance, next_target, task.target)
-        robot_state = out.state._replace(metrics=metrics)
-        robot_state = robot_state._replace(
-            distance=jnp.where(advance, rb.target_distance(pose, target), robot_state.distance)
+        out = rb.continue_after_waypoint(
+            config.reward, out, rb.target_distance(pose, target), advance
         )
+        robot_state = out.state._replace(metrics=metrics)
         obs = jnp.where(
             advance,
             rb.observation(config.robot, pose, target, out.ranges, robot_state.velocity),
@@ -946,7 +971,7 @@ class MjxSceneEnv(Env):
             length=new_task.leg_length,
             reached=jnp.arange(config.num_legs) < leg + out.reached.astype(jnp.int32),
         )
-        return robot_state, obs, new_task, legs, success, advance, terminated, truncated
+        return out, robot_state, obs, new_task, legs, success, advance, terminated, truncated
 
     def step(self, state: State, action: jax.Array) -> State:
         """One action for one env; see the module docstring for auto-reset and info."""
@@ -978,8 +1003,8 @@ class MjxSceneEnv(Env):
                 robot_state, action, task.target, mover_path, noise_key
             )
             data = None
-        robot_state, obs, task, legs, success, advance, terminated, truncated = self._advance_task(
-            out, task, task_key, robot_state.metrics.path_length
+        out, robot_state, obs, task, legs, success, advance, terminated, truncated = (
+            self._advance_task(out, task, task_key, robot_state.metrics.path_length)
         )
         done = terminated | truncated
         f32 = lambda b: b.astype(jnp.float32)
@@ -988,6 +1013,7 @@ class MjxSceneEnv(Env):
             "reward_goal": out.parts.goal,
             "reward_safety": out.parts.safety,
             "reward_progress": out.parts.progress,
+            "reward_shaping": out.parts.shaping,
             "success": f32(success),
             "collision": f32(out.collided),
             "timeout": f32(truncated),
@@ -1031,6 +1057,7 @@ METRIC_NAMES = (
     "reward_goal",
     "reward_safety",
     "reward_progress",
+    "reward_shaping",
     "success",
     "collision",
     "timeout",

@@ -14,9 +14,15 @@ their results are stored with the layout (``envs/maps``) and certify it solvable
 - ``shortest_path_length``: A* over the nodes of a fine grid (default 0.2 m, so the
   1 m cell centres are nodes) that the robot disc fits on (the map inflated by the
   robot radius), 8-connected with no corner cutting, octile heuristic. It is the
-  geometric reference of SPEC §5 ("length relative to the shortest path"); it ignores
-  the turning radius, and 8-connected paths overestimate the true shortest
-  (any-angle) length by at most ~8 %.
+  geometric reference of the path-length metric ("length relative to the shortest
+  path"); it ignores the turning radius, and 8-connected paths overestimate the true
+  shortest (any-angle) length by at most ~8 %.
+- ``distance_field``: the geodesic distance from every node of a fine lattice
+  (default 0.1 m) to the target over the same inflated free space, by Dijkstra
+  (scipy), for the reward's potential (``envs/robot.py`` ``RewardConfig``); the grid
+  env reads it at the robot's position by bilinear interpolation.
+- ``layout_lattice_search``: ``lattice_search`` on an E1/E2 ``Layout`` (boxes and
+  walls instead of cells), e.g. to script the tour.
 """
 
 from __future__ import annotations
@@ -30,6 +36,8 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 import numpy as np
+from scipy.sparse import csr_matrix
+from scipy.sparse.csgraph import dijkstra
 
 from envs import grid
 from envs import robot as rb
@@ -43,24 +51,27 @@ class SearchResult(NamedTuple):
     expanded: int
 
 
+def _bare_state(pose: jax.Array) -> rb.RobotState:
+    return rb.RobotState(
+        pose=pose,
+        velocity=jnp.zeros((2,), jnp.float32),
+        distance=jnp.zeros((), jnp.float32),
+        safe=jnp.ones((), bool),
+        metrics=rb.PathMetrics.zeros(),
+    )
+
+
 @functools.lru_cache(maxsize=16)
 def _expand_fn(robot: rb.RobotConfig):
     """Jitted ``(occ [H, W], poses [N, 3], target [2]) -> (poses [N, A, 3], collided, reached)``."""
-    reward = rb.RewardConfig()
+    reward = rb.RewardConfig.paper()
     actions = jnp.arange(robot.num_actions, dtype=jnp.int32)
 
     def one(occupancy, pose, action, target):
-        state = rb.RobotState(
-            pose=pose,
-            velocity=jnp.zeros((2,), jnp.float32),
-            distance=jnp.zeros((), jnp.float32),
-            safe=jnp.ones((), bool),
-            metrics=rb.PathMetrics.zeros(),
-        )
         out = rb.robot_step(
             robot,
             reward,
-            state,
+            _bare_state(pose),
             action,
             target,
             jax.random.key(0),
@@ -98,13 +109,31 @@ def lattice_search(
     """
     if robot.range_noise_std:
         robot = dataclasses.replace(robot, range_noise_std=0.0)
-    max_steps = robot.max_episode_steps if max_steps is None else max_steps
     expand = _expand_fn(robot)
     occ = jnp.asarray(occupancy, dtype=bool)
-    target = np.asarray(target, dtype=np.float32)
-    target_j = jnp.asarray(target)
+    target_j = jnp.asarray(np.asarray(target, dtype=np.float32))
     height, width = occupancy.shape
-    nx, ny = int(math.ceil(width / cell)), int(math.ceil(height / cell))
+    return _breadth_first(
+        lambda batch: expand(occ, batch, target_j),
+        (float(width), float(height)),
+        start,
+        target,
+        robot.max_episode_steps if max_steps is None else max_steps,
+        cell,
+        num_headings,
+    )
+
+
+_CHUNK = 256  # poses per call of a search's jitted expansion
+
+
+def _breadth_first(
+    expand, extent, start, target, max_steps: int, cell: float, num_headings: int
+) -> SearchResult:
+    """The search of ``lattice_search`` for any ``expand(poses [N, 3]) -> (poses [N, A, 3],
+    collided [N, A], reached [N, A])`` over the rectangle ``[0, extent[0]] x [0, extent[1]]``."""
+    target = np.asarray(target, dtype=np.float32)
+    nx, ny = int(math.ceil(extent[0] / cell)), int(math.ceil(extent[1] / cell))
     visited = np.zeros(nx * ny * num_headings, dtype=bool)
 
     def bins(poses: np.ndarray) -> np.ndarray:
@@ -122,10 +151,14 @@ def lattice_search(
     expanded = 0
     for depth in range(1, max_steps + 1):
         count = frontier.shape[0]
-        padded = max(64, 1 << (count - 1).bit_length())  # few distinct shapes to compile
+        # Fixed-size chunks: one shape, so `expand` compiles once per search set-up.
+        padded = -(-count // _CHUNK) * _CHUNK
         batch = np.zeros((padded, 3), np.float32)
         batch[:count] = frontier
-        poses, collided, reached = (np.asarray(a)[:count] for a in expand(occ, batch, target_j))
+        chunks = [expand(batch[i : i + _CHUNK]) for i in range(0, padded, _CHUNK)]
+        poses, collided, reached = (
+            np.concatenate([np.asarray(c[j]) for c in chunks])[:count] for j in range(3)
+        )
         expanded += count
         if reached.any():
             parent, action = np.argwhere(reached)[0]
@@ -152,6 +185,110 @@ def lattice_search(
         parents.append(parent_idx[first])
         moves.append(action_idx[first])
     return SearchResult(None, (), expanded)
+
+
+# ---------------------------------------------------------------------------
+# E1/E2 layouts (boxes and walls)
+# ---------------------------------------------------------------------------
+
+
+def _layout_clearance(boxes: jax.Array, arena_size: float, xy: jax.Array) -> jax.Array:
+    """``layouts.Layout.clearance`` in JAX: ``xy [..., 2]`` -> ``[...]`` metres."""
+    x, y = xy[..., 0], xy[..., 1]
+    wall = jnp.minimum(jnp.minimum(x, arena_size - x), jnp.minimum(y, arena_size - y))
+    if boxes.shape[0] == 0:
+        return wall
+    dx = jnp.maximum(jnp.abs(x[..., None] - boxes[:, 0]) - boxes[:, 2] / 2, 0.0)
+    dy = jnp.maximum(jnp.abs(y[..., None] - boxes[:, 1]) - boxes[:, 3] / 2, 0.0)
+    return jnp.minimum(wall, jnp.min(jnp.hypot(dx, dy), axis=-1))
+
+
+@functools.lru_cache(maxsize=8)
+def _layout_expand_fn(robot: rb.RobotConfig, boxes: tuple, arena_size: float, margin: float):
+    """Jitted ``(poses [N, 3], target [2]) -> (poses, collided, reached)`` on a layout.
+
+    A pose collides when the robot disc comes within ``margin`` of a box or wall (a
+    margin > 0 keeps the plan valid under the scenes' own, 3-D, collision test).
+    """
+    reward = rb.RewardConfig.paper()
+    actions = jnp.arange(robot.num_actions, dtype=jnp.int32)
+    box_array = jnp.asarray(np.asarray(boxes, np.float32).reshape(-1, 4))
+    reach = robot.radius + margin
+
+    def collides(poses):
+        return _layout_clearance(box_array, arena_size, poses[:, :2]) < reach
+
+    def one(pose, action, target):
+        out = rb.robot_step(
+            robot,
+            reward,
+            _bare_state(pose),
+            action,
+            target,
+            jax.random.key(0),
+            lambda p: jnp.full((robot.num_sensors,), robot.max_range, jnp.float32),
+            collides,
+        )
+        return out.state.pose, out.collided, out.reached
+
+    per_action = jax.vmap(one, in_axes=(None, 0, None))
+    per_pose = jax.vmap(per_action, in_axes=(0, None, None))
+    return jax.jit(lambda poses, target: per_pose(poses, actions, target))
+
+
+def layout_lattice_search(
+    layout,
+    start: np.ndarray,
+    target: np.ndarray,
+    robot: rb.RobotConfig,
+    *,
+    margin: float = 0.05,
+    cell: float = 0.25,
+    num_headings: int = 24,
+    max_steps: int | None = None,
+) -> tuple[SearchResult, np.ndarray]:
+    """``lattice_search`` on an E1/E2 ``envs.layouts.Layout`` (static boxes and walls).
+
+    Returns the ``SearchResult`` and the ``[3]`` pose the plan ends at (where the
+    next leg of a tour starts); ``margin``: see ``_layout_expand_fn``.
+    """
+    if robot.range_noise_std:
+        robot = dataclasses.replace(robot, range_noise_std=0.0)
+    expand = _layout_expand_fn(robot, tuple(layout.boxes), float(layout.arena_size), margin)
+    target_j = jnp.asarray(np.asarray(target, dtype=np.float32))
+    result = _breadth_first(
+        lambda batch: expand(batch, target_j),
+        (float(layout.arena_size), float(layout.arena_size)),
+        start,
+        target,
+        robot.max_episode_steps if max_steps is None else max_steps,
+        cell,
+        num_headings,
+    )
+    pose = np.asarray(start, np.float32)
+    for action in result.actions:
+        poses, _, _ = expand(pose[None], target_j)
+        pose = np.asarray(poses)[0, action]
+    return result, pose
+
+
+def layout_tour_plan(layout, robot: rb.RobotConfig, *, margin: float = 0.05) -> tuple[int, ...]:
+    """Actions that drive the tour ``S -> P1 -> ... -> P6 -> S`` of ``layout``, leg by
+    leg (each leg a ``layout_lattice_search`` from where the last one ended); movers
+    are ignored. ValueError if a leg has no plan."""
+    pose = np.asarray([*layout.start, layout.start_heading], np.float32)
+    plan: list[int] = []
+    for k, point in enumerate(layout.tour):
+        result, pose = layout_lattice_search(layout, pose, np.asarray(point), robot, margin=margin)
+        if result.fewest_steps is None:
+            raise ValueError(f"no plan for leg {k + 1} of the {layout.name} tour")
+        plan.extend(result.actions)
+    return tuple(plan)
+
+
+# ---------------------------------------------------------------------------
+# Grid maps: inflated free space, A*, geodesic distance field
+# ---------------------------------------------------------------------------
 
 
 def free_nodes(
@@ -222,3 +359,97 @@ def shortest_path_length(
                 best[nb, na] = new_cost
                 heapq.heappush(heap, (new_cost + heuristic(nb, na), new_cost, (nb, na)))
     return math.inf
+
+
+FIELD_RESOLUTION = 0.1  # metres between the nodes of the reward's distance field
+
+
+def inflated_free(occupancy: np.ndarray, radius: float, resolution: float) -> np.ndarray:
+    """``[NY, NX]`` bool: lattice nodes ``((a + ½) res, (b + ½) res)`` where the robot disc
+    fits; numpy twin of ``grid.disc_collides`` (same rule: the four cells around the
+    nearest grid vertex, touching is not a hit, outside the map is occupied)."""
+    if not 0 < radius < 0.5:
+        raise ValueError(f"radius must be in (0, 0.5) for a 1 m grid, got {radius}")
+    height, width = occupancy.shape
+    nx, ny = int(round(width / resolution)), int(round(height / resolution))
+    x = ((np.arange(nx) + 0.5) * resolution)[None, :]
+    y = ((np.arange(ny) + 0.5) * resolution)[:, None]
+    padded = np.pad(
+        np.asarray(occupancy, bool), 1, constant_values=True
+    )  # cell (i, j) at [j+1, i+1]
+    vi, vj = np.floor(x + 0.5), np.floor(y + 0.5)
+    dx, dy = x - vi, y - vj
+    vi, vj = vi.astype(np.int64), vj.astype(np.int64)
+    r2 = radius * radius
+    hit = np.zeros((ny, nx), bool)
+    for ci, cj, gx, gy in (
+        (vi - 1, vj - 1, np.maximum(dx, 0.0), np.maximum(dy, 0.0)),
+        (vi, vj - 1, np.maximum(-dx, 0.0), np.maximum(dy, 0.0)),
+        (vi - 1, vj, np.maximum(dx, 0.0), np.maximum(-dy, 0.0)),
+        (vi, vj, np.maximum(-dx, 0.0), np.maximum(-dy, 0.0)),
+    ):
+        occupied = padded[np.clip(cj + 1, 0, height + 1), np.clip(ci + 1, 0, width + 1)]
+        hit |= occupied & (gx * gx + gy * gy < r2)
+    return ~hit
+
+
+_NEIGHBOURS = tuple((db, da) for db in (-1, 0, 1) for da in (-1, 0, 1) if db or da)
+
+
+def distance_field(
+    occupancy: np.ndarray,
+    target: np.ndarray,
+    *,
+    radius: float,
+    resolution: float = FIELD_RESOLUTION,
+) -> np.ndarray:
+    """Geodesic distance in metres from every lattice node to ``target [2]``: ``[NY, NX]`` f32.
+
+    The graph is ``shortest_path_length``'s on a finer lattice: free nodes
+    (``inflated_free``), 8-connected, a diagonal step needing both orthogonal
+    neighbours free. Free nodes within two spacings of the target start at their
+    straight-line distance to it (so the field is exact near the target), then
+    Dijkstra. Blocked nodes next to a free one get the free neighbour's value plus
+    the step, so that an interpolation at any free position reads finite values;
+    nodes the target cannot reach (inside obstacles, closed pockets) get the
+    largest finite value.
+    """
+    free = inflated_free(occupancy, radius, resolution)
+    ny, nx = free.shape
+    count = ny * nx
+    index = np.arange(count).reshape(ny, nx)
+    rows, cols, weights = [], [], []
+    for db, da in _NEIGHBOURS:
+        b0, b1 = max(0, -db), ny - max(0, db)
+        a0, a1 = max(0, -da), nx - max(0, da)
+        here = free[b0:b1, a0:a1]
+        there = free[b0 + db : b1 + db, a0 + da : a1 + da]
+        step = here & there
+        if db and da:
+            step &= free[b0 + db : b1 + db, a0:a1] & free[b0:b1, a0 + da : a1 + da]
+        # Free -> blocked edges fill the ring of blocked nodes (nothing leaves them).
+        edge = step | (here & ~there)
+        rows.append(index[b0:b1, a0:a1][edge])
+        cols.append(index[b0 + db : b1 + db, a0 + da : a1 + da][edge])
+        weights.append(np.full(int(edge.sum()), resolution * math.hypot(db, da)))
+    xs = (np.arange(nx) + 0.5) * resolution
+    ys = (np.arange(ny) + 0.5) * resolution
+    straight = np.hypot(xs[None, :] - float(target[0]), ys[:, None] - float(target[1]))
+    seeds = free & (straight <= 2 * resolution + 1e-9)
+    if not seeds.any():  # a target off the lattice's free nodes: its nearest free node
+        masked = np.where(free, straight, np.inf)
+        if not np.isfinite(masked).any():
+            raise ValueError("distance_field: the map has no free node for the robot")
+        seeds = masked == masked.min()
+    # A virtual source node (index `count`) linked to the seeds by their distances.
+    rows.append(np.full(int(seeds.sum()), count))
+    cols.append(index[seeds])
+    weights.append(np.maximum(straight[seeds], 1e-12))  # csgraph drops explicit zeros
+    graph = csr_matrix(
+        (np.concatenate(weights), (np.concatenate(rows), np.concatenate(cols))),
+        shape=(count + 1, count + 1),
+    )
+    dist = dijkstra(graph, directed=True, indices=count)[:count].reshape(ny, nx)
+    finite = np.isfinite(dist)
+    cap = dist[finite].max() if finite.any() else 0.0
+    return np.where(finite, dist, cap).astype(np.float32)

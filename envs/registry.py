@@ -6,7 +6,13 @@ string, so that registering a heavy scene (the MJX arenas) costs nothing until i
 made. Overrides replace config fields by name: a top-level field, or a field of a
 nested config (e.g. ``max_range`` of ``robot``) when exactly one nested config has
 it; a nested config may also be given whole or, for a string value, by the name of a
-preset classmethod (``reward="paper"`` calls ``RewardConfig.paper()``).
+preset: ``from_preset(name)`` when the config class has one (``reward="paper"``,
+``"progress"``, ``"shaped"``: ``RewardConfig.from_preset``), else a classmethod of
+that name returning the config.
+
+The reward's shaping discount must be the learner's: pass
+``envs.make(name, shaping_gamma=agent_config.gamma)`` (a field of ``reward``, so it
+applies on top of a ``reward=`` preset given in the same call).
 """
 
 from __future__ import annotations
@@ -85,6 +91,22 @@ def _valid_keys(config) -> list[str]:
     return keys
 
 
+def _preset(cls, key: str, name: str):
+    """The ``cls`` config of preset ``name`` (module docstring); ValueError if none."""
+    from_preset = getattr(cls, "from_preset", None)
+    if callable(from_preset):
+        try:
+            return from_preset(name)
+        except ValueError as err:
+            raise ValueError(
+                f"'{name}' is not a preset of {cls.__name__} for '{key}': {err}"
+            ) from None
+    preset = getattr(cls, name, None)
+    if not (callable(preset) and isinstance(preset(), cls)):
+        raise ValueError(f"'{name}' is not a preset of {cls.__name__} for '{key}'")
+    return preset()
+
+
 def apply_overrides(config, overrides: dict[str, Any]):
     """``config`` with ``overrides`` applied (rules in the module docstring).
 
@@ -98,12 +120,7 @@ def apply_overrides(config, overrides: dict[str, Any]):
         if key in top:
             current = getattr(config, key)
             if dataclasses.is_dataclass(current) and isinstance(value, str):
-                preset = getattr(type(current), value, None)
-                if not (callable(preset) and isinstance(preset(), type(current))):
-                    raise ValueError(
-                        f"'{value}' is not a preset of {type(current).__name__} for '{key}'"
-                    )
-                value = preset()
+                value = _preset(type(current), key, value)
             direct[key] = value
             continue
         owners = [

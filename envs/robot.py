@@ -1,7 +1,7 @@
 """The shared differential-drive robot: kinematics, sensors, observation, reward, path metrics.
 
 Everything here is a pure, jittable function of arrays and knows nothing about the
-world's geometry. A scene (the grid maps, the MJX arenas) supplies two callables:
+world's geometry. A scene (the grid maps, the MJX arenas) supplies two callables,
 
 - ``ranges_fn(pose [3] f32) -> [S] f32``: true sensor ranges in metres from the robot
   centre along the ``S`` sensor directions, capped at ``RobotConfig.max_range``;
@@ -9,13 +9,16 @@ world's geometry. A scene (the grid maps, the MJX arenas) supplies two callables
   obstacle at each of the ``K`` sub-step poses of one action (the poses at times
   ``substep_times(config)``, i.e. ``t_k = k * duration / K`` for ``k = 1..K``);
 
-and ``robot_step`` does the rest (SPEC §1-2, §5). Units: metres, seconds, radians;
-pose ``(x, y, θ)`` with θ counter-clockwise from +x (REP-103: a left turn is +ω).
+and, optionally, ``distance_fn(pose [3] f32) -> [] f32``, the distance to the current
+target that the reward's progress and shaping terms use (a grid map's geodesic
+distance field; the straight line when it is not given). ``robot_step`` does the rest
+(motion, reward, termination, path metrics). Units: metres, seconds, radians; pose
+``(x, y, θ)`` with θ counter-clockwise from +x (REP-103: a left turn is +ω).
 
 Conventions of one step (one action held for ``action_duration`` seconds):
 
 - The pose follows the exact arc of the paper's eq. (3) with the turning radius
-  ``v/ω`` (SPEC §1 corrects eq. (2)).
+  ``v/ω``, which corrects the paper's eq. (2).
 - Collisions are checked at ``num_substeps`` poses along the arc, so the robot cannot
   jump through a thin obstacle. On a collision the robot stops at the last sub-step
   pose found free (the start pose if the first one collides).
@@ -23,8 +26,11 @@ Conventions of one step (one action held for ``action_duration`` seconds):
   ``goal_radius`` of it (exact closest point of an arc, not only the end pose). A
   target reached before the first colliding sub-step wins: the step is a success and
   no collision penalty is paid.
-- The safe state (SPEC §2) is judged on the true ranges at the new pose:
-  ``min(ranges) - radius >= safe_distance``. The agent sees the noisy ranges.
+- The safe state (the paper's S, eq. (19)) is judged on the true ranges at the new
+  pose: ``min(ranges) - radius >= safe_distance``. The agent sees the noisy ranges.
+- The reward is ``RewardConfig``'s (its docstring gives the default and why). The
+  observation's distance feature is always the straight line; a geodesic
+  ``distance_fn`` only changes the reward's potential.
 
 Observation layout (``O = S + 5`` float32; this is the one place it is defined):
 
@@ -39,7 +45,7 @@ index                 content
                       after a reset): the robot's "current speed"
 ====================  ========================================================
 
-Path metrics (SPEC §5), accumulated per episode in ``PathMetrics``:
+Path metrics (those of the paper's tables), accumulated per episode in ``PathMetrics``:
 
 - *time* is steps × ``action_duration`` seconds;
 - *path length* is the sum of the arc lengths actually travelled (a collision stops
@@ -72,6 +78,7 @@ _OMEGA_EPS = 1e-6
 
 RangesFn = Callable[[jax.Array], jax.Array]
 CollidesFn = Callable[[jax.Array], jax.Array]
+DistanceFn = Callable[[jax.Array], jax.Array]
 
 
 def _check(ok: bool, message: str) -> None:
@@ -111,7 +118,7 @@ def check_field_types(config) -> None:
 
 @dataclasses.dataclass(frozen=True)
 class RobotConfig:
-    """The robot, its actions and sensors, and the episode limits (SPEC §1-2, Table 2).
+    """The robot, its actions and sensors, and the episode limits (the paper's Table 2).
 
     Attributes:
       wheel_separation: ``W_p`` in metres, for wheel <-> body speed conversions.
@@ -196,52 +203,200 @@ class RobotConfig:
         return max(max(abs(w) for w in self.omegas), 1e-12)
 
 
+DISTANCES = ("geodesic", "euclidean")
+POTENTIALS = ("linear", "discounted-goal")
+
+
 @dataclasses.dataclass(frozen=True)
 class RewardConfig:
-    """Reward terms of SPEC §2: ``r = collision + goal + safety + progress``.
+    """The reward of one step: ``r = collision + goal + safety + progress + shaping``.
 
     Attributes:
-      collision: ``r1``, paid on the step that collides (the episode ends).
-      goal: ``r2``, paid on the step that reaches the target.
-      safe_to_safe, safe_to_unsafe, unsafe_to_safe, unsafe_to_unsafe: ``r3``, the
-        safe-distance term of eq. (19) for the transition S/NS -> S/NS.
-      progress: ``k`` of ``k * (d_prev - d)``, per metre of distance gained.
+      collision: paid on the step that collides (the episode ends).
+      goal: paid on the step that reaches a target (the last one ends the episode).
+      safe_to_safe, safe_to_unsafe, unsafe_to_safe, unsafe_to_unsafe: the safe-distance
+        term of the paper's eq. (19) for the transition S/NS -> S/NS (S: the robot's
+        surface is at least ``RobotConfig.safe_distance`` from every obstacle).
+      progress_gain: ``c`` of the undiscounted progress term ``c * (d_prev - d)`` (the
+        previous default's; 0 turns it off).
+      shaping_gain: ``k`` of the potential ``Φ`` (see ``potential``); the shaping term
+        is ``F = shaping_gamma * Φ(s') - Φ(s)`` with ``Φ = 0`` at terminal states
+        (collision, the final target). 0 turns it off.
+      shaping_gamma: the discount ``γ`` of ``F``. It must be the learner's own
+        discount (the agents' ``make_train`` refuses another one); pass it with
+        ``envs.make(name, shaping_gamma=agent_gamma)``.
+      distance: the distance ``d`` to the current target used by both terms:
+        ``"geodesic"`` (the length of the shortest path around the obstacles, inflated
+        by the robot radius, from a distance field computed when the env is built; grid
+        maps only) or ``"euclidean"`` (a straight line; what the MJX scenes use).
+      potential: ``"linear"``, ``Φ = -k d``, or ``"discounted-goal"``,
+        ``Φ = k γ^(d / shaping_length)``: with ``k = goal`` and ``shaping_length`` the
+        metres of one step at full speed, the goal's reward discounted over the fewest
+        steps that could close ``d``, an estimate of the optimal value (then ``F <= 0``
+        about everywhere: idling costs, only full-speed progress is free).
+      shaping_length: metres per step of the ``"discounted-goal"`` potential.
 
-    Why the default ``progress = 5``: with the paper's ``+5`` per safe step and
-    ``γ = 0.95``, idling safely forever (circling; the speed is never zero) is worth
-    ``5 / (1 - γ) = 100``, exactly the goal reward, so the paper's terms alone leave
-    "reach the target" and "circle forever" tied (the TurtleBot3 DQN failure of
-    LESSONS.md). The progress term telescopes to zero over a closed circle but pays
-    about ``k·D`` (discounted) for closing a distance ``D``, which breaks the tie in
-    favour of the target: at ``k = 5`` a straight step at the target earns ``+4``, of
-    the order of the safe bonus, so going to a target 5 m away beats circling by
-    roughly 20 in return. The ``paper`` preset is eq. (20) as printed, ``k = 0``.
+    The default, and why:
+
+    - ``goal = +100``, ``collision = -100``, as in the paper.
+    - No step is paid for being safe: ``S -> S = 0``, ``NS -> S = 0``, ``NS -> NS = 0``,
+      ``S -> NS = -1``. The paper's ``+5`` per safe step makes idling safely forever
+      worth ``5 / (1 - γ) = 100`` at ``γ = 0.95``, as much as the goal, and its
+      ``NS -> S = +10`` pays ``+5`` net for every trip in and out of the unsafe band:
+      both are loopholes, and DQN and PPO learned to circle. Entering the band costs
+      ``-1``, not the paper's ``-5``, because at ``γ = 0.95`` the goal is worth little
+      from the start of a long map: the planner's path on grid30 takes 51 steps, so
+      the goal is worth ``100 γ^50 ≈ 7.7`` there, and that path enters the band 6
+      times (discounted sum 2.6). At ``-5`` an entry, idling somewhere safe forever
+      (0) would beat going to the target; at ``-1`` the target is worth 5.1 more. No
+      penalty per step spent in the band, for the same reason (15 of that path's
+      steps are in it, discounted sum 5.4; the grid's 1 m corridors are all unsafe).
+    - Potential-based shaping, ``Φ(s) = -k d(s)`` with ``k = 2`` per metre and
+      ``γ`` the learner's (0.95 by default, as ``DQNConfig`` and ``PPOConfig``).
+      Shaping ``γ Φ(s') - Φ(s)`` leaves the optimal policy unchanged (Ng, Harada &
+      Russell, "Policy invariance under reward transformations: theory and
+      application to reward shaping", ICML 1999): its discounted sum over any
+      episode telescopes to ``γ^T Φ(s_T) - Φ(s_0)``. Every episode that ends (goal or
+      collision, ``Φ = 0`` there) gets exactly ``-Φ(s_0) = k d(s_0)`` from it, and no
+      policy gets more, so it cannot be farmed: a closed loop of ``T`` steps gets
+      ``(γ^T - 1) Φ(s_0) = (1 - γ^T) k d(s_0)``, less than that. ``Φ = 0`` at
+      terminal states is what makes the sum independent of how the episode ends
+      (Grześ, "Reward shaping in episodic reinforcement learning", AAMAS 2017); on a
+      time-out ``Φ(s')`` is used as usual, the learner bootstraps from ``s'``. At a
+      tour's waypoint switch ``Φ(s')`` is the new target's (the state the learner
+      goes on from), so the next step is an ordinary one. Per step, a straight step
+      at the target earns ``2 k γ 0.8 ≈ 3.0`` more than one away from it. ``k = 2``
+      keeps ``k d`` below ``|collision|`` on the built-in maps (grid30's farthest
+      geodesic distance is 43 m), so a collision, which pays back ``-Φ(s) = k d``,
+      still costs at least 14. Note that idling pays ``(1 - γ) k d > 0`` a step from
+      the shaping (the potential's discounting; it sums to ``k d``, no more than any
+      other policy gets), so undiscounted episode returns are no longer a measure of
+      success: a time-out far from the target logs a large positive return.
+    - ``distance = "geodesic"``: on the grid maps the straight line points through
+      walls; the shortest path around them does not. Measured with DQN (the
+      experiments' settings, 3 seeds, greedy episode per seed): on grid20 geodesic
+      3/3 seeds reach the target (paths 28.8, 28.8, 28.0 m; A* 29.1 m), Euclidean 1/3
+      (44.8 m; one collides, one circles until the time-out); on grid30 neither
+      reaches it at ``γ = 0.95`` in 600 000 steps (geodesic: training success rising
+      to 0.25 at the end; Euclidean: 0).
+
+    Presets (``envs.make(name, reward=...)``, ``REWARD_PRESETS``): ``"shaped"`` is
+    this default, ``"paper"`` the paper's eq. (19)-(20) as printed, ``"progress"``
+    the previous default (the paper's terms plus ``5 (d_prev - d)``, Euclidean), kept
+    to reproduce older results.
     """
 
     collision: float = -100.0
     goal: float = 100.0
-    safe_to_safe: float = 5.0
-    safe_to_unsafe: float = -5.0
-    unsafe_to_safe: float = 10.0
+    safe_to_safe: float = 0.0
+    safe_to_unsafe: float = -1.0
+    unsafe_to_safe: float = 0.0
     unsafe_to_unsafe: float = 0.0
-    progress: float = 5.0
+    progress_gain: float = 0.0
+    shaping_gain: float = 2.0
+    shaping_gamma: float = 0.95
+    distance: str = "geodesic"
+    potential: str = "linear"
+    shaping_length: float = 0.8
 
     def __post_init__(self):
         for field in dataclasses.fields(self):
+            if field.name in ("distance", "potential"):
+                continue
             value = getattr(self, field.name)
             _check(
-                isinstance(value, int | float) and math.isfinite(value),
+                _is_number(value),
                 f"reward term {field.name} must be a finite number, got {value!r}",
             )
+        _check(
+            isinstance(self.distance, str) and self.distance in DISTANCES,
+            f"distance must be one of {DISTANCES}, got {self.distance!r}",
+        )
+        _check(
+            isinstance(self.potential, str) and self.potential in POTENTIALS,
+            f"potential must be one of {POTENTIALS}, got {self.potential!r}",
+        )
+        _check(self.shaping_length > 0, f"shaping_length must be > 0, got {self.shaping_length}")
+        _check(
+            0.0 < self.shaping_gamma <= 1.0,
+            f"shaping_gamma must be in (0, 1] (the learner's discount), got {self.shaping_gamma}",
+        )
+        _check(
+            self.shaping_gain >= 0.0,
+            f"shaping_gain must be >= 0 (the potential -gain * d pulls towards the target), "
+            f"got {self.shaping_gain}",
+        )
+
+    @property
+    def shaped(self) -> bool:
+        """Whether the potential-based shaping term is on (its γ then matters)."""
+        return self.shaping_gain != 0.0
+
+    @property
+    def uses_distance(self) -> bool:
+        """Whether any term reads the distance to the target."""
+        return self.shaping_gain != 0.0 or self.progress_gain != 0.0
 
     @classmethod
     def paper(cls) -> RewardConfig:
         """The paper's values: eq. (19)-(20); NS->NS (left out by the paper) is 0.
 
         The text says "the closer the agent is to the target, the higher the reward"
-        but gives no coefficient and eq. (20) has no such term, so ``progress = 0``.
+        but gives no coefficient and eq. (20) has no such term, so no progress or
+        shaping term.
         """
-        return cls(progress=0.0)
+        return cls(
+            safe_to_safe=5.0,
+            safe_to_unsafe=-5.0,
+            unsafe_to_safe=10.0,
+            unsafe_to_unsafe=0.0,
+            progress_gain=0.0,
+            shaping_gain=0.0,
+            distance="euclidean",
+        )
+
+    @classmethod
+    def progress(cls) -> RewardConfig:
+        """The previous default: the paper's terms plus ``5 (d_prev - d)``, Euclidean.
+
+        Kept to reproduce older results. Its ``+5`` per safe step makes circling
+        safely forever worth as much as the goal at ``γ = 0.95``, and the progress
+        term is not discounted (so not policy-invariant); prefer the default.
+        """
+        return dataclasses.replace(cls.paper(), progress_gain=5.0)
+
+    @classmethod
+    def from_preset(cls, name: str) -> RewardConfig:
+        """The config of a preset name (``REWARD_PRESETS``); ValueError listing them."""
+        if name == "shaped":
+            return cls()
+        if name == "paper":
+            return cls.paper()
+        if name == "progress":
+            return cls.progress()
+        raise ValueError(f"unknown reward preset {name!r}; choose from {list(REWARD_PRESETS)}")
+
+
+# Preset names of ``RewardConfig.from_preset`` (``envs.make(name, reward=...)``).
+REWARD_PRESETS = ("shaped", "paper", "progress")
+
+
+def check_learner_gamma(reward: RewardConfig, gamma: float) -> None:
+    """ValueError when shaping is on and its ``γ`` is not the learner's ``gamma``.
+
+    Potential-based shaping keeps the optimal policy only with the learner's own
+    discount: with ``F = γ_env Φ(s') - Φ(s)`` the learner's discounted sum is
+    ``-Φ(s_0) + (γ_env - γ_agent) Σ_t γ_agent^(t-1) Φ(s_t)``, and the second part
+    depends on the path (with ``γ_env < γ_agent`` and ``Φ <= 0``, staying far from the
+    target pays).
+    """
+    if reward.shaped and not math.isclose(reward.shaping_gamma, gamma, rel_tol=0, abs_tol=1e-12):
+        raise ValueError(
+            f"the env's reward shaping uses shaping_gamma={reward.shaping_gamma} but the "
+            f"agent's gamma is {gamma}: potential-based shaping is policy-invariant only "
+            f"with the learner's discount; build the env with "
+            f"envs.make(name, shaping_gamma={gamma})"
+        )
 
 
 # ---------------------------------------------------------------------------
@@ -254,7 +409,7 @@ def wheel_to_body(
 ) -> tuple[jax.Array, jax.Array]:
     """Wheel rim speeds -> body ``(v, ω)``: ``v = (v_r + v_l)/2``, ``ω = (v_r - v_l)/W_p``.
 
-    SPEC §1 (the paper's eq. (1) drops ``W_p``). Any matching shapes, f32.
+    (The paper's eq. (1) drops ``W_p``.) Any matching shapes, f32.
     """
     return (v_right + v_left) / 2, (v_right - v_left) / wheel_separation
 
@@ -428,15 +583,16 @@ def observation(
 
 
 class RewardParts(NamedTuple):
-    """The four reward terms of one step, each ``[...]`` f32 (SPEC §2)."""
+    """The reward terms of one step, each ``[...]`` f32 (``RewardConfig``)."""
 
     collision: jax.Array
     goal: jax.Array
     safety: jax.Array
     progress: jax.Array
+    shaping: jax.Array
 
     def total(self) -> jax.Array:
-        return self.collision + self.goal + self.safety + self.progress
+        return self.collision + self.goal + self.safety + self.progress + self.shaping
 
 
 def is_safe(config: RobotConfig, ranges: jax.Array) -> jax.Array:
@@ -451,6 +607,27 @@ def safety_reward(reward: RewardConfig, safe_tm1: jax.Array, safe_t: jax.Array) 
     return jnp.where(safe_tm1, from_safe, from_unsafe).astype(jnp.float32)
 
 
+def potential(reward: RewardConfig, distance: jax.Array) -> jax.Array:
+    """``Φ`` of a non-terminal state at ``distance`` ``[...]`` f32 (``RewardConfig.potential``):
+    ``-gain * d`` (linear) or ``gain * γ^(d / shaping_length)`` (discounted-goal)."""
+    if reward.potential == "linear":
+        return (-reward.shaping_gain * distance).astype(jnp.float32)
+    steps = distance / reward.shaping_length
+    return (reward.shaping_gain * jnp.power(reward.shaping_gamma, steps)).astype(jnp.float32)
+
+
+def shaping_reward(
+    reward: RewardConfig, distance_tm1: jax.Array, distance_t: jax.Array, terminal: jax.Array
+) -> jax.Array:
+    """``F = γ Φ(s') - Φ(s)``, with ``Φ(s') = 0`` where ``terminal``. ``[...]`` f32.
+
+    ``distance_tm1``/``distance_t``: distances of ``s``/``s'`` to *their* targets (at a
+    waypoint switch, ``s'``'s is the new target's).
+    """
+    phi_t = jnp.where(terminal, 0.0, potential(reward, distance_t))
+    return (reward.shaping_gamma * phi_t - potential(reward, distance_tm1)).astype(jnp.float32)
+
+
 def reward_parts(
     reward: RewardConfig,
     *,
@@ -463,14 +640,17 @@ def reward_parts(
 ) -> RewardParts:
     """All terms of one step. Flags ``[...]`` bool, distances ``[...]`` f32 (metres).
 
-    ``collided`` and ``reached`` are exclusive by construction in ``robot_step``.
+    ``collided`` and ``reached`` are exclusive by construction in ``robot_step``; both
+    end the episode here (``Φ(s') = 0``). A scene whose target is only a waypoint
+    fixes the shaping term with ``continue_after_waypoint``.
     """
     zero = jnp.zeros_like(distance_t, dtype=jnp.float32)
     return RewardParts(
         collision=jnp.where(collided, reward.collision, zero),
         goal=jnp.where(reached, reward.goal, zero),
         safety=safety_reward(reward, safe_tm1, safe_t),
-        progress=(reward.progress * (distance_tm1 - distance_t)).astype(jnp.float32),
+        progress=(reward.progress_gain * (distance_tm1 - distance_t)).astype(jnp.float32),
+        shaping=shaping_reward(reward, distance_tm1, distance_t, collided | reached),
     )
 
 
@@ -480,7 +660,7 @@ def reward_parts(
 
 
 class PathMetrics(NamedTuple):
-    """Per-episode path metrics (SPEC §5); definitions in the module docstring.
+    """Per-episode path metrics; definitions in the module docstring.
 
     num_steps: ``[]`` i32; path_length: ``[]`` f32 metres; num_turns: ``[]`` i32;
     curvature_sum: ``[]`` f32 sum of ``|ω|/v``; outcome: ``[]`` i32 (``OUTCOME_*``).
@@ -543,8 +723,10 @@ class RobotState(NamedTuple):
     """What the robot carries between steps.
 
     pose: ``[3]`` f32; velocity: ``[2]`` f32 ``(v, ω)`` of the previous action (zeros
-    after a reset); distance: ``[]`` f32 to the current target; safe: ``[]`` bool safe
-    state at ``pose``; metrics: ``PathMetrics`` of the episode so far.
+    after a reset); distance: ``[]`` f32 to the current target, the ``d`` of the
+    progress and shaping terms (geodesic or Euclidean, as the scene's ``distance_fn``
+    gives it); safe: ``[]`` bool safe state at ``pose``; metrics: ``PathMetrics`` of
+    the episode so far.
     """
 
     pose: jax.Array
@@ -575,14 +757,25 @@ class StepResult(NamedTuple):
     ranges: jax.Array
 
 
+def _distance(distance_fn: DistanceFn | None, pose: jax.Array, target: jax.Array) -> jax.Array:
+    if distance_fn is None:
+        return target_distance(pose, target)
+    return jnp.asarray(distance_fn(pose), jnp.float32)
+
+
 def robot_reset(
     config: RobotConfig,
     pose: jax.Array,
     target: jax.Array,
     key: jax.Array,
     ranges_fn: RangesFn,
+    distance_fn: DistanceFn | None = None,
 ) -> tuple[RobotState, jax.Array]:
-    """Start an episode at ``pose [3]`` with ``target [2]``; returns the state and ``[O]`` obs."""
+    """Start an episode at ``pose [3]`` with ``target [2]``; returns the state and ``[O]`` obs.
+
+    ``distance_fn(pose [3]) -> []``: the reward's distance to ``target`` (default the
+    Euclidean one); see ``robot_step``.
+    """
     pose = pose.astype(jnp.float32)
     target = target.astype(jnp.float32)
     ranges = ranges_fn(pose)
@@ -590,7 +783,7 @@ def robot_reset(
     state = RobotState(
         pose=pose,
         velocity=velocity,
-        distance=target_distance(pose, target),
+        distance=_distance(distance_fn, pose, target),
         safe=is_safe(config, ranges),
         metrics=PathMetrics.zeros(),
     )
@@ -598,9 +791,34 @@ def robot_reset(
     return state, obs
 
 
-def retarget(state: RobotState, target: jax.Array) -> RobotState:
-    """Point the progress term at a new target (after a waypoint of a tour is reached)."""
-    return state._replace(distance=target_distance(state.pose, target))
+def retarget(
+    state: RobotState, target: jax.Array, distance_fn: DistanceFn | None = None
+) -> RobotState:
+    """Point the distance terms at a new target (after a waypoint of a tour is reached).
+
+    ``distance_fn``: the new target's distance function (default Euclidean).
+    """
+    return state._replace(distance=_distance(distance_fn, state.pose, target))
+
+
+def continue_after_waypoint(
+    reward: RewardConfig, out: StepResult, new_distance: jax.Array, switched: jax.Array
+) -> StepResult:
+    """``out`` of a step that reached a target which, where ``switched``, was a waypoint.
+
+    ``robot_step`` ends the episode on a reached target, so its shaping term used
+    ``Φ(s') = 0``. Where the task goes on to a new target instead, ``s'`` is a live
+    state whose potential is the new target's: this adds ``γ Φ_new(s')`` to the
+    shaping term (so ``F = γ Φ_new(s') - Φ_old(s)``; no spike on the next step,
+    whose ``Φ(s)`` is the same ``Φ_new(s')``) and stores ``new_distance`` (``[]`` f32,
+    ``s'`` to the new target) in the state.
+    """
+    bonus = jnp.where(switched, reward.shaping_gamma * potential(reward, new_distance), 0.0)
+    parts = out.parts._replace(shaping=(out.parts.shaping + bonus).astype(jnp.float32))
+    state = out.state._replace(
+        distance=jnp.where(switched, new_distance, out.state.distance).astype(jnp.float32)
+    )
+    return out._replace(state=state, parts=parts, reward=parts.total())
 
 
 def robot_step(
@@ -612,8 +830,9 @@ def robot_step(
     key: jax.Array,
     ranges_fn: RangesFn,
     collides_fn: CollidesFn,
+    distance_fn: DistanceFn | None = None,
 ) -> StepResult:
-    """One action of one robot (SPEC §1-2); conventions in the module docstring.
+    """One action of one robot; conventions in the module docstring.
 
     Args:
       config, reward: static configs.
@@ -623,6 +842,8 @@ def robot_step(
       key: PRNG key for the range noise.
       ranges_fn: ``pose [3] -> [S]`` true ranges in metres.
       collides_fn: ``poses [K, 3] -> [K] bool``, ``K = config.num_substeps``.
+      distance_fn: ``pose [3] -> []`` f32, the distance to ``target`` that the
+        progress and shaping terms use (a scene's geodesic field); default Euclidean.
     Returns:
       ``StepResult``. Its ``state.metrics.outcome`` is set once the episode ends.
     """
@@ -645,7 +866,7 @@ def robot_step(
     reached = arc_min_distance(state.pose, v, omega, stop_time, target) <= config.goal_radius
     return finish_step(
         config, reward, state, v, omega, stop_pose, collided_any, reached,
-        jnp.abs(v) * stop_time, target, key, ranges_fn,
+        jnp.abs(v) * stop_time, target, key, ranges_fn, distance_fn,
     )  # fmt: skip
 
 
@@ -662,6 +883,7 @@ def finish_step(
     target: jax.Array,
     key: jax.Array,
     ranges_fn: RangesFn,
+    distance_fn: DistanceFn | None = None,
 ) -> StepResult:
     """The rules shared by every way of moving the robot, once the motion is known.
 
@@ -669,14 +891,15 @@ def finish_step(
     collision-free sub-step), whether any sub-step collided (``collided_any`` []),
     whether the target was reached along the way (``reached`` []; it wins over a later
     collision) and the distance ``travelled`` []; this applies the reward, safe state,
-    termination, time-out, path metrics and observation (SPEC §1-2). ``robot_step``
-    uses it for the exact arc, the MJX dynamic mode for physics poses.
+    termination, time-out, path metrics and observation. ``robot_step`` uses it for
+    the exact arc, the MJX dynamic mode for physics poses; ``distance_fn`` is
+    ``robot_step``'s.
     """
     collided = collided_any & ~reached
 
     true_ranges = ranges_fn(stop_pose)
     safe_t = is_safe(config, true_ranges)
-    distance_t = target_distance(stop_pose, target)
+    distance_t = _distance(distance_fn, stop_pose, target)
     parts = reward_parts(
         reward,
         collided=collided,

@@ -359,6 +359,7 @@ def test_env_contract_and_reset(grid_envs):
         "reward_goal",
         "reward_safety",
         "reward_progress",
+        "reward_shaping",
         "success",
         "collision",
         "timeout",
@@ -424,7 +425,13 @@ def test_collision_terminates_without_truncation():
     assert int(state.info["path"].outcome) == rb.OUTCOME_COLLISION
     parts = sum(
         float(state.metrics[k])
-        for k in ("reward_collision", "reward_goal", "reward_safety", "reward_progress")
+        for k in (
+            "reward_collision",
+            "reward_goal",
+            "reward_safety",
+            "reward_progress",
+            "reward_shaping",
+        )
     )
     assert float(state.reward) == pytest.approx(parts, abs=1e-5)
 

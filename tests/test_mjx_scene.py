@@ -160,7 +160,7 @@ def c_clearance(env, xy, mover_xy=None):
 
 
 def closed_form_pose(pose, v, omega, t):
-    """Circle of radius v/ω (straight line when ω = 0): SPEC §1."""
+    """Circle of radius v/ω (straight line when ω = 0), the exact arc of a held action."""
     x, y, theta = pose
     if omega == 0:
         return np.array([x + v * t * math.cos(theta), y + v * t * math.sin(theta), theta])

@@ -171,9 +171,7 @@ def test_seed_curves_band_and_steps_to_threshold(tmp_path):
 
 def test_study_threshold_comes_from_the_ablation_json(tmp_path):
     study = tmp_path / "study"
-    runs = [
-        outputs.Run(_write_run(study / name, name, {0: [1.0]})) for name in ("nddqn", "dqn")
-    ]
+    runs = [outputs.Run(_write_run(study / name, name, {0: [1.0]})) for name in ("nddqn", "dqn")]
     (study / "ablation.json").write_text(json.dumps({"return_threshold": 350.0}))
     assert outputs.study_threshold(runs) == 350.0
     # No ablation.json: the runner's default for the env (grid: 100).

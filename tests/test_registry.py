@@ -68,6 +68,33 @@ def test_overrides_top_level_nested_and_presets():
     assert config.robot.max_range == 2.0 and config.robot.radius == 0.25
 
 
+def test_reward_presets_and_the_shaping_gamma_override():
+    config = envs.default_config("grid10")
+    assert config.reward == rb.RewardConfig() and config.reward.distance == "geodesic"
+    # The previous default stays available by name, for old results.
+    progress = registry.apply_overrides(config, {"reward": "progress"}).reward
+    assert progress == rb.RewardConfig.progress()
+    assert (progress.safe_to_safe, progress.unsafe_to_safe, progress.progress_gain) == (5, 10, 5)
+    # The learner's γ goes in as a field of reward, on top of a preset in the same call.
+    for overrides in ({"shaping_gamma": 0.99}, {"reward": "shaped", "shaping_gamma": 0.99}):
+        reward = registry.apply_overrides(config, overrides).reward
+        assert reward == dataclasses.replace(rb.RewardConfig(), shaping_gamma=0.99)
+    assert registry.apply_overrides(config, {"distance": "euclidean"}).reward.distance == (
+        "euclidean"
+    )
+    # The MJX scenes default to the Euclidean distance and refuse the geodesic one.
+    scene = envs.default_config("e1")
+    assert scene.reward == dataclasses.replace(rb.RewardConfig(), distance="euclidean")
+    with pytest.raises(ValueError, match="euclidean"):
+        registry.apply_overrides(scene, {"reward": "shaped"})
+    assert registry.apply_overrides(scene, {"reward": "paper"}).reward == rb.RewardConfig.paper()
+    for bad, field in ((0.0, "shaping_gamma"), (1.5, "shaping_gamma"), ("0.9", "shaping_gamma")):
+        with pytest.raises(ValueError, match=field):
+            registry.apply_overrides(config, {"shaping_gamma": bad})
+    with pytest.raises(ValueError, match="distance"):
+        registry.apply_overrides(config, {"distance": "manhattan"})
+
+
 def test_bad_values_and_presets_raise_value_error():
     with pytest.raises(ValueError, match="max_range"):
         envs.make("grid10", max_range=-1.0)

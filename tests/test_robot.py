@@ -13,7 +13,10 @@ import pytest
 from envs import robot as rb
 
 CFG = rb.RobotConfig()
-REWARD = rb.RewardConfig()
+# The hand-computed cases below were written for the previous default, kept as the
+# "progress" preset (the paper's terms plus 5 (d_prev - d)); tests/test_reward.py
+# covers today's default.
+REWARD = rb.RewardConfig.progress()
 F32 = jnp.float32
 
 
@@ -165,11 +168,33 @@ def test_is_safe_threshold_from_surface():
 
 def test_reward_presets_and_validation():
     paper = rb.RewardConfig.paper()
-    assert (paper.collision, paper.goal, paper.progress) == (-100.0, 100.0, 0.0)
+    assert (paper.collision, paper.goal, paper.progress_gain, paper.shaping_gain) == (
+        -100.0,
+        100.0,
+        0.0,
+        0.0,
+    )
     assert (paper.safe_to_safe, paper.safe_to_unsafe, paper.unsafe_to_safe) == (5.0, -5.0, 10.0)
-    assert REWARD.progress == 5.0
+    assert paper.unsafe_to_unsafe == 0.0
+    assert REWARD == dataclasses.replace(paper, progress_gain=5.0)
+    assert REWARD.distance == "euclidean" and not REWARD.shaped
+    for name in rb.REWARD_PRESETS:
+        assert isinstance(rb.RewardConfig.from_preset(name), rb.RewardConfig)
+    assert rb.RewardConfig.from_preset("shaped") == rb.RewardConfig()
+    with pytest.raises(ValueError, match="preset"):
+        rb.RewardConfig.from_preset("nope")
     with pytest.raises(ValueError, match="goal"):
         rb.RewardConfig(goal=float("nan"))
+    for bad, field in (
+        ({"shaping_gamma": 0.0}, "shaping_gamma"),
+        ({"shaping_gamma": 1.5}, "shaping_gamma"),
+        ({"shaping_gain": -1.0}, "shaping_gain"),
+        ({"distance": "manhattan"}, "distance"),
+        ({"distance": 3}, "distance"),
+        ({"collision": True}, "collision"),
+    ):
+        with pytest.raises(ValueError, match=field):
+            rb.RewardConfig(**bad)
 
 
 def test_robot_config_validation():
@@ -242,6 +267,7 @@ def test_collision_stops_at_last_free_substep_and_pays_r1():
     assert float(out2.parts.goal) == 0.0
     assert float(out2.parts.safety) == -5.0
     assert float(out2.parts.progress) == pytest.approx(5.0 * (d1 - d2), abs=1e-4)
+    assert float(out2.parts.shaping) == 0.0
     assert float(out2.reward) == pytest.approx(-105.0 + 5.0 * (d1 - d2), abs=1e-4)
     assert int(out2.state.metrics.outcome) == rb.OUTCOME_COLLISION
     assert float(out2.state.metrics.path_length) == pytest.approx(0.8 + 0.5, abs=1e-5)
