@@ -64,7 +64,7 @@ FINAL_DEFINITION = stats.FINAL_DEFINITION
 # The options that shape a study: what `--resume` reads back from its ablation.json.
 STUDY_OPTIONS = (
     "env", "seeds", "seed", "total_steps", "num_envs", "return_threshold",
-    "eval_episodes", "configs", "mode", "quick",
+    "eval_episodes", "configs", "mode", "quick", "reward",
 )  # fmt: skip
 
 
@@ -234,6 +234,12 @@ def build_parser() -> argparse.ArgumentParser:
         help="configurations to train (the paper's NDDQN, -N-step, -PER, -DQL, DQN)",
     )
     p.add_argument("--mode", default=None, choices=("kinematic", "dynamic"), help="MJX fidelity")
+    p.add_argument(
+        "--reward",
+        default="shaped",
+        choices=("shaped", "paper", "progress"),
+        help="reward preset (docs/reward.md)",
+    )
     p.add_argument("--out", default=None, help="run directory (default runs/ablation/<time>)")
     p.add_argument("--quick", action="store_true", help="a tiny budget for smoke runs")
     p.add_argument(
@@ -273,6 +279,8 @@ def saved_options(saved: dict[str, Any]) -> dict[str, Any]:
         "configs": [canonical(name) for name in agents],
         "mode": saved.get("env_overrides", {}).get("mode"),
         "quick": bool(saved.get("quick", False)),
+        # Studies written before --reward trained with what is now the "progress" preset.
+        "reward": saved.get("env_overrides", {}).get("reward", "progress"),
     }
 
 
@@ -333,7 +341,9 @@ def run_ablation(args, session: cli.Session | None = None, given: set[str] = fro
     if use_tensorboard:
         tensorboard.require()  # one line, before the envs are built
     # The configs validate before the envs are built (an MJX scene takes a while).
-    env_overrides = {} if args.mode is None or args.env.startswith("grid") else {"mode": args.mode}
+    env_overrides = {"reward": args.reward}
+    if args.mode is not None and not args.env.startswith("grid"):
+        env_overrides["mode"] = args.mode
     session.check("before training (nothing trained yet)")
     out = Path(args.out) if args.out else Path("runs") / "ablation" / time.strftime("%Y%m%d-%H%M%S")
     out.mkdir(parents=True, exist_ok=True)

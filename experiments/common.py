@@ -29,7 +29,7 @@ training_exit = cli.training_exit
 # The options that shape a run: what `--resume` reads back from the run's config.json.
 RUN_OPTIONS = (
     "algo", "env", "seeds", "seed", "num_envs", "total_steps", "threshold",
-    "eval_episodes", "map", "mode", "quick",
+    "eval_episodes", "map", "mode", "quick", "reward",
 )  # fmt: skip
 
 
@@ -147,6 +147,13 @@ def build_parser(
         help="fidelity of the MJX scenes (ignored by the grid maps)",
     )
     p.add_argument(
+        "--reward",
+        default="shaped",
+        choices=("shaped", "paper", "progress"),
+        help="reward preset (docs/reward.md): potential-based shaping without per-step "
+        "bonus; the paper's eq. (19)-(20); or the previous default (paper + progress term)",
+    )
+    p.add_argument(
         "--out", default=None, help=f"run directory (default runs/{defaults.name}/<time>)"
     )
     p.add_argument(
@@ -231,6 +238,8 @@ def saved_options(saved: dict[str, Any]) -> dict[str, Any]:
         "map": overrides.get("map_path"),
         "mode": overrides.get("mode"),
         "quick": bool(saved.get("quick", False)),
+        # Runs written before --reward trained with what is now the "progress" preset.
+        "reward": overrides.get("reward", "progress"),
     }
 
 
@@ -333,7 +342,7 @@ def _run(session: cli.Session, defaults: ExperimentDefaults, args) -> int:
 
     # Everything that validates cheaply comes before building the envs (MJX: slow).
     total = sizes["total_steps"]
-    env_overrides = {}
+    env_overrides = {"reward": args.reward}
     if args.mode is not None and not args.env.startswith("grid"):
         env_overrides["mode"] = args.mode
     if args.map is not None:

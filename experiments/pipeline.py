@@ -118,8 +118,10 @@ def train_and_evaluate(
     if tensorboard:
         tb.require()  # one line, before the envs are built
     session.check("before training (nothing trained yet)")
-    env = make_env(session, spec.env, **spec.env_overrides, **spec.train_env_overrides)
-    eval_env = make_env(session, spec.env, **spec.env_overrides, **spec.eval_env_overrides)
+    # The shaped reward's discount is the learner's own (make_train checks it).
+    gamma = {"shaping_gamma": spec.agent.gamma}
+    env = make_env(session, spec.env, **gamma, **spec.env_overrides, **spec.train_env_overrides)
+    eval_env = make_env(session, spec.env, **gamma, **spec.env_overrides, **spec.eval_env_overrides)
     agent = make_agent(spec, env)
     main_process = is_main_process()  # only process 0 of a multi-process run writes
     if main_process:
