@@ -91,12 +91,15 @@ def _valid_keys(config) -> list[str]:
     return keys
 
 
-def _preset(cls, key: str, name: str):
-    """The ``cls`` config of preset ``name`` (module docstring); ValueError if none."""
+def _preset(cls, key: str, name: str, current=None):
+    """The ``cls`` config of preset ``name`` (module docstring); ValueError if none.
+
+    ``current``: the env's default value of the field, passed to ``from_preset`` as
+    ``default`` (so that a preset can mean "the env's own default")."""
     from_preset = getattr(cls, "from_preset", None)
     if callable(from_preset):
         try:
-            return from_preset(name)
+            return from_preset(name, default=current)
         except ValueError as err:
             raise ValueError(
                 f"'{name}' is not a preset of {cls.__name__} for '{key}': {err}"
@@ -120,7 +123,7 @@ def apply_overrides(config, overrides: dict[str, Any]):
         if key in top:
             current = getattr(config, key)
             if dataclasses.is_dataclass(current) and isinstance(value, str):
-                value = _preset(type(current), key, value)
+                value = _preset(type(current), key, value, current)
             direct[key] = value
             continue
         owners = [

@@ -366,10 +366,13 @@ class RewardConfig:
         return dataclasses.replace(cls.paper(), progress_gain=5.0)
 
     @classmethod
-    def from_preset(cls, name: str) -> RewardConfig:
-        """The config of a preset name (``REWARD_PRESETS``); ValueError listing them."""
+    def from_preset(cls, name: str, default: RewardConfig | None = None) -> RewardConfig:
+        """The config of a preset name (``REWARD_PRESETS``); ValueError listing them.
+
+        ``default``: the env's own default reward, which ``"shaped"`` means when given
+        (the MJX scenes' default is this preset with the Euclidean distance)."""
         if name == "shaped":
-            return cls()
+            return cls() if default is None else default
         if name == "paper":
             return cls.paper()
         if name == "progress":

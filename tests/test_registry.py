@@ -143,3 +143,16 @@ def test_register_lazy_and_duplicates():
     finally:
         registry._REGISTRY.pop(name, None)
     assert name not in envs.list_envs()
+
+
+def test_the_shaped_preset_is_each_envs_own_default():
+    # The MJX scenes' default reward is the shaped one with the Euclidean distance
+    # (no geodesic field there); `reward="shaped"` must give that, not an error.
+    from envs.registry import apply_overrides
+
+    for name in envs.list_envs():
+        config = envs.default_config(name)
+        assert apply_overrides(config, {"reward": "shaped"}).reward == config.reward, name
+    assert apply_overrides(envs.default_config("e1"), {"reward": "shaped"}).reward.distance == (
+        "euclidean"
+    )
