@@ -82,11 +82,13 @@ def test_reward_presets_and_the_shaping_gamma_override():
     assert registry.apply_overrides(config, {"distance": "euclidean"}).reward.distance == (
         "euclidean"
     )
-    # The MJX scenes default to the Euclidean distance and refuse the geodesic one.
+    # The MJX scenes default to the Euclidean distance, which their "shaped" preset
+    # keeps, and refuse the geodesic one.
     scene = envs.default_config("e1")
     assert scene.reward == dataclasses.replace(rb.RewardConfig(), distance="euclidean")
+    assert registry.apply_overrides(scene, {"reward": "shaped"}).reward == scene.reward
     with pytest.raises(ValueError, match="euclidean"):
-        registry.apply_overrides(scene, {"reward": "shaped"})
+        registry.apply_overrides(scene, {"distance": "geodesic"})
     assert registry.apply_overrides(scene, {"reward": "paper"}).reward == rb.RewardConfig.paper()
     for bad, field in ((0.0, "shaping_gamma"), (1.5, "shaping_gamma"), ("0.9", "shaping_gamma")):
         with pytest.raises(ValueError, match=field):
