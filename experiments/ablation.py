@@ -280,7 +280,7 @@ def saved_options(saved: dict[str, Any]) -> dict[str, Any]:
         "mode": saved.get("env_overrides", {}).get("mode"),
         "quick": bool(saved.get("quick", False)),
         # Studies written before --reward trained with what is now the "progress" preset.
-        "reward": saved.get("env_overrides", {}).get("reward", "progress"),
+        "reward": saved.get("reward", "progress"),
     }
 
 
@@ -341,7 +341,7 @@ def run_ablation(args, session: cli.Session | None = None, given: set[str] = fro
     if use_tensorboard:
         tensorboard.require()  # one line, before the envs are built
     # The configs validate before the envs are built (an MJX scene takes a while).
-    env_overrides = {"reward": args.reward}
+    env_overrides = {}
     if args.mode is not None and not args.env.startswith("grid"):
         env_overrides["mode"] = args.mode
     session.check("before training (nothing trained yet)")
@@ -362,6 +362,7 @@ def run_ablation(args, session: cli.Session | None = None, given: set[str] = fro
             {
                 **common,
                 "return_threshold": threshold,
+                "reward": args.reward,
                 "final_return": FINAL_DEFINITION,
                 "moving_window_chunks": MOVING_WINDOW_CHUNKS,
                 "run": dataclasses.asdict(run_config),
@@ -399,6 +400,7 @@ def run_ablation(args, session: cli.Session | None = None, given: set[str] = fro
             run=run_config,
             eval_episodes=eval_episodes,
             quick=quick,
+            reward=args.reward,
             extra_evaluations=not quick,
         )
         result, evaluation = pipeline.train_and_evaluate(

@@ -239,7 +239,7 @@ def saved_options(saved: dict[str, Any]) -> dict[str, Any]:
         "mode": overrides.get("mode"),
         "quick": bool(saved.get("quick", False)),
         # Runs written before --reward trained with what is now the "progress" preset.
-        "reward": overrides.get("reward", "progress"),
+        "reward": saved.get("reward", "progress"),
     }
 
 
@@ -342,7 +342,7 @@ def _run(session: cli.Session, defaults: ExperimentDefaults, args) -> int:
 
     # Everything that validates cheaply comes before building the envs (MJX: slow).
     total = sizes["total_steps"]
-    env_overrides = {"reward": args.reward}
+    env_overrides = {}
     if args.mode is not None and not args.env.startswith("grid"):
         env_overrides["mode"] = args.mode
     if args.map is not None:
@@ -369,6 +369,7 @@ def _run(session: cli.Session, defaults: ExperimentDefaults, args) -> int:
         quick=args.quick,
         cli=_run_options(args),
         label=args.env + (f" ({Path(args.map).name})" if args.map is not None else ""),
+        reward=args.reward,
         extra_evaluations=not args.quick,
     )
     out = Path(args.out) if args.out else _default_out(defaults)

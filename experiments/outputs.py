@@ -352,7 +352,13 @@ def pool_key(run: Run) -> PoolKey:
     """The `PoolKey` of a run, from its config.json."""
     config = run.config
     budget = (config.get("run") or {}).get("total_env_steps")
-    overrides = config.get("env_overrides") or {}
+    overrides = dict(config.get("env_overrides") or {})
+    # The reward preset: config.json's `reward`; runs written before it was recorded
+    # trained with what is now the "progress" preset. The default ("shaped") is not
+    # shown; any other joins the overrides, so runs of different rewards never pool.
+    reward = overrides.pop("reward", None) or config.get("reward") or "progress"
+    if reward != "shaped":
+        overrides["reward"] = reward
     return PoolKey(
         env=run.env_name,
         algo=presets.canonical(run.algo),

@@ -36,6 +36,8 @@ class RunSpec:
       quick: whether this is a `--quick` smoke run (recorded for the readers).
       cli: the command-line options to record for `--resume` (None: none).
       label: how the env is named in messages (e.g. with the map file's name).
+      reward: the reward preset (`envs.robot.REWARD_PRESETS`; "shaped" is each env's
+        default), recorded as config.json's `reward`.
       extra_evaluations: also evaluate on random goals and under noise and start
         jitter (`experiments.report.evaluate_and_write`); off for `--quick` runs, whose
         untrained policies these would only time.
@@ -53,6 +55,7 @@ class RunSpec:
     quick: bool = False
     cli: dict[str, Any] | None = None
     label: str | None = None
+    reward: str = "shaped"
     extra_evaluations: bool = True
 
     def config_json(self) -> dict[str, Any]:
@@ -64,6 +67,7 @@ class RunSpec:
             "train_env_overrides": self.train_env_overrides,
             "eval_env_overrides": self.eval_env_overrides,
             "algo": self.algo,
+            "reward": self.reward,
             "agent": self.agent.to_dict(),
             "run": dataclasses.asdict(self.run),
             "eval_episodes": self.eval_episodes,
@@ -119,7 +123,7 @@ def train_and_evaluate(
         tb.require()  # one line, before the envs are built
     session.check("before training (nothing trained yet)")
     # The shaped reward's discount is the learner's own (make_train checks it).
-    gamma = {"shaping_gamma": spec.agent.gamma}
+    gamma = {"reward": spec.reward, "shaping_gamma": spec.agent.gamma}
     env = make_env(session, spec.env, **gamma, **spec.env_overrides, **spec.train_env_overrides)
     eval_env = make_env(session, spec.env, **gamma, **spec.env_overrides, **spec.eval_env_overrides)
     agent = make_agent(spec, env)

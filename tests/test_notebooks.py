@@ -50,7 +50,9 @@ def _write_run(
     "quick" flag (left out if None).
     """
     path.mkdir(parents=True)
-    config = {"experiment": "test", "env": env, "env_overrides": {}, "algo": algo, "run": {}}
+    # As the experiments write it: the reward preset recorded beside the overrides.
+    config = {"experiment": "test", "env": env, "env_overrides": {}, "algo": algo,
+              "reward": "shaped", "run": {}}  # fmt: skip
     if budget is not None:
         config["run"] = {"total_env_steps": budget, "success_threshold": 0.9}
     if quick is not None:
@@ -371,3 +373,13 @@ def test_notebook_on_empty_directory_fails_clearly(tmp_path, monkeypatch):
         _execute("reward_curves", empty, tmp_path / "figures")
     message = str(info.value)
     assert "RunNotFoundError" in message and f"no run found in {empty}" in message
+
+
+def test_runs_of_different_rewards_are_not_pooled(tmp_path):
+    shaped = outputs.Run(_write_run(tmp_path / "shaped", "nddqn", {0: [1.0]}, budget=1000))
+    old = _write_run(tmp_path / "old", "nddqn", {0: [1.0]}, budget=1000)
+    config = json.loads((old / "config.json").read_text())
+    del config["reward"]  # written before the reward was recorded: the "progress" preset
+    (old / "config.json").write_text(json.dumps(config))
+    labels = sorted(g.label for g in outputs.group_runs([shaped, outputs.Run(old)]))
+    assert len(labels) == 2 and any("reward=progress" in label for label in labels), labels
