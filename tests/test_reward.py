@@ -305,11 +305,16 @@ SHAPINGS = {
 }
 
 
+@pytest.fixture(scope="module")
+def grid10():
+    return envs.make("grid10")
+
+
 @pytest.mark.parametrize("potential", sorted(SHAPINGS))
-def test_closed_loop_shaping_matches_theory_geodesic_and_euclidean(potential):
+def test_closed_loop_shaping_matches_theory_geodesic_and_euclidean(potential, grid10):
     """Σ_t γ^t F_t over a loop of states s_0 .. s_T = s_0 is (γ^T - 1) Φ(s_0)."""
     reward = SHAPINGS[potential]
-    env = envs.make("grid10")
+    env = grid10
     gamma = reward.shaping_gamma
     # A loop through the committed grid10's free cells near the start, and its reverse.
     loop = np.asarray(
