@@ -264,8 +264,11 @@ def _main(session: cli.Session, defaults, args, given: set[str], resolve) -> int
                 "resume it with that command"
             )
         args = cli.resume_options(args, given, saved_options(saved), Path(args.out))
-    if args.map is not None and args.env is None:
-        args.env = "grid-file"
+    if args.map is not None:
+        # Absolute, so that a resume or a notebook started elsewhere finds the same file.
+        args.map = str(Path(args.map).expanduser().resolve())
+        if args.env is None:
+            args.env = "grid-file"
     if resolve is not None:
         defaults = resolve(args, given)
     for name in ("env", "num_envs", "total_steps", "eval_episodes", "threshold"):
