@@ -59,6 +59,11 @@ SKIP = {
 }
 
 
+def _matches(key: str, part: str) -> bool:
+    """A SKIP key ending in a space is a command name (matched at the start)."""
+    return part.startswith(key) if key.endswith(" ") else key in part
+
+
 def _blocks(text: str, language: str) -> list[str]:
     return re.findall(rf"```{language}\n(.*?)```", text, flags=re.S)
 
@@ -77,7 +82,7 @@ def commands(readme: str) -> list[tuple[str, str | None]]:
                 part = part.strip().rstrip("&;").strip()
                 if "python -m experiments." not in part and "pip install" not in part:
                     continue
-                reason = next((why for key, why in SKIP.items() if key in part), None)
+                reason = next((why for key, why in SKIP.items() if _matches(key, part)), None)
                 found.append((match.start(), part, reason))
     return [(command, reason) for _, command, reason in found]
 

@@ -44,6 +44,8 @@ def _parser(module: str, words: list[str]):
 def test_the_readme_documents_the_main_commands():
     modules = {shlex.split(c)[2] for c in COMMANDS}
     assert {"experiments.e1", "experiments.grid", "experiments.ablation"} <= modules
+    # ... and CI runs them all: none is skipped by a name that merely contains a skip key
+    assert {"experiments.export", "experiments.replay", "experiments.figures"} <= modules
 
 
 @pytest.mark.parametrize("command", COMMANDS)
