@@ -204,7 +204,6 @@ class RobotConfig:
 
 
 DISTANCES = ("geodesic", "euclidean")
-POTENTIALS = ("linear", "discounted-goal")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -219,8 +218,8 @@ class RewardConfig:
         surface is at least ``RobotConfig.safe_distance`` from every obstacle).
       progress_gain: ``c`` of the undiscounted progress term ``c * (d_prev - d)`` (the
         previous default's; 0 turns it off).
-      shaping_gain: ``k`` of the potential ``Φ`` (see ``potential``); the shaping term
-        is ``F = shaping_gamma * Φ(s') - Φ(s)`` with ``Φ = 0`` at terminal states
+      shaping_gain: ``k`` of the potential ``Φ(s) = -k d(s)``; the shaping term is
+        ``F = shaping_gamma * Φ(s') - Φ(s)`` with ``Φ = 0`` at terminal states
         (collision, the final target). 0 turns it off.
       shaping_gamma: the discount ``γ`` of ``F``. It must be the learner's own
         discount (the agents' ``make_train`` refuses another one); pass it with
@@ -229,12 +228,6 @@ class RewardConfig:
         ``"geodesic"`` (the length of the shortest path around the obstacles, inflated
         by the robot radius, from a distance field computed when the env is built; grid
         maps only) or ``"euclidean"`` (a straight line; what the MJX scenes use).
-      potential: ``"linear"``, ``Φ = -k d``, or ``"discounted-goal"``,
-        ``Φ = k γ^(d / shaping_length)``: with ``k = goal`` and ``shaping_length`` the
-        metres of one step at full speed, the goal's reward discounted over the fewest
-        steps that could close ``d``, an estimate of the optimal value (then ``F <= 0``
-        about everywhere: idling costs, only full-speed progress is free).
-      shaping_length: metres per step of the ``"discounted-goal"`` potential.
 
     The default, and why:
 
@@ -274,11 +267,20 @@ class RewardConfig:
       success: a time-out far from the target logs a large positive return.
     - ``distance = "geodesic"``: on the grid maps the straight line points through
       walls; the shortest path around them does not. Measured with DQN (the
-      experiments' settings, 3 seeds, greedy episode per seed): on grid20 geodesic
-      3/3 seeds reach the target (paths 28.8, 28.8, 28.0 m; A* 29.1 m), Euclidean 1/3
-      (44.8 m; one collides, one circles until the time-out); on grid30 neither
-      reaches it at ``γ = 0.95`` in 600 000 steps (geodesic: training success rising
-      to 0.25 at the end; Euclidean: 0).
+      experiments' settings: 16 envs, ε down to 0.01 over 40 % of the budget; 3 seeds,
+      the greedy episode of each): on grid20 (300 000 steps) geodesic 3/3 seeds reach
+      the target (28.8, 28.8, 28.0 m; A* 29.1 m), Euclidean 1/3 (44.8 m; one
+      collides, one circles to the time-out); on grid30 (600 000 steps) 0/3 either
+      way (geodesic: training success rising to 0.25 at the end; Euclidean: 0).
+      NDDQN with it on grid20: 3/3 seeds, paths 28.8-29.6 m, training success held
+      at 0.9 from 124 000-128 000 steps (the previous default: 4 of 6 seeds, at
+      276 000 on average).
+    - Known limit: being policy-invariant, the shaping cannot make the target worth
+      more than the task does, ``100 γ^T`` from ``T`` steps away (7.7 on grid30 at
+      ``γ = 0.95``). The previous default's safe-step and progress bonuses did, which
+      is how NDDQN and DQN solved grid30 with it; with this default neither did in
+      600 000 steps (3 seeds each; DQN also at ``γ = 0.99``), and PPO still circles on
+      grid20 (0/3 seeds at ``γ = 0.95``, 1/3 at 0.99).
 
     Presets (``envs.make(name, reward=...)``, ``REWARD_PRESETS``): ``"shaped"`` is
     this default, ``"paper"`` the paper's eq. (19)-(20) as printed, ``"progress"``
@@ -296,12 +298,10 @@ class RewardConfig:
     shaping_gain: float = 2.0
     shaping_gamma: float = 0.95
     distance: str = "geodesic"
-    potential: str = "linear"
-    shaping_length: float = 0.8
 
     def __post_init__(self):
         for field in dataclasses.fields(self):
-            if field.name in ("distance", "potential"):
+            if field.name == "distance":
                 continue
             value = getattr(self, field.name)
             _check(
@@ -312,11 +312,6 @@ class RewardConfig:
             isinstance(self.distance, str) and self.distance in DISTANCES,
             f"distance must be one of {DISTANCES}, got {self.distance!r}",
         )
-        _check(
-            isinstance(self.potential, str) and self.potential in POTENTIALS,
-            f"potential must be one of {POTENTIALS}, got {self.potential!r}",
-        )
-        _check(self.shaping_length > 0, f"shaping_length must be > 0, got {self.shaping_length}")
         _check(
             0.0 < self.shaping_gamma <= 1.0,
             f"shaping_gamma must be in (0, 1] (the learner's discount), got {self.shaping_gamma}",
@@ -611,12 +606,8 @@ def safety_reward(reward: RewardConfig, safe_tm1: jax.Array, safe_t: jax.Array) 
 
 
 def potential(reward: RewardConfig, distance: jax.Array) -> jax.Array:
-    """``Φ`` of a non-terminal state at ``distance`` ``[...]`` f32 (``RewardConfig.potential``):
-    ``-gain * d`` (linear) or ``gain * γ^(d / shaping_length)`` (discounted-goal)."""
-    if reward.potential == "linear":
-        return (-reward.shaping_gain * distance).astype(jnp.float32)
-    steps = distance / reward.shaping_length
-    return (reward.shaping_gain * jnp.power(reward.shaping_gamma, steps)).astype(jnp.float32)
+    """``Φ = -shaping_gain * d`` of a non-terminal state at ``distance`` ``[...]`` f32."""
+    return (-reward.shaping_gain * distance).astype(jnp.float32)
 
 
 def shaping_reward(

@@ -152,11 +152,8 @@ def rollout_fn(env):
 
 
 def numpy_potential(reward: rb.RewardConfig, d) -> np.ndarray:
-    """``Φ`` of live states at distance ``d`` (``RewardConfig.potential``), in numpy."""
-    d = np.asarray(d, np.float64)
-    if reward.potential == "linear":
-        return -reward.shaping_gain * d
-    return reward.shaping_gain * reward.shaping_gamma ** (d / reward.shaping_length)
+    """``Φ = -k d`` of live states at distance ``d``, in numpy."""
+    return -reward.shaping_gain * np.asarray(d, np.float64)
 
 
 def numpy_distance(env, xy: np.ndarray, target: np.ndarray, map_index: int) -> np.ndarray:
@@ -196,19 +193,17 @@ def cases(env, tour_plan):
 def never_reaching_bound(env, phi0: float) -> float:
     """The most a policy that never reaches a target can earn, discounted.
 
-    Shaping sums to ``γ^T Φ(s_T) - Φ(s_0)``: ``-Φ(s_0)`` after a collision, at most
-    ``γ^T max Φ - Φ(s_0)`` after a time-out at ``T``; every other term a step can pay
-    without reaching a target is at most the best safe-distance entry plus the
-    progress term's ``gain * v * duration``, on every step forever.
+    Shaping sums to ``γ^T Φ(s_T) - Φ(s_0) <= -Φ(s_0)`` (``Φ <= 0``, and 0 after a
+    collision); every other term a step can pay without reaching a target is at most
+    the best safe-distance entry plus the progress term's ``gain * v * duration``, on
+    every step forever.
     """
     reward, robot = env.config.reward, env.config.robot
-    top = 0.0 if reward.potential == "linear" else reward.shaping_gain  # max Φ
-    tail = reward.shaping_gamma**robot.max_episode_steps * top
     table = (reward.safe_to_safe, reward.safe_to_unsafe, reward.unsafe_to_safe)
     best = max(*table, reward.unsafe_to_unsafe) + reward.progress_gain * robot.speed * (
         robot.action_duration
     )
-    return -phi0 + tail + max(best, 0.0) / (1.0 - reward.shaping_gamma)
+    return -phi0 + max(best, 0.0) / (1.0 - reward.shaping_gamma)
 
 
 def path_and_circles(env, tour_plan):
@@ -297,23 +292,15 @@ def test_the_paper_rewards_cannot_promise_the_same(preset):
 # ---------------------------------------------------------------------------
 
 
-SHAPINGS = {
-    "linear": DEFAULT,
-    "discounted-goal": dataclasses.replace(
-        DEFAULT, potential="discounted-goal", shaping_gain=100.0
-    ),
-}
-
-
 @pytest.fixture(scope="module")
 def grid10():
     return envs.make("grid10")
 
 
-@pytest.mark.parametrize("potential", sorted(SHAPINGS))
-def test_closed_loop_shaping_matches_theory_geodesic_and_euclidean(potential, grid10):
+@pytest.mark.parametrize("gain", [DEFAULT.shaping_gain, 7.5])
+def test_closed_loop_shaping_matches_theory_geodesic_and_euclidean(gain, grid10):
     """Σ_t γ^t F_t over a loop of states s_0 .. s_T = s_0 is (γ^T - 1) Φ(s_0)."""
-    reward = SHAPINGS[potential]
+    reward = dataclasses.replace(DEFAULT, shaping_gain=gain)
     env = grid10
     gamma = reward.shaping_gamma
     # A loop through the committed grid10's free cells near the start, and its reverse.
