@@ -223,7 +223,10 @@ def build_parser() -> argparse.ArgumentParser:
         dest="return_threshold",
         type=float,
         default=None,
-        help=f"moving mean episode return to reach (default per env: {DEFAULT_RETURN_THRESHOLDS})",
+        help=(
+            "moving mean episode task return (shaping excluded) to reach (default per "
+            f"reward and env: {DEFAULT_RETURN_THRESHOLDS})"
+        ),
     )
     p.add_argument("--eval-episodes", type=int, default=None, help="greedy episodes per seed")
     p.add_argument(
@@ -315,7 +318,7 @@ def run_ablation(args, session: cli.Session | None = None, given: set[str] = fro
     num_envs = size(args.num_envs, "num_envs")
     eval_episodes = size(args.eval_episodes, "eval_episodes")
     threshold = (
-        default_return_threshold(args.env)
+        default_return_threshold(args.env, args.reward)
         if args.return_threshold is None
         else args.return_threshold
     )

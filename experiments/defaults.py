@@ -17,11 +17,19 @@ COMPARED_ALGOS = ("nddqn", "dqn", "ppo")
 QUICK = {"total_steps": 4_096, "num_envs": 8, "iterations_per_chunk": 64, "eval_episodes": 8}
 # Env-step budgets per seed of the grid maps (Table 3).
 GRID_BUDGETS = {10: 100_000, 20: 300_000, 30: 600_000}
-# Default return thresholds of the ablation's "steps to threshold", per env family. Grid
-# maps have one target worth +100 and a crash costs -100, so a moving mean >= 100 needs
-# most episodes to reach the target. E1/E2 training episodes chain 7 random goals: 350 is
-# half of their goal rewards. Not tuned on learning curves.
-DEFAULT_RETURN_THRESHOLDS = {"grid": 100.0, "e1": 350.0, "e2": 350.0}
+# Default return thresholds of the ablation's "steps to threshold", per reward preset and
+# env family, on the logged task return (the reward without its shaping term). Grid maps
+# have one target worth +100 and a crash costs -100. Under the paper's rewards (`paper`,
+# `progress`) the safe-step bonuses add up to more than the target, so a moving mean >= 100
+# needs most episodes to reach it; under `shaped` a success returns 100 less a few
+# unsafe-band entries, so >= 50 needs about three episodes in four to succeed. E1/E2
+# training episodes chain 7 random goals: 350 is half of their goal rewards. Not tuned
+# on learning curves.
+DEFAULT_RETURN_THRESHOLDS = {
+    "shaped": {"grid": 50.0, "e1": 350.0, "e2": 350.0},
+    "paper": {"grid": 100.0, "e1": 350.0, "e2": 350.0},
+    "progress": {"grid": 100.0, "e1": 350.0, "e2": 350.0},
+}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -89,9 +97,12 @@ def experiment_defaults(env_name: str) -> ExperimentDefaults:
     return ExperimentDefaults(name="ablation", env=env_name, total_steps=200_000)
 
 
-def default_return_threshold(env_name: str) -> float:
-    """The documented default return threshold of `env_name` (DEFAULT_RETURN_THRESHOLDS)."""
-    for prefix, value in DEFAULT_RETURN_THRESHOLDS.items():
+def default_return_threshold(env_name: str, reward: str = "shaped") -> float:
+    """The documented default return threshold of `env_name` trained with the `reward`
+    preset (DEFAULT_RETURN_THRESHOLDS)."""
+    if reward not in DEFAULT_RETURN_THRESHOLDS:
+        raise ValueError(f"no default return thresholds for reward {reward!r}")
+    for prefix, value in DEFAULT_RETURN_THRESHOLDS[reward].items():
         if env_name.startswith(prefix):
             return value
     raise ValueError(f"no default return threshold for env {env_name!r}; pass --return-threshold")

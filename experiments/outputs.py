@@ -189,6 +189,14 @@ class Run:
         return str(self.config.get("env", "?"))
 
     @property
+    def reward(self) -> str:
+        """The reward preset it trained with; runs written before config.json recorded one
+        trained with what is now the "progress" preset."""
+        config = self.config
+        overrides = config.get("env_overrides") or {}
+        return str(overrides.get("reward") or config.get("reward") or "progress")
+
+    @property
     def label(self) -> str:
         """`algo on env`, e.g. "nddqn on grid10"."""
         return f"{self.algo} on {self.env_name}"
@@ -356,7 +364,8 @@ def pool_key(run: Run) -> PoolKey:
     # The reward preset: config.json's `reward`; runs written before it was recorded
     # trained with what is now the "progress" preset. The default ("shaped") is not
     # shown; any other joins the overrides, so runs of different rewards never pool.
-    reward = overrides.pop("reward", None) or config.get("reward") or "progress"
+    overrides.pop("reward", None)
+    reward = run.reward
     if reward != "shaped":
         overrides["reward"] = reward
     return PoolKey(
@@ -690,7 +699,7 @@ def study_threshold(runs: Sequence[Run]) -> float:
     Read from the `ablation.json` beside the runs (one threshold for all of them);
     runs without one get the ablation runner's default for their env.
     """
-    from experiments.ablation import default_return_threshold
+    from experiments.defaults import default_return_threshold
 
     found = set()
     for run in runs:
@@ -698,7 +707,7 @@ def study_threshold(runs: Sequence[Run]) -> float:
         if study.is_file():
             found.add(float(json.loads(study.read_text())["return_threshold"]))
         else:
-            found.add(default_return_threshold(run.env_name))
+            found.add(default_return_threshold(run.env_name, run.reward))
     if len(found) != 1:
         raise ValueError(
             f"the runs come from studies with different return thresholds {sorted(found)}; "

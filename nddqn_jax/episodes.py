@@ -15,6 +15,20 @@ from envs.outcomes import NAMES as OUTCOMES  # noqa: F401  (index = code; re-exp
 from envs.outcomes import Outcome
 
 
+def task_reward(reward: jax.Array, metrics: dict[str, jax.Array]) -> jax.Array:
+    """The step's reward without its potential-based shaping term (`reward_shaping`):
+    what the logged and evaluated episode returns sum (docs/metrics.md).
+
+    The learner trains on the full reward. The shaping's discounted sum over an episode
+    is fixed by its start and end states, but its undiscounted sum grows with the time
+    spent far from the target, so a return that kept it would rank a circling episode
+    above one that reaches the target. Envs without the term: the reward itself.
+    """
+    shaping = metrics.get("reward_shaping")
+    reward = reward.astype(jnp.float32)
+    return reward if shaping is None else reward - shaping.astype(jnp.float32)
+
+
 def outcome_code(metrics: dict[str, jax.Array]) -> jax.Array:
     """[...] i8 outcome of each step from the env's `success`, `collision`, `timeout`
     metrics ([...] f32 0/1; success wins over collision, collision over time-out)."""
@@ -33,7 +47,7 @@ class EpisodeRecords(NamedTuple):
     """End-of-episode records of one chunk, [C, E]; rows where `done` is False are padding."""
 
     done: jax.Array  # [C, E] bool
-    episode_return: jax.Array  # [C, E] f32
+    episode_return: jax.Array  # [C, E] f32, of `task_reward` (shaping excluded)
     length: jax.Array  # [C, E] i32
     outcome: jax.Array  # [C, E] i8, an `envs.outcomes.Outcome` code
 

@@ -18,13 +18,13 @@ import jax
 import jax.numpy as jnp
 
 from envs.outcomes import Outcome
-from nddqn_jax.episodes import outcome_code
+from nddqn_jax.episodes import outcome_code, task_reward
 
 
 class EvalResult(NamedTuple):
     """Per-episode results, [N] each, and poses [T + 1, N, 3] (NaN after the end)."""
 
-    episode_return: jax.Array  # [N] f32
+    episode_return: jax.Array  # [N] f32 task return (`episodes.task_reward`: no shaping)
     length: jax.Array  # [N] i32 steps
     outcome: jax.Array  # [N] i8 `envs.outcomes.Outcome` (UNFINISHED: cut at max_steps)
     path: Any  # PathMetrics with [N] leaves, as the env reported at the episode end
@@ -126,7 +126,7 @@ def make_evaluate(
             obs = observe(state.obs, step_key, range_noise_std)
             state = env_step(state, policy_fn(params, obs))
             running = ~finished
-            ret = ret + jnp.where(running, state.reward, 0.0)
+            ret = ret + jnp.where(running, task_reward(state.reward, state.metrics), 0.0)
             length = length + running.astype(jnp.int32)
             ends = running & (state.done > 0)
             outcome = jnp.where(ends, outcome_code(state.metrics), outcome)

@@ -55,7 +55,10 @@ def test_ablation_runner_writes_both_tables_for_all_five_configs(tmp_path):
     for r in rows:
         run = next(run for run in runs if run.algo == r["config"])
         row = outputs.summary_row([run], -1000.0)
-        assert np.mean(row["final_return"]) == pytest.approx(float(r["final_return_mean"]))
+        # ablation.csv keeps 6 significant digits
+        assert np.mean(row["final_return"]) == pytest.approx(
+            float(r["final_return_mean"]), rel=1e-5
+        )
         assert row["steps_to_threshold"] == [256.0, 256.0]
     assert all(run.env_name == "grid10" and len(run.seeds) == 2 for run in runs)
     config = json.loads((out / "ablation.json").read_text())
@@ -87,8 +90,11 @@ def test_ablation_runner_writes_both_tables_for_all_five_configs(tmp_path):
 
 
 def test_default_thresholds_and_defaults():
-    assert ablation.default_return_threshold("grid10") == 100.0
-    assert ablation.default_return_threshold("e1") == 350.0
+    assert ablation.default_return_threshold("grid10") == 50.0  # shaped: task return
+    assert ablation.default_return_threshold("grid10", "paper") == 100.0
+    assert ablation.default_return_threshold("e1", "progress") == 350.0
+    with pytest.raises(ValueError, match="reward"):
+        ablation.default_return_threshold("grid10", "sparse")
     with pytest.raises(ValueError, match="--return-threshold"):
         ablation.default_return_threshold("cartpole")
     e1 = ablation.experiment_defaults("e1")

@@ -243,3 +243,67 @@ def test_aggregate_is_mean_and_sample_std_over_finite_seeds():
     np.testing.assert_allclose(agg["spl"]["std"], math.sqrt(0.08))  # ddof = 1
     assert agg["spl"]["n"] == 2
     assert agg["turns"] == {"mean": 3.0, "std": 0.0, "n": 1}
+
+
+class StepCountObservation:
+    """An env whose observation also carries the steps taken so far (from its path
+    metrics), so a policy can replay a fixed action sequence."""
+
+    def __init__(self, env):
+        self.env, self.config = env, env.config
+        self.observation_size, self.action_size = env.observation_size + 1, env.action_size
+
+    def _with_count(self, state):
+        count = state.info["path"].num_steps.astype(jnp.float32)
+        return state.replace(obs=jnp.append(state.obs, count))
+
+    def reset(self, rng):
+        return self._with_count(self.env.reset(rng))
+
+    def step(self, state, action):
+        inner = state.replace(obs=state.obs[:-1])
+        return self._with_count(self.env.step(inner, action))
+
+
+def test_evaluated_return_is_the_task_return_without_the_shaping():
+    """grid10 under `shaped`, the planner's plan replayed: the evaluated return is +100
+    for the target less 1 per entry into the unsafe band, the entries counted here
+    from the true ranges at the recorded poses (numpy, not the reward code); the full
+    reward, with its shaping, is far from it."""
+    import envs
+
+    env = envs.make("grid10", auto_reset=False)
+    plan = jnp.asarray(env.layouts_info[0].plan, jnp.int32)
+    robot = env.config.robot
+
+    def replay(params, obs):
+        del params
+        step = obs[:, -1].astype(jnp.int32)
+        return plan[jnp.minimum(step, plan.shape[0] - 1)]
+
+    wrapped = StepCountObservation(env)
+    evaluate = jax.jit(make_evaluate(wrapped, replay, 1, robot.max_episode_steps + 1))
+    result = jax.device_get(evaluate(None, jax.random.PRNGKey(0)))
+    assert int(result.outcome[0]) == 0  # the plan reaches the target
+    steps = int(result.length[0])
+    poses = np.asarray(result.poses[: steps + 1, 0])
+    ranges = np.asarray(env.ranges_at(jnp.asarray(poses)))
+    safe = ranges.min(axis=1) - robot.radius >= robot.safe_distance
+    entries = int(np.sum(safe[:-1] & ~safe[1:]))
+    assert float(result.episode_return[0]) == pytest.approx(100.0 - entries, abs=1e-3)
+
+    state, full = env.reset(jax.random.PRNGKey(0)), 0.0
+    for a in np.asarray(plan[:steps]):
+        state = env.step(state, jnp.asarray(a))
+        full += float(state.reward)
+    d0 = float(env.distance_at(jnp.asarray(env.start_pose)))
+    assert full - float(result.episode_return[0]) > 0.5 * env.config.reward.shaping_gain * d0
+
+
+def test_task_reward_drops_only_the_shaping_term():
+    from nddqn_jax.episodes import task_reward
+
+    reward = jnp.asarray([101.5, -3.0])
+    metrics = {"reward_shaping": jnp.asarray([1.5, -2.0]), "reward_goal": jnp.asarray([100.0, 0])}
+    np.testing.assert_allclose(task_reward(reward, metrics), [100.0, -1.0])
+    np.testing.assert_allclose(task_reward(reward, {"success": jnp.zeros(2)}), [101.5, -3.0])

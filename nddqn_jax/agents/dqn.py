@@ -48,6 +48,7 @@ from nddqn_jax.episodes import (  # noqa: F401  (OUTCOMES, EpisodeRecords re-exp
     EpisodeRecords,
     episode_totals,
     outcome_code,
+    task_reward,
 )
 from nddqn_jax.presets import PRESETS, SWITCH_NAMES
 
@@ -152,7 +153,7 @@ class TrainState(NamedTuple):
     key: jax.Array  # raw PRNG key data, [2] u32
     env_steps: jax.Array  # [] i32, summed over envs
     num_updates: jax.Array  # [] i32
-    episode_return: jax.Array  # [E] f32, return of the running episode so far
+    episode_return: jax.Array  # [E] f32, task return (no shaping) of the running episode
     episode_length: jax.Array  # [E] i32
 
 
@@ -386,7 +387,7 @@ def make_train(config: DQNConfig, env) -> Agent:
     def record(state: TrainState, env_state):
         """The episode bookkeeping: returns and lengths so far, and this step's records."""
         done = env_state.done > 0
-        episode_return = state.episode_return + env_state.reward.astype(jnp.float32)
+        episode_return = state.episode_return + task_reward(env_state.reward, env_state.metrics)
         episode_length = state.episode_length + 1
         outcome = outcome_code(env_state.metrics)
         records = EpisodeRecords(done, episode_return, episode_length, outcome)

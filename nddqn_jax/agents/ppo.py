@@ -63,7 +63,7 @@ import optax
 from nddqn_jax import networks
 from nddqn_jax import validation as v
 from nddqn_jax.agents.dqn import Agent, ChunkMetrics
-from nddqn_jax.episodes import EpisodeRecords, episode_totals, outcome_code
+from nddqn_jax.episodes import EpisodeRecords, episode_totals, outcome_code, task_reward
 
 
 @dataclasses.dataclass(frozen=True)
@@ -211,7 +211,7 @@ class PPOTrainState(NamedTuple):
     key: jax.Array  # raw PRNG key data, [2] u32
     env_steps: jax.Array  # [] i32, summed over envs
     num_updates: jax.Array  # [] i32, gradient updates so far
-    episode_return: jax.Array  # [E] f32, unscaled return of the running episode so far
+    episode_return: jax.Array  # [E] f32, task return (unscaled, no shaping) so far
     episode_length: jax.Array  # [E] i32
 
 
@@ -504,9 +504,9 @@ def make_train(config: PPOConfig, env) -> Agent:
             done = env_state.done > 0
             truncated = env_state.info["truncation"] > 0
             reward = env_state.reward.astype(jnp.float32)
-            episode_return = episode_return + reward
-            episode_length = episode_length + 1
             metrics = env_state.metrics
+            episode_return = episode_return + task_reward(reward, metrics)
+            episode_length = episode_length + 1
             record = EpisodeRecords(done, episode_return, episode_length, outcome_code(metrics))
             transition = Rollout(
                 obs=obs,
