@@ -49,7 +49,9 @@ a reward without distance terms, builds no field.
 ``reward_safety``, ``reward_progress``, ``reward_shaping`` (the parts of
 ``robot.RewardParts``) and ``success``, ``collision``, ``timeout`` (0/1).
 ``state.info``: ``robot`` (``RobotState``), ``map`` ([] i32 layout index), ``key``,
-``truncation``, ``last_obs``, ``last_pose``, ``path``.
+``truncation``, ``last_obs``, ``last_pose``, ``path``; in the ``random-pairs`` task
+(``GridConfig.task``) also ``pair`` (target index), ``start`` (pose), ``target`` and
+``shortest`` (the pair's geodesic length, metres) of the running episode.
 """
 
 from __future__ import annotations
@@ -315,6 +317,12 @@ class GridConfig:
       map_path: a text or PNG map file to use instead of the committed layout
         (``envs/map_files.py``; ``size`` is then ignored); env ``grid-file``.
       map_start, map_target: ``(i, j)`` cells replacing the file's start/target marks.
+      task: ``"fixed"`` (the map's start and target) or ``"random-pairs"``: every
+        episode starts at a random free cell centre with a random heading and drives to
+        one of ``num_pair_targets`` targets drawn with ``pair_seed`` when the env is
+        built, at least ``min_pair_distance`` metres away along the free space
+        (``planning.random_pairs``); ``info["shortest"]`` is the pair's geodesic
+        length, for SPL. Single-map envs only.
     """
 
     size: int = 10
@@ -328,6 +336,10 @@ class GridConfig:
     map_path: str | None = None
     map_start: tuple[int, int] | None = None
     map_target: tuple[int, int] | None = None
+    task: str = "fixed"
+    num_pair_targets: int = 32
+    pair_seed: int = 0
+    min_pair_distance: float = 2.0
 
     def __post_init__(self):
         if not (isinstance(self.size, int) and self.size >= 5):
@@ -369,6 +381,19 @@ class GridConfig:
                 raise ValueError(f"{name} must be None or a pair of ints (i, j), got {cell!r}")
             if cell is not None and self.map_path is None:
                 raise ValueError(f"{name} needs map_path (it moves a file map's mark)")
+        if self.task not in GRID_TASKS:
+            raise ValueError(f"task must be one of {GRID_TASKS}, got {self.task!r}")
+        if self.task == "random-pairs" and self.random_maps:
+            raise ValueError("task='random-pairs' needs one map (not random_maps=True)")
+        if not (isinstance(self.num_pair_targets, int) and self.num_pair_targets >= 1):
+            raise ValueError(f"num_pair_targets must be an int >= 1, got {self.num_pair_targets!r}")
+        if not isinstance(self.pair_seed, int):
+            raise ValueError(f"pair_seed must be an int, got {self.pair_seed!r}")
+        if not self.min_pair_distance >= 0.0:
+            raise ValueError(f"min_pair_distance must be >= 0, got {self.min_pair_distance}")
+
+
+GRID_TASKS = ("fixed", "random-pairs")
 
 
 def default_config(size: int = 10, random_maps: bool = False) -> GridConfig:
@@ -441,12 +466,26 @@ class GridEnv(Env):
             self._fields = None
         self._start_pose = jnp.asarray(self.start_pose)
         self._target = jnp.asarray(self.target)
+        self.pairs = None
+        if config.task == "random-pairs":
+            self.pairs = planning.random_pairs(
+                pool[0].occupancy,
+                self.start_pose[:2],
+                radius=config.robot.radius,
+                num_targets=config.num_pair_targets,
+                seed=config.pair_seed,
+                min_distance=config.min_pair_distance,
+                resolution=self.field_resolution,
+            )
+            self._pairs = jax.tree_util.tree_map(jnp.asarray, self.pairs)
         # True ranges at the start of every layout: a reset is then a lookup.
         self._start_ranges = jax.jit(
             jax.vmap(lambda m: pose_ranges(self._layouts, config.robot, self._start_pose, m))
         )(jnp.arange(len(pool), dtype=jnp.int32))
-        # Randomness is only needed for range noise or for drawing maps.
-        self._needs_key = config.robot.range_noise_std > 0 or len(pool) > 1
+        # Randomness is only needed for range noise or for drawing maps or pairs.
+        self._needs_key = (
+            config.robot.range_noise_std > 0 or len(pool) > 1 or self.pairs is not None
+        )
 
     # -- introspection ------------------------------------------------------
 
@@ -540,20 +579,54 @@ class GridEnv(Env):
         radius = self.config.robot.radius
         return lambda poses: disc_collides_codes(self._codes, poses[:, :2], radius, map_index)
 
-    def _distance_fn(self, map_index):
-        """``pose [3] -> []``: the reward's distance (None: Euclidean, ``robot``'s default)."""
+    def _distance_fn(self, map_index, pair=None):
+        """``pose [3] -> []``: the reward's distance (None: Euclidean, ``robot``'s default);
+        in the random-pairs task, to the target of ``pair`` (its field)."""
         if self._fields is None:
             return None
+        if pair is not None:
+            fields = self._pairs.fields
+            return lambda pose: field_lookup(fields, pose[:2], self.field_resolution, pair)
         return lambda pose: field_lookup(self._fields, pose[:2], self.field_resolution, map_index)
+
+    def _draw_pair(self, key: jax.Array) -> dict:
+        """A random-pairs episode's pair from ``key``: ``{"pair": [] i32 target index,
+        "start": [3] pose, "target": [2], "shortest": [] f32 metres}``."""
+        target_key, start_key, heading_key = jax.random.split(key, 3)
+        pairs = self._pairs
+        pair = jax.random.randint(target_key, (), 0, pairs.targets.shape[0], dtype=jnp.int32)
+        logits = jnp.where(pairs.valid[pair], 0.0, -jnp.inf)
+        start = jax.random.categorical(start_key, logits)
+        heading = jax.random.uniform(heading_key, (), minval=-jnp.pi, maxval=jnp.pi)
+        pose = jnp.concatenate([pairs.starts[start], heading[None]]).astype(jnp.float32)
+        return {
+            "pair": pair,
+            "start": pose,
+            "target": pairs.targets[pair],
+            "shortest": pairs.shortest[pair, start],
+        }
 
     def _new_episode(
         self, key: jax.Array, map_index: jax.Array | int | None = None
-    ) -> tuple[rb.RobotState, jax.Array, jax.Array]:
-        """A fresh episode from ``key``: (robot state, obs ``[O]``, map index ``[]`` i32).
+    ) -> tuple[rb.RobotState, jax.Array, jax.Array, dict]:
+        """A fresh episode from ``key``: (robot state, obs ``[O]``, map index ``[]`` i32,
+        the random-pairs task's info entries or ``{}``).
 
         ``map_index``: the layout (default: drawn from ``key`` in random mode).
         """
         map_key, noise_key = jax.random.split(key)
+        if self.pairs is not None:
+            pair = self._draw_pair(map_key)
+            map_index = jnp.zeros((), jnp.int32)
+            robot_state, obs = rb.robot_reset(
+                self.config.robot,
+                pair["start"],
+                pair["target"],
+                noise_key,
+                self._ranges_fn(map_index),
+                self._distance_fn(map_index, pair["pair"]),
+            )
+            return robot_state, obs, map_index, pair
         if map_index is not None:
             map_index = jnp.asarray(map_index, jnp.int32)
         elif self.num_maps > 1:
@@ -569,7 +642,7 @@ class GridEnv(Env):
             lambda _: ranges,
             self._distance_fn(map_index),
         )
-        return robot_state, obs, map_index
+        return robot_state, obs, map_index, {}
 
     def reset(self, rng: jax.Array) -> State:
         """Start an episode. ``rng``: a PRNG key. Returns a ``State`` with ``obs [O]`` f32."""
@@ -579,7 +652,7 @@ class GridEnv(Env):
         """``reset`` on layout ``map_index`` of the pool (default: drawn, in random mode);
         later auto-resets draw as usual."""
         episode_key, carry_key = jax.random.split(rng)
-        robot_state, obs, map_index = self._new_episode(episode_key, map_index)
+        robot_state, obs, map_index, pair = self._new_episode(episode_key, map_index)
         zero = jnp.zeros((), jnp.float32)
         metrics = {name: zero for name in _METRIC_NAMES}
         info = {
@@ -590,6 +663,7 @@ class GridEnv(Env):
             "last_obs": obs,
             "last_pose": robot_state.pose,
             "path": robot_state.metrics,
+            **pair,
         }
         return State(
             pipeline_state=None, obs=obs, reward=zero, done=zero, metrics=metrics, info=info
@@ -605,16 +679,17 @@ class GridEnv(Env):
             key, noise_key, reset_key = jax.random.split(key, 3)
         else:
             noise_key = reset_key = key
+        pair = info.get("pair")
         out = rb.robot_step(
             config.robot,
             config.reward,
             info["robot"],
             jnp.asarray(action).astype(jnp.int32),
-            self._target,
+            self._target if pair is None else info["target"],
             noise_key,
             self._ranges_fn(map_index),
             self._collides_fn(map_index),
-            self._distance_fn(map_index),
+            self._distance_fn(map_index, pair),
         )
         done = out.terminated | out.truncated
         f32 = lambda b: b.astype(jnp.float32)
@@ -629,11 +704,15 @@ class GridEnv(Env):
             "timeout": f32(out.truncated),
         }
         robot_state, obs = out.state, out.obs
+        pair_info = {
+            key: info[key] for key in ("pair", "start", "target", "shortest") if key in info
+        }
         if config.auto_reset:
-            fresh_robot, fresh_obs, fresh_map = self._new_episode(reset_key)
+            fresh_robot, fresh_obs, fresh_map, fresh_pair = self._new_episode(reset_key)
             robot_state = rb.where_done(done, fresh_robot, robot_state)
             obs = jnp.where(done, fresh_obs, obs)
             map_index = jnp.where(done, fresh_map, map_index)
+            pair_info = rb.where_done(done, fresh_pair, pair_info)
         # Start from the incoming info so keys added by wrappers (brax's) survive.
         new_info = {
             **info,
@@ -644,6 +723,7 @@ class GridEnv(Env):
             "last_obs": out.obs,
             "last_pose": out.state.pose,
             "path": out.state.metrics,
+            **pair_info,
         }
         return state.replace(
             obs=obs, reward=out.reward, done=f32(done), metrics=metrics, info=new_info

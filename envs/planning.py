@@ -453,3 +453,70 @@ def distance_field(
     finite = np.isfinite(dist)
     cap = dist[finite].max() if finite.any() else 0.0
     return np.where(finite, dist, cap).astype(np.float32)
+
+
+class PairTable(NamedTuple):
+    """Random start/goal pairs of a grid map (``random_pairs``); ``T`` targets, ``C`` starts.
+
+    targets ``[T, 2]`` and starts ``[C, 2]``: cell centres (metres) where the robot disc
+    fits, all in the free region of the map's own start; fields ``[T, NY, NX]``:
+    ``distance_field`` of each target; shortest ``[T, C]``: the geodesic start-to-target
+    length read from that field (metres); valid ``[T, C]``: the start is at least
+    ``min_distance`` from the target along the free space.
+    """
+
+    targets: np.ndarray
+    starts: np.ndarray
+    fields: np.ndarray
+    shortest: np.ndarray
+    valid: np.ndarray
+
+
+def random_pairs(
+    occupancy: np.ndarray,
+    start: np.ndarray,
+    *,
+    radius: float,
+    num_targets: int,
+    seed: int,
+    min_distance: float,
+    resolution: float = FIELD_RESOLUTION,
+) -> PairTable:
+    """Start/goal pairs for the random-pairs task of a grid map (``GridConfig.task``).
+
+    Candidates are the centres of the free cells where the robot disc fits and that the
+    free space connects to ``start [2]`` (4-connected components of ``inflated_free``,
+    which is the connectivity of ``distance_field``'s graph); ``num_targets`` of them
+    (all if fewer) are drawn with ``seed`` as targets. A pair is valid when its geodesic
+    length is at least ``min_distance``. Raises ValueError when no pair is.
+    """
+    from scipy import ndimage
+
+    occupancy = np.asarray(occupancy, bool)
+    free = inflated_free(occupancy, radius, resolution)
+    labels, _ = ndimage.label(free)
+
+    def node(xy):
+        a = np.clip(np.floor(np.asarray(xy)[..., 0] / resolution).astype(int), 0, free.shape[1] - 1)
+        b = np.clip(np.floor(np.asarray(xy)[..., 1] / resolution).astype(int), 0, free.shape[0] - 1)
+        return b, a
+
+    region = labels[node(start)]
+    if region == 0:
+        raise ValueError("random_pairs: the map's start is not free for the robot disc")
+    j, i = np.nonzero(~occupancy)
+    centres = np.stack([i + 0.5, j + 0.5], axis=1).astype(np.float32)
+    b, a = node(centres)
+    starts = centres[free[b, a] & (labels[b, a] == region)]
+    rng = np.random.default_rng(seed)
+    pick = rng.choice(len(starts), size=min(num_targets, len(starts)), replace=False)
+    targets = starts[np.sort(pick)]
+    fields = np.stack([distance_field(occupancy, t, radius=radius, resolution=resolution)
+                       for t in targets])  # fmt: skip
+    lookup = jax.vmap(lambda t: grid.field_lookup(jnp.asarray(fields), jnp.asarray(starts),
+                                                  resolution, t))  # fmt: skip
+    shortest = np.asarray(lookup(jnp.arange(len(targets))), np.float32)  # [T, C], bilinear
+    valid = shortest >= min_distance
+    if not valid.any():
+        raise ValueError(f"random_pairs: no start is {min_distance} m from any target")
+    return PairTable(targets, starts, fields.astype(np.float32), shortest, valid)

@@ -168,6 +168,22 @@ def train_and_evaluate(
         spec.train_env_overrides.get("task") == "random-goals"
         and spec.eval_env_overrides.get("task") == "tour"
     )
+    # A single grid map is also evaluated on random start/goal pairs (SPL per pair).
+    random_pairs_env = None
+    eval_config = getattr(eval_env, "config", None)
+    if (
+        spec.extra_evaluations
+        and getattr(eval_config, "task", None) == "fixed"
+        and getattr(eval_env, "num_maps", 0) == 1
+    ):
+        random_pairs_env = make_env(
+            session,
+            spec.env,
+            **gamma,
+            **spec.env_overrides,
+            **spec.eval_env_overrides,
+            task="random-pairs",
+        )
     evaluation = reports.evaluate_and_write(
         out,
         agent,
@@ -176,6 +192,7 @@ def train_and_evaluate(
         spec.eval_episodes,
         spec.run,
         random_goals_env=env if tour_from_random_goals and spec.extra_evaluations else None,
+        random_pairs_env=random_pairs_env,
         robustness=spec.extra_evaluations,
     )
     session.check(f"during the evaluation of {spec.algo} (its training is complete)")

@@ -58,7 +58,12 @@ def _nan_to_none(tree):
 
 
 def episode_metrics(result, shortest_length: float | None, action_duration: float = 1.0):
-    """The metrics of one seed's evaluation (docs/metrics.md); numpy arrays of [N] leaves."""
+    """The metrics of one seed's evaluation (docs/metrics.md); numpy arrays of [N] leaves.
+
+    `shortest_length`: the env's one shortest path (metres), or None; a result with its
+    own per-episode `shortest` (random start/goal pairs) uses that instead."""
+    if getattr(result, "shortest", None) is not None:
+        shortest_length = np.asarray(result.shortest, dtype=float)
     outcome = np.asarray(result.outcome)
     success = outcome == Outcome.SUCCESS
     path = result.path
@@ -84,10 +89,11 @@ def episode_metrics(result, shortest_length: float | None, action_duration: floa
         metrics["legs_reached"] = float(np.sum(legs))
         metrics["legs_attempted"] = float(np.sum(attempted))
         metrics["per_leg_success"] = float(np.sum(legs) / max(np.sum(attempted), 1.0))
-    if shortest_length:
-        metrics["length_ratio"] = _mean(length[success] / shortest_length)
+    if shortest_length is not None and np.all(np.asarray(shortest_length) > 0):
+        shortest = np.broadcast_to(np.asarray(shortest_length, dtype=float), length.shape)
+        metrics["length_ratio"] = _mean(length[success] / shortest[success])
         metrics["spl"] = float(
-            np.mean(np.where(success, shortest_length / np.maximum(length, shortest_length), 0.0))
+            np.mean(np.where(success, shortest / np.maximum(length, shortest), 0.0))
         )
     return metrics
 
@@ -117,6 +123,7 @@ def _episode_limit(env) -> int:
 # PRNGKey(seed + k) and their splits), so seeds are compared on the same episodes.
 EVAL_KEY = 20_261_215
 RANDOM_GOAL_EPISODES = 200
+RANDOM_PAIR_EPISODES = 200
 NOISE_STDS = (0.01, 0.05, 0.08)  # metres, on the observed ranges
 JITTER = (0.3, 0.5)  # start jitter: up to 0.3 m from the start, up to 0.5 rad of heading
 
@@ -203,6 +210,7 @@ def evaluate_and_write(
     run_config,
     *,
     random_goals_env=None,
+    random_pairs_env=None,
     robustness: bool = True,
 ):
     """Greedy evaluation of every seed; writes eval.json and eval_paths.npz.
@@ -212,6 +220,9 @@ def evaluate_and_write(
     fixed `EVAL_KEY`:
     - `random_goals`: `RANDOM_GOAL_EPISODES` episodes of `random_goals_env` (E1/E2:
       a random start and 7 random goals), when given;
+    - `random_pairs`: `RANDOM_PAIR_EPISODES` episodes of `random_pairs_env` (grid
+      maps: a random start and heading, one random target; SPL against each pair's
+      own shortest path), when given;
     - `robustness`: the main task under range noise of each of `NOISE_STDS`, and from
       a jittered start (`JITTER`, MJX scenes only), `num_episodes` each;
       `robustness=False` skips it.
@@ -246,6 +257,9 @@ def evaluate_and_write(
     if random_goals_env is not None:
         goals = _evaluator(agent, random_goals_env, RANDOM_GOAL_EPISODES)(params, fixed_keys)
         evaluation["random_goals"] = _section(goals, num_seeds, None, RANDOM_GOAL_EPISODES)
+    if random_pairs_env is not None:
+        pairs = _evaluator(agent, random_pairs_env, RANDOM_PAIR_EPISODES)(params, fixed_keys)
+        evaluation["random_pairs"] = _section(pairs, num_seeds, None, RANDOM_PAIR_EPISODES)
     if robustness:
         rows = {}
         for std in NOISE_STDS:
@@ -343,9 +357,11 @@ def _section_row(name: str, section: dict[str, Any]) -> str:
         legs = f"{pool['legs_reached'] / max(pool['legs_attempted'], 1):.3f} "
         legs += _wilson_text(pool["per_leg_wilson95"])
     collision = agg.get("collision_rate", {}).get("mean", math.nan)
+    spl = agg.get("spl", {}).get("mean")
+    spl = "n/a" if spl is None or not math.isfinite(spl) else f"{spl:.3f}"
     return (
         f"| {name} | {pool['episodes']} | {success} {_wilson_text(pool['success_wilson95'])} "
-        f"| {legs} | {collision:.3f} |"
+        f"| {legs} | {collision:.3f} | {spl} |"
     )
 
 
@@ -356,12 +372,14 @@ def _sections_markdown(evaluation: dict[str, Any]) -> list[str]:
         "",
         "Over every episode of every seed (95 % Wilson score intervals over episodes):",
         "",
-        "| evaluation | episodes | success | per-leg success | collision rate |",
-        "|---|---|---|---|---|",
+        "| evaluation | episodes | success | per-leg success | collision rate | SPL |",
+        "|---|---|---|---|---|---|",
         _section_row("main task", {**evaluation, "pooled": evaluation["pooled"]}),
     ]
     if "random_goals" in evaluation:
         lines.append(_section_row("random start, 7 random goals", evaluation["random_goals"]))
+    if "random_pairs" in evaluation:
+        lines.append(_section_row("random start/goal pairs", evaluation["random_pairs"]))
     robustness = evaluation.get("robustness", {})
     for std in robustness.get("noise_stds_m", []):
         lines.append(_section_row(f"range noise σ = {std:g} m", robustness[f"noise_{std:g}"]))

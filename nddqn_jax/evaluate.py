@@ -37,6 +37,10 @@ class EvalResult(NamedTuple):
     # (NaN after the end; the final step shows the movers where they were one step
     # before, since the auto-reset has already moved them); None for envs without.
     movers: Any = None
+    # [N] f32 shortest path length of each episode's own start and target (metres), for
+    # envs that draw them (the grid maps' random-pairs task: ``info["shortest"]``);
+    # None for envs with one start and target (their ``shortest_length``).
+    shortest: Any = None
 
 
 def noisy_observation(
@@ -119,6 +123,7 @@ def make_evaluate(
             jnp.zeros((num_episodes,), jnp.int32),  # legs reached
         )
         movers0 = movers_of(state)
+        shortest = state.info.get("shortest")
 
         def body(carry, step_key):
             state, finished, ret, length, outcome, path, legs = carry
@@ -150,6 +155,6 @@ def make_evaluate(
             recorded, movers = recorded
             movers = jnp.concatenate([movers0[None], movers], axis=0)
         poses = jnp.concatenate([first, recorded], axis=0)
-        return EvalResult(ret, length, outcome, path, poses, legs, movers)
+        return EvalResult(ret, length, outcome, path, poses, legs, movers, shortest)
 
     return evaluate

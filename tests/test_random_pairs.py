@@ -1,0 +1,108 @@
+"""The grid maps' random start/goal pairs (`GridConfig.task = "random-pairs"`) and the
+per-pair SPL of the evaluation, against independent references: the A* planner of
+`envs.planning` for the pair lengths, the robot-disc collision test for the starts,
+and hand-computed SPL cases."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import envs
+from envs import planning
+from experiments.report import episode_metrics
+from nddqn_jax.evaluate import EvalResult
+
+
+@pytest.fixture(scope="module")
+def env():
+    return envs.make("grid10", task="random-pairs", auto_reset=False)
+
+
+@pytest.fixture(scope="module")
+def starts(env):
+    return jax.device_get(jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.key(3), 64)))
+
+
+def test_pairs_are_free_reachable_far_enough_and_their_lengths_match_a_star(env, starts):
+    info = starts.info
+    robot = env.config.robot
+    assert not np.any(np.asarray(env.collides_at(jnp.asarray(info["start"]))))
+    assert np.all(info["shortest"] >= env.config.min_pair_distance)
+    targets = {tuple(t) for t in np.asarray(env.pairs.targets)}
+    assert {tuple(t) for t in np.asarray(info["target"])} <= targets
+    assert len({tuple(t) for t in np.asarray(info["target"])}) > 8  # varied
+    assert np.ptp(np.asarray(info["start"])[:, 2]) > 4.0  # headings over the circle
+    for k in range(8):  # A* on its own 0.2 m lattice: within its 8-connected error
+        a_star = planning.shortest_path_length(
+            env.occupancy, info["start"][k, :2], info["target"][k], radius=robot.radius
+        )
+        assert np.isfinite(a_star)
+        assert info["shortest"][k] == pytest.approx(a_star, rel=0.06, abs=0.3)
+    # The observation names the pair's target: distance and bearing from the start.
+    delta = np.asarray(info["target"]) - np.asarray(info["start"])[:, :2]
+    distance = np.hypot(delta[:, 0], delta[:, 1])
+    np.testing.assert_allclose(
+        starts.obs[:, robot.num_sensors], np.minimum(distance / robot.distance_scale, 1.0),
+        rtol=1e-5, atol=1e-5,
+    )  # fmt: skip
+
+
+def test_reaching_the_pairs_target_ends_the_episode_with_success(env, starts):
+    one = jax.tree_util.tree_map(lambda x: jnp.asarray(x[0]), starts)
+    target = one.info["target"]
+    pose = jnp.asarray([target[0] - 0.5, target[1], 0.0], jnp.float32)  # 0.5 m west, facing it
+    if bool(env.collides_at(pose)):
+        pytest.skip("the square west of this target is blocked")
+    robot_state = one.info["robot"]._replace(pose=pose)
+    state = one.replace(info={**one.info, "robot": robot_state})
+    straight = env.config.robot.omegas.index(0.0)
+    nxt = env.step(state, jnp.asarray(straight))
+    assert float(nxt.metrics["success"]) == 1.0 and float(nxt.done) == 1.0
+
+
+def test_an_episode_keeps_its_pair_and_a_reset_draws_a_new_one():
+    env = envs.make("grid10", task="random-pairs")  # auto-reset on
+    state = env.reset(jax.random.key(0))
+    step = jax.jit(env.step)
+    first = np.asarray(state.info["target"])
+    changed = False
+    for _ in range(60):
+        nxt = step(state, jnp.asarray(3))
+        if float(nxt.done) == 0:
+            np.testing.assert_array_equal(np.asarray(nxt.info["target"]), first)
+        else:
+            changed = not np.array_equal(np.asarray(nxt.info["target"]), first) or not (
+                np.array_equal(np.asarray(nxt.info["start"]), np.asarray(state.info["start"]))
+            )
+            break
+        state = nxt
+    assert changed
+
+
+def test_random_pairs_is_refused_where_it_cannot_work():
+    with pytest.raises(ValueError, match="task must be one of"):
+        envs.make("grid10", task="random-goals")
+    with pytest.raises(ValueError, match="needs one map"):
+        envs.make("grid10-random", task="random-pairs")
+
+
+def _result(outcome, length, shortest):
+    n = len(outcome)
+    path = type("P", (), {})()
+    path.num_steps = np.ones(n)
+    path.path_length = np.asarray(length, float)
+    path.num_turns = np.zeros(n)
+    path.curvature_sum = np.zeros(n)
+    return EvalResult(np.zeros(n), np.ones(n, int), np.asarray(outcome, np.int8), path,
+                      None, None, None, np.asarray(shortest, float))  # fmt: skip
+
+
+def test_spl_uses_each_episodes_own_shortest_path():
+    # success 10 of 8 m: 0.8; success 4 of 5 m (shorter than the plan's length): 1.0;
+    # a crash counts 0. Length ratio over the successes: (10/8 + 4/5) / 2.
+    m = episode_metrics(_result([0, 0, 1], [10.0, 4.0, 1.0], [8.0, 5.0, 3.0]), 99.0)
+    assert m["spl"] == pytest.approx((0.8 + 1.0 + 0.0) / 3)
+    assert m["length_ratio"] == pytest.approx((10 / 8 + 4 / 5) / 2)
