@@ -181,6 +181,68 @@ def _section(results, num_seeds: int, shortest: float | None, episodes: int) -> 
     }
 
 
+SEEN_STEPS = 3  # a mover counts as seen when it was in the sensor fan in the last 3 steps
+COLLISION_CLASSES = ("static", "mover_seen", "mover_unseen")
+
+
+def classify_collisions(env, results, seen_steps: int = SEEN_STEPS) -> dict[str, Any] | None:
+    """Each collision of an evaluation with movers (E2) as `static` (the robot was
+    nearer a wall or box than any mover when it stopped), `mover_seen` (a mover, which
+    stood inside the sensor fan's angles and within range, counting its radius, at one
+    of the last `seen_steps` recorded poses) or `mover_unseen` (a mover that never did).
+
+    `results`: a batched `EvalResult` ([S, ...] leaves, with `movers`). The collision
+    pose is the last one recorded (`last_pose`: the last collision-free sub-step) with
+    the movers recorded beside it. Returns counts and shares over all seeds, or None
+    for results without movers. The fan is `RobotConfig.sensor_angles`' extent.
+    """
+    if results.movers is None:
+        return None
+    robot = env.config.robot
+    mover_radius = float(env.config.layout.mover_radius)
+    low, high = min(robot.sensor_angles), max(robot.sensor_angles)
+    poses = np.asarray(results.poses)  # [S, T + 1, N, 3]
+    movers = np.asarray(results.movers)  # [S, T + 1, N, M, 2]
+    outcome = np.asarray(results.outcome)  # [S, N]
+    length = np.asarray(results.length)  # [S, N]
+    counts = dict.fromkeys(COLLISION_CLASSES, 0)
+    seeds, episodes = np.nonzero(outcome == Outcome.COLLISION)
+    if seeds.size:
+        end = length[seeds, episodes]
+        pose = poses[seeds, end, episodes]  # [K, 3]
+        mover = movers[seeds, end, episodes]  # [K, M, 2]
+        far = np.full_like(mover, 1e4)  # the static scene alone
+        static = np.asarray(env.clearance_at(jnp.asarray(pose), jnp.asarray(far)))
+        gap = np.linalg.norm(mover - pose[:, None, :2], axis=-1) - mover_radius - robot.radius
+        nearest = np.argmin(gap, axis=1)  # [K]
+        for k in range(seeds.size):
+            if static[k] <= gap[k, nearest[k]]:
+                counts["static"] += 1
+                continue
+            seen = False
+            for t in range(max(0, end[k] - seen_steps + 1), end[k] + 1):
+                x, y, theta = poses[seeds[k], t, episodes[k]]
+                mx, my = movers[seeds[k], t, episodes[k], nearest[k]]
+                dist = math.hypot(mx - x, my - y)
+                bearing = math.atan2(my - y, mx - x) - theta
+                bearing = (bearing + math.pi) % (2 * math.pi) - math.pi
+                half = math.asin(min(1.0, mover_radius / max(dist, 1e-9)))
+                in_fan = low - half <= bearing <= high + half
+                seen |= in_fan and dist - mover_radius <= robot.max_range
+            counts["mover_seen" if seen else "mover_unseen"] += 1
+    total = int(seeds.size)
+    return {
+        "collisions": total,
+        **counts,
+        "shares": {name: (counts[name] / total if total else None) for name in COLLISION_CLASSES},
+        "definition": (
+            f"static: nearer a static obstacle than any mover at the collision; mover_seen: "
+            f"the mover was within the sensor fan ({low:.3g}..{high:.3g} rad, its radius "
+            f"counted) and {robot.max_range:g} m at one of the last {seen_steps} poses"
+        ),
+    }
+
+
 def jittered_reset(env, radius: float, max_angle: float):
     """`reset_fn(key)` for `make_evaluate`: the env's first pose, moved by up to `radius`
     metres (uniform over the disc) and turned by up to `max_angle` radians; None for
@@ -240,6 +302,7 @@ def evaluate_and_write(
     evaluation = {
         "episodes_per_seed": num_episodes,
         "seeds": [run_config.seed + k for k in range(num_seeds)],
+        **_collision_section(env, results),
         "per_seed": per_seed,
         "aggregate": aggregate(per_seed),
         "pooled": pooled(results),
@@ -256,7 +319,10 @@ def evaluate_and_write(
     }
     if random_goals_env is not None:
         goals = _evaluator(agent, random_goals_env, RANDOM_GOAL_EPISODES)(params, fixed_keys)
-        evaluation["random_goals"] = _section(goals, num_seeds, None, RANDOM_GOAL_EPISODES)
+        evaluation["random_goals"] = {
+            **_section(goals, num_seeds, None, RANDOM_GOAL_EPISODES),
+            **_collision_section(random_goals_env, goals),
+        }
     if random_pairs_env is not None:
         pairs = _evaluator(agent, random_pairs_env, RANDOM_PAIR_EPISODES)(params, fixed_keys)
         evaluation["random_pairs"] = _section(pairs, num_seeds, None, RANDOM_PAIR_EPISODES)
@@ -344,6 +410,11 @@ def write_figures(out: Path, env, result, evaluation, label: str) -> None:
     )
 
 
+def _collision_section(env, results) -> dict[str, Any]:
+    classes = classify_collisions(env, results)
+    return {} if classes is None else {"collision_classes": classes}
+
+
 def _wilson_text(low_high) -> str:
     low, high = low_high
     return f"[{low:.3f}, {high:.3f}]"
@@ -387,6 +458,17 @@ def _sections_markdown(evaluation: dict[str, Any]) -> list[str]:
         jitter = robustness["jitter"]
         name = f"start jitter ≤ {jitter['radius_m']:g} m, ≤ {jitter['max_angle_rad']:g} rad"
         lines.append(_section_row(name, robustness["start_jitter"]))
+    for name, section in (
+        ("main task", evaluation),
+        ("random goals", evaluation.get("random_goals")),
+    ):
+        classes = (section or {}).get("collision_classes")
+        if classes and classes["collisions"]:
+            shares = ", ".join(
+                f"{key.replace('_', ' ')} {classes['shares'][key]:.0%}" for key in COLLISION_CLASSES
+            )
+            lines.append("")
+            lines.append(f"Collisions of the {name} ({classes['collisions']}): {shares}.")
     return lines
 
 

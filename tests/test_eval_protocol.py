@@ -167,3 +167,54 @@ def test_evaluate_and_write_adds_the_robustness_sections(tmp_path):
     assert (tmp_path / "eval.json").is_file()
     text = "\n".join(report._sections_markdown(evaluation))
     assert "range noise σ = 0.05 m" in text and "main task" in text
+
+
+class WallAtFive:
+    """A stub scene for `classify_collisions`: one wall at x = 5 m, movers of 0.25 m."""
+
+    def __init__(self):
+        self.config = SimpleNamespace(
+            robot=rb.RobotConfig(), layout=SimpleNamespace(mover_radius=0.25)
+        )
+
+    def clearance_at(self, xy, mover_xy):
+        del mover_xy  # called with the movers far away: the static scene alone
+        return 5.0 - np.asarray(xy)[..., 0] - self.config.robot.radius
+
+
+def test_collision_classes_by_hand():
+    """Five episodes, poses [T + 1 = 5] each, one mover; the robot heads along +x.
+    0: stops 0.05 m from the wall, the mover far away -> static.
+    1: the mover 0.6 m ahead at the end -> mover_seen.
+    2: the mover 0.6 m behind for the whole episode -> mover_unseen (behind the fan).
+    3: a success -> not a collision.
+    4: the mover ahead 4 steps before the end only, behind in the last 3 -> unseen.
+    5: the mover 0.6 m to the left (bearing +90 deg, the fan's edge) -> seen."""
+    robot = rb.RobotConfig()
+    steps = 5
+    poses = np.zeros((1, steps, 6, 3), np.float32)
+    movers = np.zeros((1, steps, 6, 1, 2), np.float32)
+    poses[0, :, :, :2] = (1.0, 1.0)
+    movers[0, :, :, 0] = (-50.0, -50.0)
+    poses[0, :, 0, 0] = 5.0 - robot.radius - 0.05
+    movers[0, :, 1, 0] = (1.6, 1.0)
+    movers[0, :, 2, 0] = (0.4, 1.0)
+    movers[0, :, 4, 0] = (0.4, 1.0)
+    movers[0, 0, 4, 0] = (1.6, 1.0)  # t = 0: in front; the episode ends at t = 4
+    movers[0, :, 5, 0] = (1.0, 1.6)
+    outcome = np.asarray([[1, 1, 1, 0, 1, 1]], np.int8)
+    length = np.asarray([[4, 4, 4, 4, 4, 4]], np.int32)
+    results = SimpleNamespace(poses=poses, movers=movers, outcome=outcome, length=length)
+    classes = report.classify_collisions(WallAtFive(), results)
+    assert classes["collisions"] == 5
+    assert (classes["static"], classes["mover_seen"], classes["mover_unseen"]) == (1, 2, 2)
+    assert classes["shares"]["mover_seen"] == pytest.approx(0.4)
+    # Out of range: the same mover ahead at 4.5 m only (max range 4 m) is unseen.
+    far = results.movers.copy()
+    far[0, :4, 1, 0] = (1.0 + 4.5 + 0.25, 1.0)
+    far[0, 4, 1, 0] = (0.4, 1.0)  # it reaches the robot from behind at the end
+    classes = report.classify_collisions(
+        WallAtFive(), SimpleNamespace(**{**vars(results), "movers": far})
+    )
+    assert (classes["mover_seen"], classes["mover_unseen"]) == (1, 3)
+    assert report.classify_collisions(WallAtFive(), SimpleNamespace(movers=None)) is None
