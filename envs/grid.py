@@ -322,7 +322,9 @@ class GridConfig:
         one of ``num_pair_targets`` targets drawn with ``pair_seed`` when the env is
         built, at least ``min_pair_distance`` metres away along the free space
         (``planning.random_pairs``); ``info["shortest"]`` is the pair's geodesic
-        length, for SPL. Single-map envs only.
+        length, for SPL. ``"random-starts"``: the same random starts, to the map's own
+        target (exploring starts for training; evaluate on ``"fixed"``). Single-map
+        envs only.
     """
 
     size: int = 10
@@ -383,8 +385,8 @@ class GridConfig:
                 raise ValueError(f"{name} needs map_path (it moves a file map's mark)")
         if self.task not in GRID_TASKS:
             raise ValueError(f"task must be one of {GRID_TASKS}, got {self.task!r}")
-        if self.task == "random-pairs" and self.random_maps:
-            raise ValueError("task='random-pairs' needs one map (not random_maps=True)")
+        if self.task != "fixed" and self.random_maps:
+            raise ValueError(f"task={self.task!r} needs one map (not random_maps=True)")
         if not (isinstance(self.num_pair_targets, int) and self.num_pair_targets >= 1):
             raise ValueError(f"num_pair_targets must be an int >= 1, got {self.num_pair_targets!r}")
         if not isinstance(self.pair_seed, int):
@@ -393,7 +395,7 @@ class GridConfig:
             raise ValueError(f"min_pair_distance must be >= 0, got {self.min_pair_distance}")
 
 
-GRID_TASKS = ("fixed", "random-pairs")
+GRID_TASKS = ("fixed", "random-pairs", "random-starts")
 
 
 def default_config(size: int = 10, random_maps: bool = False) -> GridConfig:
@@ -467,7 +469,7 @@ class GridEnv(Env):
         self._start_pose = jnp.asarray(self.start_pose)
         self._target = jnp.asarray(self.target)
         self.pairs = None
-        if config.task == "random-pairs":
+        if config.task != "fixed":
             self.pairs = planning.random_pairs(
                 pool[0].occupancy,
                 self.start_pose[:2],
@@ -476,6 +478,7 @@ class GridEnv(Env):
                 seed=config.pair_seed,
                 min_distance=config.min_pair_distance,
                 resolution=self.field_resolution,
+                targets=self.target[None] if config.task == "random-starts" else None,
             )
             self._pairs = jax.tree_util.tree_map(jnp.asarray, self.pairs)
         # True ranges at the start of every layout: a reset is then a lookup.

@@ -481,6 +481,7 @@ def random_pairs(
     seed: int,
     min_distance: float,
     resolution: float = FIELD_RESOLUTION,
+    targets: np.ndarray | None = None,
 ) -> PairTable:
     """Start/goal pairs for the random-pairs task of a grid map (``GridConfig.task``).
 
@@ -488,7 +489,9 @@ def random_pairs(
     free space connects to ``start [2]`` (4-connected components of ``inflated_free``,
     which is the connectivity of ``distance_field``'s graph); ``num_targets`` of them
     (all if fewer) are drawn with ``seed`` as targets. A pair is valid when its geodesic
-    length is at least ``min_distance``. Raises ValueError when no pair is.
+    length is at least ``min_distance``. ``targets [T, 2]``, when given, replaces the
+    drawn ones (the random-starts task: the map's own target). Raises ValueError when
+    no pair is.
     """
     from scipy import ndimage
 
@@ -508,9 +511,11 @@ def random_pairs(
     centres = np.stack([i + 0.5, j + 0.5], axis=1).astype(np.float32)
     b, a = node(centres)
     starts = centres[free[b, a] & (labels[b, a] == region)]
-    rng = np.random.default_rng(seed)
-    pick = rng.choice(len(starts), size=min(num_targets, len(starts)), replace=False)
-    targets = starts[np.sort(pick)]
+    if targets is None:
+        rng = np.random.default_rng(seed)
+        pick = rng.choice(len(starts), size=min(num_targets, len(starts)), replace=False)
+        targets = starts[np.sort(pick)]
+    targets = np.asarray(targets, np.float32).reshape(-1, 2)
     fields = np.stack([distance_field(occupancy, t, radius=radius, resolution=resolution)
                        for t in targets])  # fmt: skip
     lookup = jax.vmap(lambda t: grid.field_lookup(jnp.asarray(fields), jnp.asarray(starts),

@@ -106,3 +106,17 @@ def test_spl_uses_each_episodes_own_shortest_path():
     m = episode_metrics(_result([0, 0, 1], [10.0, 4.0, 1.0], [8.0, 5.0, 3.0]), 99.0)
     assert m["spl"] == pytest.approx((0.8 + 1.0 + 0.0) / 3)
     assert m["length_ratio"] == pytest.approx((10 / 8 + 4 / 5) / 2)
+
+
+def test_random_starts_drive_to_the_maps_own_target():
+    fixed = envs.make("grid10", auto_reset=False)
+    env = envs.make("grid10", task="random-starts", auto_reset=False)
+    states = jax.vmap(env.reset)(jax.random.split(jax.random.key(1), 16))
+    np.testing.assert_array_equal(
+        np.asarray(states.info["target"]), np.broadcast_to(fixed.target, (16, 2))
+    )
+    assert len({tuple(p) for p in np.asarray(states.info["start"])[:, :2]}) > 8
+    # The pair's length is the fixed map's own geodesic distance from that start.
+    np.testing.assert_allclose(
+        states.info["shortest"], fixed.distance_at(states.info["start"]), rtol=1e-5, atol=1e-4
+    )
