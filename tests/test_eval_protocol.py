@@ -153,7 +153,13 @@ def test_evaluate_and_write_adds_the_robustness_sections(tmp_path):
     state = jax.vmap(agent.init)(jax.random.split(jax.random.PRNGKey(0), 2))
     result = SimpleNamespace(state=state, converged_at=[None, None], wall_s=1.0)
     run = train.RunConfig(total_env_steps=10, num_seeds=2)
-    evaluation = report.evaluate_and_write(tmp_path, agent, env, result, 3, run)
+    pairs_env = envs.make("grid10", task="random-pairs")
+    evaluation = report.evaluate_and_write(
+        tmp_path, agent, env, result, 3, run, random_pairs_env=pairs_env
+    )
+    pairs = evaluation["random_pairs"]
+    assert pairs["pooled"]["episodes"] == 2 * report.RANDOM_PAIR_EPISODES
+    assert all("spl" in seed for seed in pairs["per_seed"])
     robustness = evaluation["robustness"]
     assert [k for k in robustness if k.startswith("noise_0")] == ["noise_0.01", "noise_0.05",
                                                                   "noise_0.08"]  # fmt: skip
@@ -167,6 +173,7 @@ def test_evaluate_and_write_adds_the_robustness_sections(tmp_path):
     assert (tmp_path / "eval.json").is_file()
     text = "\n".join(report._sections_markdown(evaluation))
     assert "range noise σ = 0.05 m" in text and "main task" in text
+    assert "random start/goal pairs" in text
 
 
 class WallAtFive:
