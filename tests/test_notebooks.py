@@ -176,10 +176,10 @@ def test_study_threshold_comes_from_the_ablation_json(tmp_path):
     runs = [outputs.Run(_write_run(study / name, name, {0: [1.0]})) for name in ("nddqn", "dqn")]
     (study / "ablation.json").write_text(json.dumps({"return_threshold": 350.0}))
     assert outputs.study_threshold(runs) == 350.0
-    # No ablation.json: the runner's default for the env (grid: 100).
+    # No ablation.json: the runner's default for the env and reward (grid, shaped: 50).
     lone = outputs.Run(_write_run(tmp_path / "lone" / "nddqn", "nddqn", {0: [1.0]}))
-    assert lone.env_name.startswith("grid")
-    assert outputs.study_threshold([lone]) == 100.0
+    assert lone.env_name.startswith("grid") and lone.reward == "shaped"
+    assert outputs.study_threshold([lone]) == 50.0
     with pytest.raises(ValueError, match="different return thresholds"):
         outputs.study_threshold([*runs, lone])
 
