@@ -44,8 +44,8 @@ def _register_scenes() -> None:
     for name in ("e1", "e2"):
         register(
             name,
-            "envs.mjx_scene:make_env",
-            f"envs.mjx_scene:default_{name}_config",
+            "envs.mjx.env:make_env",
+            f"envs.mjx.config:default_{name}_config",
             description=f"{name.upper()} MuJoCo MJX scene (mode=kinematic|dynamic, "
             "task=tour|random-goals)",
         )

@@ -4,6 +4,9 @@ Scene-agnostic: a scene is given as any mix of an occupancy grid (the grid maps)
 aligned or rotated rectangles and circles (the MJX arenas E1/E2 and their moving
 cylinders), so the paper's Figs. 7-11 all come from ``render_topdown``. Uses
 matplotlib's Agg backend (no display); host-side only, never inside jitted code.
+At the end, the E1/E2 scenes (``envs/mjx/``): ``scene_drawing`` turns an
+``envs.layouts.Layout`` into those shapes, ``render_scene`` draws it, and
+``rollout_html`` is brax's 3-D HTML viewer of an MJX rollout.
 
 So that a reader can tell every trajectory apart: the start (a black square) and the
 goals (magenta stars) have colours no trajectory is given; several trajectories are
@@ -15,11 +18,15 @@ legend sits outside the map.
 from __future__ import annotations
 
 import os
+import warnings
 from collections.abc import Mapping, Sequence
 from pathlib import Path
-from typing import NamedTuple
+from typing import TYPE_CHECKING, NamedTuple
 
 import numpy as np
+
+if TYPE_CHECKING:
+    from envs.layouts import Layout
 
 # The paper's colours (Figs. 7-9): NDDQN blue, DQN yellow, PPO red; others cycle.
 PAPER_COLOURS = {"NDDQN": "tab:blue", "DQN": "gold", "PPO": "tab:red"}
@@ -279,3 +286,111 @@ def first_episode_path(
     if ends.size:
         last_poses = last_poses[: ends[0] + 1]
     return np.concatenate([np.asarray(start, dtype=float)[None, :2], last_poses[:, :2]])
+
+
+# ---------------------------------------------------------------------------
+# E1/E2 (the MJX scenes of envs/mjx/): their picture and brax's HTML viewer
+# ---------------------------------------------------------------------------
+
+
+def render_scene(
+    path,
+    layout: Layout,
+    *,
+    trajectories=None,
+    mover_paths: np.ndarray | None = None,
+    goal_radius: float | None = 0.5,
+    title: str | None = None,
+    **kwargs,
+):
+    """Top-down PNG of E1/E2 (the paper's Figs. 10-11) through ``render_topdown``.
+
+    Args:
+      path: output ``.png``.
+      layout: the scene's ``Layout``.
+      trajectories: label -> ``[T, 2+]`` robot positions.
+      mover_paths: ``[T, M, 2]`` capsule centres over time (E2): drawn as thin lines
+        with the capsule at its last position.
+      goal_radius, title, kwargs: passed on to ``render_topdown``.
+    Returns:
+      the ``Path`` written.
+    """
+    scene = scene_drawing(layout)
+    boxes, circles = scene.pop("boxes"), []
+    trajectories = dict(trajectories or {})
+    if mover_paths is not None and np.asarray(mover_paths).size:
+        movers = np.asarray(mover_paths, dtype=float)
+        for k in range(movers.shape[1]):
+            trajectories[f"D{k + 1}"] = movers[:, k]
+            x, y = movers[-1, k]
+            circles.append(Circle(float(x), float(y), layout.mover_radius))
+    scene["goal_radius"] = goal_radius
+    return render_topdown(
+        path,
+        boxes=boxes,
+        circles=circles,
+        trajectories=trajectories,
+        title=title or layout.name.upper(),
+        **scene,
+        **kwargs,
+    )
+
+
+def scene_drawing(layout: Layout) -> dict:
+    """Keyword arguments of ``render_topdown`` that draw the static E1/E2 scene:
+    boxes (obstacles and walls), the start ``S``, the waypoints ``P1..P6``, the extent."""
+    size, wall = layout.arena_size, layout.wall_thickness
+    boxes = [Box(cx, cy, sx, sy) for cx, cy, sx, sy in layout.boxes]
+    boxes += [
+        Box(size / 2, -wall / 2, size + 2 * wall, wall),
+        Box(size / 2, size + wall / 2, size + 2 * wall, wall),
+        Box(-wall / 2, size / 2, wall, size),
+        Box(size + wall / 2, size / 2, wall, size),
+    ]
+    return {
+        "boxes": boxes,
+        "start": layout.start,
+        "targets": {f"P{k + 1}": p for k, p in enumerate(layout.waypoints)},
+        "extent": (-wall - 0.2, size + wall + 0.2, -wall - 0.2, size + wall + 0.2),
+        "goal_radius": 0.5,
+    }
+
+
+def rollout_html(
+    env, poses: np.ndarray, mover_xy: np.ndarray | None = None, height: int = 480
+) -> str:
+    """brax's HTML viewer page of a rollout of ``env`` (an ``envs.mjx.env.MjxSceneEnv``):
+    ``poses [T, 3]``, ``mover_xy [T, M, 2]``.
+
+    Body poses come from MuJoCo's own ``mj_kinematics`` on ``env.mj_model``, so a
+    kinematic-mode rollout (which has no ``mjx.Data``) renders the same way as a
+    dynamic one.
+    """
+    import brax.base
+    import mujoco
+    from brax.io import html, mjcf
+
+    model = env.mj_model
+    data = mujoco.MjData(model)
+    poses = np.asarray(poses, dtype=float).reshape(-1, 3)
+    movers = None if mover_xy is None else np.asarray(mover_xy, dtype=float)
+    states = []
+    for t, pose in enumerate(poses):
+        data.qpos[:3] = pose
+        if movers is not None and env.num_movers:
+            data.mocap_pos[env.mover_mocap, :2] = movers[t]
+            data.mocap_pos[env.mover_mocap, 2] = float(env.geometry.mover_z)
+        mujoco.mj_kinematics(model, data)
+        x = brax.base.Transform(pos=data.xpos[1:].copy(), rot=data.xquat[1:].copy())
+        states.append(_ViewerState(x))
+    with warnings.catch_warnings():
+        # brax warns that its own System is unmaintained; the viewer still works.
+        warnings.simplefilter("ignore", UserWarning)
+        system = mjcf.load_model(model)
+    return html.render(system, states, height=height)
+
+
+class _ViewerState(NamedTuple):
+    """The one field brax's HTML viewer reads from a state."""
+
+    x: object

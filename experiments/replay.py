@@ -8,7 +8,7 @@ from `config.json` as `experiments.outputs.make_eval_env` does:
   arena, the start, the targets), the path so far, the robot's disc and heading and
   its range beams, one frame per step (matplotlib's animation with the Pillow writer);
 - `mp4`: the same through ffmpeg (only where `ffmpeg` is on the PATH);
-- `html`: MJX scenes (E1/E2) only, brax's 3-D viewer (`envs.mjx_scene.rollout_html`);
+- `html`: MJX scenes (E1/E2) only, brax's 3-D viewer (`envs.render.rollout_html`);
   the page loads the viewer's script from a CDN, so it needs a network to display.
 
 One file per episode, `<out>/replay_seed<K>_ep<E>.<format>` (`--out` default
@@ -272,7 +272,7 @@ def replay(args) -> list[Path]:
         result = outcome_name(int(outcome[k, episode]))
         path = out_dir / f"replay_seed{seed}_ep{episode + 1}.{fmt}"
         if fmt == "html":
-            from envs.mjx_scene import rollout_html
+            from envs.render import rollout_html
 
             mover_xy = None if movers is None else movers[k, : len(track), episode]
             path.write_text(rollout_html(env, track, mover_xy))

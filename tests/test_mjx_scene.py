@@ -1,4 +1,5 @@
-"""Tests for envs/mjx_scene.py and envs/layouts.py: the E1/E2 MJX scenes.
+"""Tests for envs/mjx/, envs/layouts.py and the E1/E2 drawing in envs/render.py: the
+E1/E2 MJX scenes.
 
 References are independent of the code under test: MuJoCo's C ``mj_ray`` and
 ``mj_geomDistance`` on the same ``MjModel``, closed-form circle arcs, and a host-side
@@ -17,9 +18,13 @@ import mujoco
 import numpy as np
 import pytest
 
-from envs import mjx_scene as ms
 from envs import robot as rb
 from envs.layouts import E1, E2, Layout, check_layout
+from envs.mjx.config import default_config
+from envs.mjx.env import MjxSceneEnv
+from envs.mjx.geometry import MoverState
+from envs.mjx.mjcf import GROUP_MOVER, GROUP_OBSTACLE, RAY_GEOMGROUP
+from envs.render import render_scene, rollout_html
 
 BATCH = 256
 # Where parked (zero-velocity) movers stand in E2 tests: far from the tour's route.
@@ -74,7 +79,7 @@ class Compiled:
             mover_pos = np.broadcast_to(PARKED[:m], (len(poses), m, 2))
         if mover_vel is None:
             mover_vel = np.zeros_like(mover_pos)
-        movers = ms.MoverState(
+        movers = MoverState(
             jnp.asarray(_pad(np.asarray(mover_pos, np.float32))),
             jnp.asarray(_pad(np.asarray(mover_vel, np.float32))),
         )
@@ -96,17 +101,17 @@ def _pad(rows: np.ndarray) -> np.ndarray:
 
 @pytest.fixture(scope="module")
 def e1():
-    return ms.MjxSceneEnv(ms.default_config("e1"))
+    return MjxSceneEnv(default_config("e1"))
 
 
 @pytest.fixture(scope="module")
 def kinematic():
-    return Compiled(ms.MjxSceneEnv(ms.default_config("e2")))
+    return Compiled(MjxSceneEnv(default_config("e2")))
 
 
 @pytest.fixture(scope="module")
 def dynamic():
-    return Compiled(ms.MjxSceneEnv(dataclasses.replace(ms.default_config("e2"), mode="dynamic")))
+    return Compiled(MjxSceneEnv(dataclasses.replace(default_config("e2"), mode="dynamic")))
 
 
 @pytest.fixture(scope="module", params=["kinematic", "dynamic"])
@@ -123,7 +128,7 @@ def c_ranges(env, poses, mover_xy=None):
     """MuJoCo C ``mj_ray`` ranges ``[P, S]`` for poses ``[P, 3]``; movers ``[P, M, 2]``."""
     model = env.mj_model
     data = mujoco.MjData(model)
-    group = np.asarray(ms.RAY_GEOMGROUP, np.uint8)
+    group = np.asarray(RAY_GEOMGROUP, np.uint8)
     robot = model.body("robot").id
     max_range = env.config.robot.max_range
     geomid = np.zeros(1, np.int32)
@@ -289,7 +294,7 @@ def test_scenes_load_and_compile(e1, kinematic):
         for k, point in enumerate(layout.waypoints):
             np.testing.assert_allclose(model.site(f"P{k + 1}").pos[:2], point, atol=1e-6)
         np.testing.assert_allclose(model.site("S").pos[:2], layout.start, atol=1e-6)
-        groups = (ms.GROUP_OBSTACLE, ms.GROUP_MOVER)
+        groups = (GROUP_OBSTACLE, GROUP_MOVER)
         sensed = [g for g in range(model.ngeom) if model.geom_group[g] in groups]
         assert len(sensed) == 4 + 13 + layout.num_movers
         assert all(model.geom_contype[g] == 2 for g in sensed)
@@ -309,15 +314,15 @@ def test_scenes_load_and_compile(e1, kinematic):
 
 def test_config_validation():
     with pytest.raises(ValueError, match="mode must be one of"):
-        dataclasses.replace(ms.default_config("e1"), mode="fast")
+        dataclasses.replace(default_config("e1"), mode="fast")
     with pytest.raises(ValueError, match="task must be one of"):
-        dataclasses.replace(ms.default_config("e1"), task="maze")
+        dataclasses.replace(default_config("e1"), task="maze")
     with pytest.raises(ValueError, match="physics_substeps"):
-        dataclasses.replace(ms.default_config("e1"), physics_substeps=0)
+        dataclasses.replace(default_config("e1"), physics_substeps=0)
     with pytest.raises(ValueError, match="mover_starts"):
         dataclasses.replace(E1, num_movers=1)
     with pytest.raises(ValueError, match="unknown layout"):
-        ms.default_config("e3")
+        default_config("e3")
 
 
 def test_registry_make():
@@ -325,9 +330,9 @@ def test_registry_make():
 
     if "e1" not in envs.list_envs():  # until envs/__init__.py registers the scenes
         for name in ("e1", "e2"):
-            envs.register(name, "envs.mjx_scene:make_env", f"envs.mjx_scene:default_{name}_config")
+            envs.register(name, "envs.mjx.env:make_env", f"envs.mjx.config:default_{name}_config")
     env = envs.make("e2", mode="dynamic", task="random-goals", mover_speed=0.3)
-    assert isinstance(env, ms.MjxSceneEnv)
+    assert isinstance(env, MjxSceneEnv)
     assert env.config.mode == "dynamic" and env.config.task == "random-goals"
     assert env.layout.mover_speed == 0.3 and env.layout.num_movers == 2
     assert envs.default_config("e1").layout == E1
@@ -479,9 +484,9 @@ def test_collisions_at_hand_placed_poses(compiled):
 
 def test_no_tunnelling_through_thin_box_at_high_speed():
     """At 2 m/s one action spans the 0.6 m box; only the sub-step checks see it."""
-    config = ms.default_config("e1")
+    config = default_config("e1")
     config = dataclasses.replace(config, robot=dataclasses.replace(config.robot, speed=2.0))
-    env = ms.MjxSceneEnv(config)
+    env = MjxSceneEnv(config)
     xs = np.linspace(4.55, 5.25, 16, dtype=np.float32)
     poses = np.stack([xs, np.full_like(xs, 9.3), np.zeros_like(xs)], axis=1)
     end = np.asarray([closed_form_pose(p, 2.0, 0.0, 1.0) for p in poses], np.float32)
@@ -570,8 +575,8 @@ def test_scripted_tour_completes_with_success(compiled):
 
 
 def test_random_goals_task():
-    config = dataclasses.replace(ms.default_config("e1"), task="random-goals", num_goals=3)
-    env = ms.MjxSceneEnv(config)
+    config = dataclasses.replace(default_config("e1"), task="random-goals", num_goals=3)
+    env = MjxSceneEnv(config)
     states = jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.key(7), 64))
     start = np.asarray(states.info["robot"].pose)
     target = np.asarray(states.info["task"].target)
@@ -625,11 +630,11 @@ def test_render_scene_and_html(tmp_path, kinematic):
     env = kinematic.env
     poses = np.asarray([[1.2 + 0.8 * t, 1.2, 0.0] for t in range(4)])
     movers = np.repeat(env.nominal_movers[None], 4, axis=0)
-    png = ms.render_scene(
+    png = render_scene(
         tmp_path / "e2.png", E2, trajectories={"scripted": poses}, mover_paths=movers
     )
     assert png.exists() and png.stat().st_size > 1000
-    page = ms.rollout_html(env, poses, movers)
+    page = rollout_html(env, poses, movers)
     assert "<html" in page.lower()
 
 

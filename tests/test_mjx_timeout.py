@@ -18,9 +18,9 @@ import mujoco
 import numpy as np
 
 import envs
-from envs import mjx_scene as ms
 from envs import robot as rb
 from envs.layouts import E1
+from envs.mjx.mjcf import RAY_GEOMGROUP
 
 LIMIT = 3
 # LEFT, RIGHT, FORWARD: the start of tests/test_mjx_scene.py's FREE_RUN, which keeps
@@ -47,7 +47,7 @@ def c_ranges(env, pose):
     """MuJoCo C `mj_ray` ranges [S] from `pose` (x, y, theta); E1 has no movers."""
     model = env.mj_model
     data = mujoco.MjData(model)
-    group = np.asarray(ms.RAY_GEOMGROUP, np.uint8)
+    group = np.asarray(RAY_GEOMGROUP, np.uint8)
     robot = model.body("robot").id
     max_range = env.config.robot.max_range
     geomid = np.zeros(1, np.int32)

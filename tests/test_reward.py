@@ -29,8 +29,10 @@ import pytest
 
 import envs
 from envs import grid, planning
-from envs import mjx_scene as ms
 from envs import robot as rb
+from envs.mjx import config as scene_config
+from envs.mjx.env import MjxSceneEnv
+from envs.mjx.geometry import MoverState
 from nddqn_jax.agents import dqn, ppo
 
 F32 = jnp.float32
@@ -97,14 +99,16 @@ def build(name: str):
 @pytest.fixture(scope="module")
 def tour_plan():
     """The lattice planner's tour of E1's static layout (E2 shares it)."""
-    return planning.layout_tour_plan(ms.default_config("e1").layout, ms.default_config().robot)
+    return planning.layout_tour_plan(
+        scene_config.default_config("e1").layout, scene_config.default_config().robot
+    )
 
 
 def start_states(env, count: int, map_index: int = 0):
     keys = jax.random.split(jax.random.key(0), count)
-    if isinstance(env, ms.MjxSceneEnv):
+    if isinstance(env, MjxSceneEnv):
         m = env.num_movers
-        movers = ms.MoverState(
+        movers = MoverState(
             jnp.broadcast_to(jnp.asarray(PARKED_IN_BOX[:m]), (count, m, 2)),
             jnp.zeros((count, m, 2), F32),
         )
@@ -180,7 +184,7 @@ def numpy_bilinear(field: np.ndarray, xy: np.ndarray, res: float) -> np.ndarray:
 
 def cases(env, tour_plan):
     """``(map_index, plan, first target, start pose)`` for each layout of ``env``."""
-    if isinstance(env, ms.MjxSceneEnv):
+    if isinstance(env, MjxSceneEnv):
         layout = env.layout
         start = np.asarray([*layout.start, layout.start_heading])
         return [(0, tour_plan, np.asarray(layout.tour[0]), start)]
@@ -262,7 +266,7 @@ def test_planned_path_beats_circling_and_every_never_reaching_policy(name, tour_
         # The shaping's discounted sum telescopes (numpy, independent of the env's sums):
         # -Φ(s_0) for an episode that ended, γ^T Φ(s_T) - Φ(s_0) for a time-out.
         final_pose = np.asarray(final.info["robot"].pose)
-        if isinstance(env, ms.MjxSceneEnv):
+        if isinstance(env, MjxSceneEnv):
             final_target = np.asarray(final.info["task"].target)
         else:
             final_target = np.broadcast_to(target, (len(r), 2))

@@ -1,7 +1,7 @@
 """The MuJoCo C peer of the E1/E2 env benchmark: the same scene stepped by MuJoCo's C library.
 
 ``peer_steps_per_second(env_name, mode, num_envs)`` builds the very MJCF scene the
-JAX env uses (``envs.mjx_scene.scene_xml``) and times one env-step (one 1 s action
+JAX env uses (``envs.mjx.mjcf.scene_xml``) and times one env-step (one 1 s action
 with its collision checks and five range rays) the C way:
 
 - ``dynamic``: ``mujoco.rollout`` over ``threads`` threads steps ``num_envs`` scenes
@@ -30,11 +30,12 @@ import time
 def _scene(env_name: str, mode: str):
     import dataclasses
 
-    from envs import mjx_scene
+    from envs.mjx.config import default_config
+    from envs.mjx.mjcf import scene_xml
 
-    config = dataclasses.replace(mjx_scene.default_config(env_name), mode=mode)
+    config = dataclasses.replace(default_config(env_name), mode=mode)
     # The contact sensor is the peer's collision check; nothing else changes.
-    xml = mjx_scene.scene_xml(config).replace(
+    xml = scene_xml(config).replace(
         "</actuator>",
         '</actuator>\n  <sensor><contact name="hit" geom1="robot" num="1" '
         'data="found" reduce="mindist"/></sensor>',
@@ -86,9 +87,9 @@ def _cast_rays(model, data, poses, mover_xy, mover_mocap, robot_body, config, z)
     import mujoco
     import numpy as np
 
-    from envs import mjx_scene
+    from envs.mjx.mjcf import RAY_GEOMGROUP
 
-    group = np.asarray(mjx_scene.RAY_GEOMGROUP, np.uint8)
+    group = np.asarray(RAY_GEOMGROUP, np.uint8)
     offsets = np.asarray(config.robot.sensor_angles)
     num = len(offsets)
     geomid = np.zeros(num, np.int32)

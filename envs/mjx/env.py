@@ -1,10 +1,10 @@
-"""E1/E2 as MuJoCo MJX scenes: MJCF from the layout table, ray-cast ranges, the brax env.
+"""The E1/E2 brax env on a MuJoCo MJX scene: ray-cast ranges, two modes, the tasks.
 
-The scene is generated from ``envs/layouts.py``: a floor, four wall boxes
-around the 12 m x 12 m arena, the 13 static boxes, sites for ``S`` and ``P1..P6``,
-E2's moving capsules as mocap bodies, and the robot: a body on planar joints
-(slide x, slide y, hinge yaw) whose collision geom is a frictionless sphere of the
-robot radius (MJX has no cylinder-box collision), with a cylinder-and-wheels visual.
+The scene is the MJCF of ``envs.mjx.mjcf`` (generated from ``envs/layouts.py``):
+walls, the static boxes, E2's moving capsules as mocap bodies, and the robot, a body
+on planar joints whose collision geom is a frictionless sphere of the robot radius.
+The config is ``envs.mjx.config.SceneConfig``; the exact clearance and the capsules'
+motion are in ``envs.mjx.geometry``.
 
 Two fidelity modes behind one env (``SceneConfig.mode``):
 
@@ -43,14 +43,13 @@ Known MJX 3.17 pitfalls handled here: ``mjx.ray`` needs a ``<material>`` in the 
 skips alpha-0 geoms and wants a static ``geomgroup`` tuple; after ``mjx.step`` the
 geom poses are those before the step, so ``mjx.kinematics`` runs before casting;
 contacts are read from ``d._impl.contact``; contype/conaffinity pair the robot with
-obstacles only (mocap capsules never pair with the static boxes).
+obstacles only (mocap capsules never pair with the static boxes); the model-side
+ones (material, contype/conaffinity, geom groups) are set in ``envs.mjx.mjcf``.
 """
 
 from __future__ import annotations
 
-import dataclasses
 import math
-import warnings
 from functools import cached_property
 from typing import NamedTuple
 
@@ -64,455 +63,23 @@ import numpy as np
 from brax.envs.base import Env, State
 from mujoco import mjx
 
+from envs import render
 from envs import robot as rb
-from envs.layouts import Layout, get_layout
-
-MODES = ("kinematic", "dynamic")
-TASKS = ("tour", "random-goals")
-
-# Geom groups: the sensors see static obstacles and movers, never the floor or the
-# robot. Movers have their own group so that a reset can cast rays at them alone.
-GROUP_OBSTACLE = 0
-GROUP_ROBOT = 1
-GROUP_FLOOR = 2
-GROUP_VISUAL = 3
-GROUP_MOVER = 4
-
-
-def _groups(*groups: int) -> tuple[bool, ...]:
-    return tuple(g in groups for g in range(mujoco.mjNGROUP))
-
-
-RAY_GEOMGROUP = _groups(GROUP_OBSTACLE, GROUP_MOVER)
-STATIC_GEOMGROUP = _groups(GROUP_OBSTACLE)
-MOVER_GEOMGROUP = _groups(GROUP_MOVER)
-# contype/conaffinity bits: robot (1) pairs with obstacles (2) and nothing pairs
-# with itself, so MJX never builds obstacle-obstacle or mocap-box pairs.
-_ROBOT_BITS = 'contype="1" conaffinity="2"'
-_OBSTACLE_BITS = 'contype="2" conaffinity="1"'
-_NO_COLLISION = 'contype="0" conaffinity="0"'
-
-ROBOT_MASS = 10.0  # kg; any value works, the servo gains scale with it
-ROBOT_YAW_INERTIA = 0.2  # kg m^2
-MOVER_HALF_LENGTH = 0.5  # capsule half-length: its straight part spans z in [0, 1] m
+from envs.mjx.config import SceneConfig
+from envs.mjx.geometry import MoverState, move_movers, robot_clearance, scene_geometry
+from envs.mjx.mjcf import (
+    MOVER_GEOMGROUP,
+    RAY_GEOMGROUP,
+    STATIC_GEOMGROUP,
+    build_mj_model,
+    nominal_mover_positions,
+)
 
 
 def _mjx_promotion():
     """MJX 3.17 mixes bools and Python floats (``math.safe_div``), which strict dtype
     promotion rejects; its calls trace under standard promotion, ours stay strict."""
     return jax.numpy_dtype_promotion("standard")
-
-
-def _check(ok: bool, message: str) -> None:
-    if not ok:
-        raise ValueError(message)
-
-
-def _default_robot() -> rb.RobotConfig:
-    return rb.RobotConfig(distance_scale=12.0)
-
-
-def _default_reward() -> rb.RewardConfig:
-    """``RewardConfig``'s default with the Euclidean distance (see ``SceneConfig``)."""
-    return rb.RewardConfig(distance="euclidean")
-
-
-@dataclasses.dataclass(frozen=True)
-class SceneConfig:
-    """An E1/E2 env.
-
-    Attributes:
-      layout: the scene geometry (``envs.layouts.E1`` / ``E2``).
-      mode: ``"kinematic"`` (exact arcs, geometric collisions) or ``"dynamic"``
-        (``mjx.step`` physics with velocity servos).
-      task: ``"tour"`` (S -> P1..P6 -> S) or ``"random-goals"``.
-      robot, reward: the shared robot and reward configs (``envs/robot.py``). The
-        reward's distance must be Euclidean here: ``random-goals`` (training) draws
-        each goal from 329 candidate points (E1/E2 at ``goal_clearance = 1``), so a
-        geodesic field per goal would cost about 19 MB and several seconds at every
-        env build; E2's movers would not be in a static field anyway; and the 13
-        boxes are convex and at least 1.8 m apart, so the straight line is a fair
-        guide. The shaping stays exactly potential-based (policy-invariant); only its
-        potential is less informed than on the grid maps.
-      physics_substeps: ``mjx.step`` calls per action in dynamic mode (timestep =
-        ``action_duration / physics_substeps``).
-      servo_gain: velocity-servo stiffness as ``kv * timestep / mass``; the implicit
-        integrator keeps any value stable and the tracking lag is ``1/(1+gain)`` of a
-        speed change per physics step.
-      solver_iterations, solver_ls_iterations: MJX constraint-solver limits (contacts
-        only matter on the step that ends an episode).
-      max_geom_pairs: MJX broad phase: per geom-type pair group, only this many
-        candidate pairs nearest by bounding sphere reach the narrow phase (-1: all).
-        A 12 m wall's bounding sphere covers half the arena, so the four walls can
-        take four slots; the robot touches at most one box at a time (passages are
-        >= 1.8 m) and a touched geom's bounding sphere always overlaps the robot, so
-        7 leaves room for it and the two next nearest. Halves the collision cost.
-      num_goals: targets per episode in ``random-goals``.
-      min_goal_distance: a random target is drawn at least this far from the robot.
-      goal_clearance: random starts and targets keep this distance from obstacles.
-      mover_clearance: E2 capsules start at least this far (centre) from obstacles.
-      mover_start_distance: ... and at least this far from the robot's start.
-      auto_reset: start a fresh episode inside ``step`` when one ends.
-    """
-
-    layout: Layout = dataclasses.field(default_factory=lambda: get_layout("e1"))
-    mode: str = "kinematic"
-    task: str = "tour"
-    robot: rb.RobotConfig = dataclasses.field(default_factory=_default_robot)
-    reward: rb.RewardConfig = dataclasses.field(default_factory=_default_reward)
-    physics_substeps: int = 8
-    servo_gain: float = 50.0
-    solver_iterations: int = 2
-    solver_ls_iterations: int = 4
-    max_geom_pairs: int = 7
-    num_goals: int = 7
-    min_goal_distance: float = 2.0
-    goal_clearance: float = 1.0
-    mover_clearance: float = 0.6
-    mover_start_distance: float = 2.0
-    auto_reset: bool = True
-
-    def __post_init__(self):
-        _check(isinstance(self.layout, Layout), f"layout must be a Layout, got {self.layout!r}")
-        _check(self.mode in MODES, f"mode must be one of {MODES}, got {self.mode!r}")
-        _check(self.task in TASKS, f"task must be one of {TASKS}, got {self.task!r}")
-        _check(
-            isinstance(self.robot, rb.RobotConfig),
-            f"robot must be a RobotConfig, got {type(self.robot).__name__}",
-        )
-        _check(
-            isinstance(self.reward, rb.RewardConfig),
-            f"reward must be a RewardConfig, got {type(self.reward).__name__}",
-        )
-        _check(
-            not (self.reward.uses_distance and self.reward.distance == "geodesic"),
-            "the MJX scenes have no geodesic distance field (random goals, moving "
-            "obstacles); use the reward's distance='euclidean'",
-        )
-        _check(
-            isinstance(self.physics_substeps, int) and self.physics_substeps >= 1,
-            f"physics_substeps must be an int >= 1, got {self.physics_substeps!r}",
-        )
-        _check(self.servo_gain > 0, f"servo_gain must be > 0, got {self.servo_gain}")
-        _check(
-            isinstance(self.solver_iterations, int) and self.solver_iterations >= 1,
-            f"solver_iterations must be an int >= 1, got {self.solver_iterations!r}",
-        )
-        _check(
-            isinstance(self.solver_ls_iterations, int) and self.solver_ls_iterations >= 1,
-            f"solver_ls_iterations must be an int >= 1, got {self.solver_ls_iterations!r}",
-        )
-        _check(
-            isinstance(self.max_geom_pairs, int)
-            and (self.max_geom_pairs == -1 or self.max_geom_pairs >= 1),
-            f"max_geom_pairs must be -1 or an int >= 1, got {self.max_geom_pairs!r}",
-        )
-        _check(
-            isinstance(self.num_goals, int) and self.num_goals >= 1,
-            f"num_goals must be an int >= 1, got {self.num_goals!r}",
-        )
-        _check(
-            self.min_goal_distance >= 0,
-            f"min_goal_distance must be >= 0, got {self.min_goal_distance}",
-        )
-        _check(
-            self.goal_clearance > self.robot.radius,
-            f"goal_clearance must exceed the robot radius {self.robot.radius}, "
-            f"got {self.goal_clearance}",
-        )
-        _check(
-            self.mover_clearance >= self.layout.mover_radius * math.sqrt(2),
-            f"mover_clearance must be >= mover_radius * sqrt(2) "
-            f"({self.layout.mover_radius * math.sqrt(2):.3f}), got {self.mover_clearance}",
-        )
-        _check(
-            self.mover_start_distance >= 0,
-            f"mover_start_distance must be >= 0, got {self.mover_start_distance}",
-        )
-        _check(
-            self.robot.radius < 0.9,
-            f"robot.radius must be < 0.9 m to fit the 1.8 m passages, got {self.robot.radius}",
-        )
-
-    @property
-    def physics_timestep(self) -> float:
-        return self.robot.action_duration / self.physics_substeps
-
-    @property
-    def num_legs(self) -> int:
-        """Targets per episode: the tour's ``P1..P6, S`` or ``num_goals``."""
-        return len(self.layout.tour) if self.task == "tour" else self.num_goals
-
-
-def default_config(name: str = "e1") -> SceneConfig:
-    """The defaults of scene ``name`` ("e1" or "e2")."""
-    return SceneConfig(layout=get_layout(name))
-
-
-def default_e1_config() -> SceneConfig:
-    return default_config("e1")
-
-
-def default_e2_config() -> SceneConfig:
-    return default_config("e2")
-
-
-# ---------------------------------------------------------------------------
-# MJCF generation
-# ---------------------------------------------------------------------------
-
-
-def _f(*values: float) -> str:
-    return " ".join(f"{v:.6g}" for v in values)
-
-
-def scene_xml(config: SceneConfig) -> str:
-    """The MJCF text of the scene described by ``config.layout`` and ``config.robot``."""
-    layout, robot = config.layout, config.robot
-    size, height, wall = layout.arena_size, layout.obstacle_height, layout.wall_thickness
-    half = size / 2
-    z_robot = robot.radius  # the sphere rests on the floor; sensors sit at its centre
-    dt = config.physics_timestep
-    kv_lin = config.servo_gain * ROBOT_MASS / dt
-    kv_yaw = config.servo_gain * ROBOT_YAW_INERTIA / dt
-    obstacle = f'group="{GROUP_OBSTACLE}" {_OBSTACLE_BITS} condim="1"'
-    mover = f'group="{GROUP_MOVER}" {_OBSTACLE_BITS} condim="1"'
-    visual = f'group="{GROUP_VISUAL}" {_NO_COLLISION} mass="0"'
-
-    lines = [
-        f'<geom name="floor" type="plane" pos="{_f(half, half, 0)}" '
-        f'size="{_f(half + wall, half + wall, 0.1)}" material="floor" group="{GROUP_FLOOR}" '
-        f"{_NO_COLLISION}/>"
-    ]
-    walls = (
-        ("wall_south", half, -wall / 2, half + wall, wall / 2),
-        ("wall_north", half, size + wall / 2, half + wall, wall / 2),
-        ("wall_west", -wall / 2, half, wall / 2, half),
-        ("wall_east", size + wall / 2, half, wall / 2, half),
-    )
-    for name, x, y, hx, hy in walls:
-        lines.append(
-            f'<geom name="{name}" type="box" pos="{_f(x, y, height / 2)}" '
-            f'size="{_f(hx, hy, height / 2)}" material="wall" {obstacle}/>'
-        )
-    for i, (cx, cy, sx, sy) in enumerate(layout.boxes):
-        lines.append(
-            f'<geom name="box{i}" type="box" pos="{_f(cx, cy, height / 2)}" '
-            f'size="{_f(sx / 2, sy / 2, height / 2)}" material="obstacle" {obstacle}/>'
-        )
-    points = {"S": layout.start, **{f"P{k + 1}": p for k, p in enumerate(layout.waypoints)}}
-    for name, (px, py) in points.items():
-        lines.append(
-            f'<site name="{name}" pos="{_f(px, py, 0.01)}" size="{_f(robot.goal_radius, 0.005)}" '
-            f'type="cylinder" material="{"start" if name == "S" else "waypoint"}"/>'
-        )
-    for i, (mx, my) in enumerate(nominal_mover_positions(layout)):
-        lines.append(
-            f'<body name="mover{i}" mocap="true" pos="{_f(mx, my, MOVER_HALF_LENGTH)}">'
-            f'<geom name="mover{i}" type="capsule" '
-            f'size="{_f(layout.mover_radius, MOVER_HALF_LENGTH)}" material="mover" {mover}/>'
-            "</body>"
-        )
-    wheel_y = robot.wheel_separation / 2
-    sx, sy = layout.start
-    lines.append(
-        f'<body name="robot" pos="0 0 {_f(z_robot)}">'
-        f'<inertial pos="0 0 0" mass="{_f(ROBOT_MASS)}" '
-        f'diaginertia="{_f(ROBOT_YAW_INERTIA, ROBOT_YAW_INERTIA, ROBOT_YAW_INERTIA)}"/>'
-        '<joint name="x" type="slide" axis="1 0 0"/>'
-        '<joint name="y" type="slide" axis="0 1 0"/>'
-        '<joint name="yaw" type="hinge" axis="0 0 1"/>'
-        f'<geom name="robot" type="sphere" size="{_f(robot.radius)}" material="robot_shell" '
-        f'group="{GROUP_ROBOT}" {_ROBOT_BITS} condim="1" mass="0"/>'
-        f'<geom name="chassis" type="cylinder" size="{_f(robot.radius, 0.06)}" '
-        f'material="robot" {visual}/>'
-        f'<geom name="wheel_left" type="cylinder" pos="{_f(0, wheel_y, -0.1)}" '
-        f'euler="{_f(math.pi / 2, 0, 0)}" size="0.1 0.02" material="wheel" {visual}/>'
-        f'<geom name="wheel_right" type="cylinder" pos="{_f(0, -wheel_y, -0.1)}" '
-        f'euler="{_f(math.pi / 2, 0, 0)}" size="0.1 0.02" material="wheel" {visual}/>'
-        f'<geom name="heading" type="box" pos="{_f(robot.radius * 0.6, 0, 0.07)}" '
-        f'size="{_f(robot.radius * 0.4, 0.02, 0.01)}" material="heading" {visual}/>'
-        "</body>"
-    )
-    worldbody = "\n    ".join(lines)
-    return f"""<mujoco model="{layout.name}">
-  <compiler angle="radian" autolimits="true"/>
-  <option timestep="{_f(dt)}" integrator="implicitfast" gravity="0 0 0"
-          iterations="{config.solver_iterations}" ls_iterations="{config.solver_ls_iterations}"/>
-  <size memory="1M"/>
-  <custom><numeric name="max_geom_pairs" data="{config.max_geom_pairs}"/></custom>
-  <visual><global offwidth="640" offheight="480"/></visual>
-  <asset>
-    <material name="floor" rgba="0.85 0.85 0.82 1"/>
-    <material name="wall" rgba="0.45 0.45 0.5 1"/>
-    <material name="obstacle" rgba="0.95 0.95 0.95 1"/>
-    <material name="mover" rgba="0.2 0.4 0.9 1"/>
-    <material name="robot" rgba="0.15 0.15 0.15 1"/>
-    <material name="robot_shell" rgba="0.9 0.5 0.1 0.3"/>
-    <material name="wheel" rgba="0.05 0.05 0.05 1"/>
-    <material name="heading" rgba="0.9 0.1 0.1 1"/>
-    <material name="start" rgba="0.1 0.7 0.2 0.5"/>
-    <material name="waypoint" rgba="0.9 0.6 0.1 0.5"/>
-  </asset>
-  <worldbody>
-    <light pos="{_f(half, half, 10)}" dir="0 0 -1" directional="true"/>
-    {worldbody}
-  </worldbody>
-  <actuator>
-    <velocity name="vx" joint="x" kv="{_f(kv_lin)}"/>
-    <velocity name="vy" joint="y" kv="{_f(kv_lin)}"/>
-    <velocity name="wz" joint="yaw" kv="{_f(kv_yaw)}"/>
-  </actuator>
-  <keyframe>
-    <key name="start" qpos="{_f(sx, sy, layout.start_heading)}"/>
-  </keyframe>
-</mujoco>
-"""
-
-
-def nominal_mover_positions(layout: Layout) -> np.ndarray:
-    """``[M, 2]`` f32: the movers' positions in the MJCF (``layout.mover_starts``)."""
-    return np.asarray(layout.mover_starts, np.float32).reshape(-1, 2)
-
-
-def build_mj_model(config: SceneConfig) -> mujoco.MjModel:
-    """Compile ``scene_xml(config)`` with MuJoCo."""
-    return mujoco.MjModel.from_xml_string(scene_xml(config))
-
-
-# ---------------------------------------------------------------------------
-# Pure geometry: clearance, movers
-# ---------------------------------------------------------------------------
-
-
-class SceneGeometry(NamedTuple):
-    """Collision geometry read back from the compiled model (all f32 device arrays).
-
-    box_pos: ``[B, 3]`` centres; box_rot: ``[B, 3, 3]`` world-from-box rotations;
-    box_half: ``[B, 3]`` half sizes (walls and static boxes). mover_z: ``[]`` centre
-    height of the capsules; mover_half_length, mover_radius: ``[]``; robot_z: ``[]``
-    height of the robot centre; robot_radius: ``[]``.
-    """
-
-    box_pos: jax.Array
-    box_rot: jax.Array
-    box_half: jax.Array
-    mover_z: jax.Array
-    mover_half_length: jax.Array
-    mover_radius: jax.Array
-    robot_z: jax.Array
-    robot_radius: jax.Array
-
-
-def scene_geometry(mj_model: mujoco.MjModel, num_movers: int) -> SceneGeometry:
-    """Collect the static boxes and the capsule sizes from ``mj_model`` (host side)."""
-    data = mujoco.MjData(mj_model)
-    mujoco.mj_kinematics(mj_model, data)
-    boxes = [
-        i
-        for i in range(mj_model.ngeom)
-        if mj_model.geom_type[i] == mujoco.mjtGeom.mjGEOM_BOX
-        and mj_model.geom_group[i] == GROUP_OBSTACLE
-        and mj_model.body_mocapid[mj_model.geom_bodyid[i]] < 0
-    ]
-    robot_geom = mj_model.geom("robot").id
-    if num_movers:
-        capsule = mj_model.geom("mover0").id
-        mover_z = data.geom_xpos[capsule, 2]
-        mover_size = mj_model.geom_size[capsule]
-    else:
-        mover_z, mover_size = 0.0, np.array([0.0, 0.0, 0.0])
-    f32 = lambda a: jnp.asarray(np.asarray(a), dtype=jnp.float32)
-    return SceneGeometry(
-        box_pos=f32(data.geom_xpos[boxes]),
-        box_rot=f32(data.geom_xmat[boxes].reshape(-1, 3, 3)),
-        box_half=f32(mj_model.geom_size[boxes]),
-        mover_z=f32(mover_z),
-        mover_half_length=f32(mover_size[1]),
-        mover_radius=f32(mover_size[0]),
-        robot_z=f32(data.geom_xpos[robot_geom, 2]),
-        robot_radius=f32(mj_model.geom_size[robot_geom, 0]),
-    )
-
-
-def robot_clearance(geometry: SceneGeometry, xy: jax.Array, mover_xy: jax.Array) -> jax.Array:
-    """Signed surface distance of the robot sphere to the nearest box or capsule, metres.
-
-    Exact 3-D sphere-box (in each box's frame) and sphere-capsule (point-segment)
-    distances; negative means overlap.
-
-    Args:
-      geometry: the scene's ``SceneGeometry``.
-      xy: ``[2]`` f32 robot centre; mover_xy: ``[M, 2]`` f32 capsule centres.
-    Returns:
-      ``[]`` f32.
-    """
-    centre = jnp.concatenate([xy, geometry.robot_z[None]])
-    local = jnp.einsum("bji,bj->bi", geometry.box_rot, centre[None, :] - geometry.box_pos)
-    excess = jnp.abs(local) - geometry.box_half  # [B, 3]
-    outside = jnp.linalg.norm(jnp.maximum(excess, 0.0), axis=-1)
-    inside = jnp.minimum(jnp.max(excess, axis=-1), 0.0)
-    box_dist = jnp.min(outside + inside) - geometry.robot_radius
-    if mover_xy.shape[0] == 0:
-        return box_dist
-    # Vertical capsules: the closest point of the axis is the robot height clipped.
-    dz = jnp.maximum(jnp.abs(geometry.robot_z - geometry.mover_z) - geometry.mover_half_length, 0.0)
-    planar = jnp.linalg.norm(mover_xy - xy[None, :], axis=-1)
-    mover_dist = jnp.sqrt(planar**2 + dz**2) - geometry.mover_radius - geometry.robot_radius
-    return jnp.minimum(box_dist, jnp.min(mover_dist))
-
-
-class MoverState(NamedTuple):
-    """E2's moving capsules: ``pos [M, 2]`` f32 centres, ``vel [M, 2]`` f32 m/s."""
-
-    pos: jax.Array
-    vel: jax.Array
-
-
-def move_movers(
-    movers: MoverState,
-    box_lo: jax.Array,
-    box_hi: jax.Array,
-    arena_size: float,
-    radius: float,
-    dt: float,
-    num_steps: int,
-) -> tuple[jax.Array, MoverState]:
-    """Advance the capsules ``num_steps`` times by ``dt``, bouncing off walls and boxes.
-
-    A capsule that would enter a box (grown by its radius, square corners, so it never
-    touches the real box) stays put for that sub-step and reverses the velocity
-    component(s) along which it approached; at a wall it reflects. Speed is constant.
-
-    Args:
-      movers: ``MoverState`` with ``[M, 2]`` arrays.
-      box_lo, box_hi: ``[B, 2]`` f32 corners of the static boxes.
-    Returns:
-      ``(trajectory [num_steps + 1, M, 2] f32`` positions at ``t = 0, dt, ...``, the new
-      ``MoverState``).
-    """
-    lo_wall, hi_wall = radius, arena_size - radius
-    grown_lo, grown_hi = box_lo - radius, box_hi + radius
-
-    def substep(state: MoverState, _):
-        pos, vel = state
-        new = pos + vel * dt
-        # Reflect at the walls.
-        below, above = new < lo_wall, new > hi_wall
-        new = jnp.where(below, 2 * lo_wall - new, jnp.where(above, 2 * hi_wall - new, new))
-        vel = jnp.where(below | above, -vel, vel)
-        # Bounce off boxes: [M, B, 2] tests.
-        inside = jnp.all((new[:, None] > grown_lo) & (new[:, None] < grown_hi), axis=-1)
-        was_out = (pos[:, None] <= grown_lo) | (pos[:, None] >= grown_hi)
-        flip = jnp.any(inside[..., None] & was_out, axis=1)  # [M, 2]
-        hit = jnp.any(inside, axis=1)  # [M]
-        flip = flip | (hit[:, None] & ~jnp.any(flip, axis=-1, keepdims=True))
-        vel = jnp.where(flip, -vel, vel)
-        new = jnp.where(hit[:, None], pos, new)
-        return MoverState(new, vel), new
-
-    final, path = jax.lax.scan(substep, movers, None, length=num_steps)
-    return jnp.concatenate([movers.pos[None], path], axis=0), final
 
 
 # ---------------------------------------------------------------------------
@@ -653,7 +220,10 @@ class MjxSceneEnv(Env):
 
     def scene_drawing(self) -> dict:
         """Keyword arguments of ``envs.render.render_topdown`` that draw this scene."""
-        return {**scene_drawing(self.config.layout), "goal_radius": self.config.robot.goal_radius}
+        return {
+            **render.scene_drawing(self.config.layout),
+            "goal_radius": self.config.robot.goal_radius,
+        }
 
     def ranges_at(self, pose: jax.Array, mover_xy: jax.Array | None = None) -> jax.Array:
         """True ranges (metres) for poses ``[..., 3]`` -> ``[..., S]`` f32.
@@ -1131,113 +701,3 @@ def _min_contact_distance(data: mjx.Data) -> jax.Array:
 def make_env(config: SceneConfig) -> MjxSceneEnv:
     """Registry factory: ``SceneConfig -> MjxSceneEnv``."""
     return MjxSceneEnv(config)
-
-
-# ---------------------------------------------------------------------------
-# Pictures (host side)
-# ---------------------------------------------------------------------------
-
-
-def render_scene(
-    path,
-    layout: Layout,
-    *,
-    trajectories=None,
-    mover_paths: np.ndarray | None = None,
-    goal_radius: float | None = 0.5,
-    title: str | None = None,
-    **kwargs,
-):
-    """Top-down PNG of E1/E2 (the paper's Figs. 10-11) through ``envs.render``.
-
-    Args:
-      path: output ``.png``.
-      layout: the scene's ``Layout``.
-      trajectories: label -> ``[T, 2+]`` robot positions.
-      mover_paths: ``[T, M, 2]`` capsule centres over time (E2): drawn as thin lines
-        with the capsule at its last position.
-      goal_radius, title, kwargs: passed on to ``envs.render.render_topdown``.
-    Returns:
-      the ``Path`` written.
-    """
-    from envs import render
-
-    scene = scene_drawing(layout)
-    boxes, circles = scene.pop("boxes"), []
-    trajectories = dict(trajectories or {})
-    if mover_paths is not None and np.asarray(mover_paths).size:
-        movers = np.asarray(mover_paths, dtype=float)
-        for k in range(movers.shape[1]):
-            trajectories[f"D{k + 1}"] = movers[:, k]
-            x, y = movers[-1, k]
-            circles.append(render.Circle(float(x), float(y), layout.mover_radius))
-    scene["goal_radius"] = goal_radius
-    return render.render_topdown(
-        path,
-        boxes=boxes,
-        circles=circles,
-        trajectories=trajectories,
-        title=title or layout.name.upper(),
-        **scene,
-        **kwargs,
-    )
-
-
-def scene_drawing(layout: Layout) -> dict:
-    """Keyword arguments of ``envs.render.render_topdown`` that draw the static scene:
-    boxes (obstacles and walls), the start ``S``, the waypoints ``P1..P6``, the extent."""
-    from envs import render
-
-    size, wall = layout.arena_size, layout.wall_thickness
-    boxes = [render.Box(cx, cy, sx, sy) for cx, cy, sx, sy in layout.boxes]
-    boxes += [
-        render.Box(size / 2, -wall / 2, size + 2 * wall, wall),
-        render.Box(size / 2, size + wall / 2, size + 2 * wall, wall),
-        render.Box(-wall / 2, size / 2, wall, size),
-        render.Box(size + wall / 2, size / 2, wall, size),
-    ]
-    return {
-        "boxes": boxes,
-        "start": layout.start,
-        "targets": {f"P{k + 1}": p for k, p in enumerate(layout.waypoints)},
-        "extent": (-wall - 0.2, size + wall + 0.2, -wall - 0.2, size + wall + 0.2),
-        "goal_radius": 0.5,
-    }
-
-
-def rollout_html(
-    env: MjxSceneEnv, poses: np.ndarray, mover_xy: np.ndarray | None = None, height: int = 480
-) -> str:
-    """brax's HTML viewer page of a rollout: ``poses [T, 3]``, ``mover_xy [T, M, 2]``.
-
-    Body poses come from MuJoCo's own ``mj_kinematics`` on ``env.mj_model``, so a
-    kinematic-mode rollout (which has no ``mjx.Data``) renders the same way as a
-    dynamic one.
-    """
-    import brax.base
-    from brax.io import html, mjcf
-
-    model = env.mj_model
-    data = mujoco.MjData(model)
-    poses = np.asarray(poses, dtype=float).reshape(-1, 3)
-    movers = None if mover_xy is None else np.asarray(mover_xy, dtype=float)
-    states = []
-    for t, pose in enumerate(poses):
-        data.qpos[:3] = pose
-        if movers is not None and env.num_movers:
-            data.mocap_pos[env.mover_mocap, :2] = movers[t]
-            data.mocap_pos[env.mover_mocap, 2] = float(env.geometry.mover_z)
-        mujoco.mj_kinematics(model, data)
-        x = brax.base.Transform(pos=data.xpos[1:].copy(), rot=data.xquat[1:].copy())
-        states.append(_ViewerState(x))
-    with warnings.catch_warnings():
-        # brax warns that its own System is unmaintained; the viewer still works.
-        warnings.simplefilter("ignore", UserWarning)
-        system = mjcf.load_model(model)
-    return html.render(system, states, height=height)
-
-
-class _ViewerState(NamedTuple):
-    """The one field brax's HTML viewer reads from a state."""
-
-    x: object

@@ -1,0 +1,171 @@
+"""E1/E2 scene configuration: ``SceneConfig``, its validation and the defaults.
+
+The first layer of ``envs.mjx`` (``config <- mjcf, geometry <- env``): plain data,
+no MuJoCo. ``envs.mjx.mjcf`` turns a config into the MJCF scene and
+``envs.mjx.env`` into the brax env.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+from envs import robot as rb
+from envs.layouts import Layout, get_layout
+
+MODES = ("kinematic", "dynamic")
+TASKS = ("tour", "random-goals")
+
+
+def _check(ok: bool, message: str) -> None:
+    if not ok:
+        raise ValueError(message)
+
+
+def _default_robot() -> rb.RobotConfig:
+    return rb.RobotConfig(distance_scale=12.0)
+
+
+def _default_reward() -> rb.RewardConfig:
+    """``RewardConfig``'s default with the Euclidean distance (see ``SceneConfig``)."""
+    return rb.RewardConfig(distance="euclidean")
+
+
+@dataclasses.dataclass(frozen=True)
+class SceneConfig:
+    """An E1/E2 env.
+
+    Attributes:
+      layout: the scene geometry (``envs.layouts.E1`` / ``E2``).
+      mode: ``"kinematic"`` (exact arcs, geometric collisions) or ``"dynamic"``
+        (``mjx.step`` physics with velocity servos).
+      task: ``"tour"`` (S -> P1..P6 -> S) or ``"random-goals"``.
+      robot, reward: the shared robot and reward configs (``envs/robot.py``). The
+        reward's distance must be Euclidean here: ``random-goals`` (training) draws
+        each goal from 329 candidate points (E1/E2 at ``goal_clearance = 1``), so a
+        geodesic field per goal would cost about 19 MB and several seconds at every
+        env build; E2's movers would not be in a static field anyway; and the 13
+        boxes are convex and at least 1.8 m apart, so the straight line is a fair
+        guide. The shaping stays exactly potential-based (policy-invariant); only its
+        potential is less informed than on the grid maps.
+      physics_substeps: ``mjx.step`` calls per action in dynamic mode (timestep =
+        ``action_duration / physics_substeps``).
+      servo_gain: velocity-servo stiffness as ``kv * timestep / mass``; the implicit
+        integrator keeps any value stable and the tracking lag is ``1/(1+gain)`` of a
+        speed change per physics step.
+      solver_iterations, solver_ls_iterations: MJX constraint-solver limits (contacts
+        only matter on the step that ends an episode).
+      max_geom_pairs: MJX broad phase: per geom-type pair group, only this many
+        candidate pairs nearest by bounding sphere reach the narrow phase (-1: all).
+        A 12 m wall's bounding sphere covers half the arena, so the four walls can
+        take four slots; the robot touches at most one box at a time (passages are
+        >= 1.8 m) and a touched geom's bounding sphere always overlaps the robot, so
+        7 leaves room for it and the two next nearest. Halves the collision cost.
+      num_goals: targets per episode in ``random-goals``.
+      min_goal_distance: a random target is drawn at least this far from the robot.
+      goal_clearance: random starts and targets keep this distance from obstacles.
+      mover_clearance: E2 capsules start at least this far (centre) from obstacles.
+      mover_start_distance: ... and at least this far from the robot's start.
+      auto_reset: start a fresh episode inside ``step`` when one ends.
+    """
+
+    layout: Layout = dataclasses.field(default_factory=lambda: get_layout("e1"))
+    mode: str = "kinematic"
+    task: str = "tour"
+    robot: rb.RobotConfig = dataclasses.field(default_factory=_default_robot)
+    reward: rb.RewardConfig = dataclasses.field(default_factory=_default_reward)
+    physics_substeps: int = 8
+    servo_gain: float = 50.0
+    solver_iterations: int = 2
+    solver_ls_iterations: int = 4
+    max_geom_pairs: int = 7
+    num_goals: int = 7
+    min_goal_distance: float = 2.0
+    goal_clearance: float = 1.0
+    mover_clearance: float = 0.6
+    mover_start_distance: float = 2.0
+    auto_reset: bool = True
+
+    def __post_init__(self):
+        _check(isinstance(self.layout, Layout), f"layout must be a Layout, got {self.layout!r}")
+        _check(self.mode in MODES, f"mode must be one of {MODES}, got {self.mode!r}")
+        _check(self.task in TASKS, f"task must be one of {TASKS}, got {self.task!r}")
+        _check(
+            isinstance(self.robot, rb.RobotConfig),
+            f"robot must be a RobotConfig, got {type(self.robot).__name__}",
+        )
+        _check(
+            isinstance(self.reward, rb.RewardConfig),
+            f"reward must be a RewardConfig, got {type(self.reward).__name__}",
+        )
+        _check(
+            not (self.reward.uses_distance and self.reward.distance == "geodesic"),
+            "the MJX scenes have no geodesic distance field (random goals, moving "
+            "obstacles); use the reward's distance='euclidean'",
+        )
+        _check(
+            isinstance(self.physics_substeps, int) and self.physics_substeps >= 1,
+            f"physics_substeps must be an int >= 1, got {self.physics_substeps!r}",
+        )
+        _check(self.servo_gain > 0, f"servo_gain must be > 0, got {self.servo_gain}")
+        _check(
+            isinstance(self.solver_iterations, int) and self.solver_iterations >= 1,
+            f"solver_iterations must be an int >= 1, got {self.solver_iterations!r}",
+        )
+        _check(
+            isinstance(self.solver_ls_iterations, int) and self.solver_ls_iterations >= 1,
+            f"solver_ls_iterations must be an int >= 1, got {self.solver_ls_iterations!r}",
+        )
+        _check(
+            isinstance(self.max_geom_pairs, int)
+            and (self.max_geom_pairs == -1 or self.max_geom_pairs >= 1),
+            f"max_geom_pairs must be -1 or an int >= 1, got {self.max_geom_pairs!r}",
+        )
+        _check(
+            isinstance(self.num_goals, int) and self.num_goals >= 1,
+            f"num_goals must be an int >= 1, got {self.num_goals!r}",
+        )
+        _check(
+            self.min_goal_distance >= 0,
+            f"min_goal_distance must be >= 0, got {self.min_goal_distance}",
+        )
+        _check(
+            self.goal_clearance > self.robot.radius,
+            f"goal_clearance must exceed the robot radius {self.robot.radius}, "
+            f"got {self.goal_clearance}",
+        )
+        _check(
+            self.mover_clearance >= self.layout.mover_radius * math.sqrt(2),
+            f"mover_clearance must be >= mover_radius * sqrt(2) "
+            f"({self.layout.mover_radius * math.sqrt(2):.3f}), got {self.mover_clearance}",
+        )
+        _check(
+            self.mover_start_distance >= 0,
+            f"mover_start_distance must be >= 0, got {self.mover_start_distance}",
+        )
+        _check(
+            self.robot.radius < 0.9,
+            f"robot.radius must be < 0.9 m to fit the 1.8 m passages, got {self.robot.radius}",
+        )
+
+    @property
+    def physics_timestep(self) -> float:
+        return self.robot.action_duration / self.physics_substeps
+
+    @property
+    def num_legs(self) -> int:
+        """Targets per episode: the tour's ``P1..P6, S`` or ``num_goals``."""
+        return len(self.layout.tour) if self.task == "tour" else self.num_goals
+
+
+def default_config(name: str = "e1") -> SceneConfig:
+    """The defaults of scene ``name`` ("e1" or "e2")."""
+    return SceneConfig(layout=get_layout(name))
+
+
+def default_e1_config() -> SceneConfig:
+    return default_config("e1")
+
+
+def default_e2_config() -> SceneConfig:
+    return default_config("e2")
