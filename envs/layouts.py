@@ -59,8 +59,9 @@ E1_WAYPOINTS: tuple[Point, ...] = (
 
 
 @dataclasses.dataclass(frozen=True)
-class Layout:
-    """One scene's geometry (host-side data; the MJX scene is generated from it).
+class SceneLayout:
+    """One scene's geometry (host-side data; the MJX scene is generated from it). The
+    grid maps' layouts are ``envs.maps.GridLayout``.
 
     Attributes:
       name: scene name ("e1", "e2").
@@ -163,7 +164,7 @@ def _rect_gap(a: Box, b: Box) -> float:
 
 
 def check_layout(
-    layout: Layout,
+    layout: SceneLayout,
     *,
     num_boxes: int | None = 13,
     min_side: float = 0.5,
@@ -210,12 +211,12 @@ def check_layout(
     return problems
 
 
-E1 = Layout(name="e1")
+E1 = SceneLayout(name="e1")
 E2 = dataclasses.replace(E1, name="e2", num_movers=2, mover_starts=((7.6, 4.5), (4.5, 7.6)))
-LAYOUTS: dict[str, Layout] = {"e1": E1, "e2": E2}
+LAYOUTS: dict[str, SceneLayout] = {"e1": E1, "e2": E2}
 
 
-def get_layout(name: str) -> Layout:
+def get_layout(name: str) -> SceneLayout:
     """The layout called ``name``; raises ValueError listing the choices."""
     try:
         return LAYOUTS[name]

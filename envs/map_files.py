@@ -46,8 +46,8 @@ Cell = tuple[int, int]
 
 
 @dataclasses.dataclass(frozen=True)
-class FileLayout(maps.Layout):
-    """A ``maps.Layout`` read from a file, with its own start and target cells.
+class FileLayout(maps.GridLayout):
+    """A ``maps.GridLayout`` read from a file, with its own start and target cells.
 
     ``start``, ``target``: ``(i, j)`` cells; ``path``: the file; ``seed`` is -1 and
     ``density`` the occupied fraction of all cells.

@@ -21,7 +21,7 @@ their results are stored with the layout (``envs/maps``) and certify it solvable
   (default 0.1 m) to the target over the same inflated free space, by Dijkstra
   (scipy), for the reward's potential (``envs/robot.py`` ``RewardConfig``); the grid
   env reads it at the robot's position by bilinear interpolation.
-- ``layout_lattice_search``: ``lattice_search`` on an E1/E2 ``Layout`` (boxes and
+- ``layout_lattice_search``: ``lattice_search`` on an E1/E2 ``SceneLayout`` (boxes and
   walls instead of cells), e.g. to script the tour.
 """
 
@@ -193,7 +193,7 @@ def _breadth_first(
 
 
 def _layout_clearance(boxes: jax.Array, arena_size: float, xy: jax.Array) -> jax.Array:
-    """``layouts.Layout.clearance`` in JAX: ``xy [..., 2]`` -> ``[...]`` metres."""
+    """``layouts.SceneLayout.clearance`` in JAX: ``xy [..., 2]`` -> ``[...]`` metres."""
     x, y = xy[..., 0], xy[..., 1]
     wall = jnp.minimum(jnp.minimum(x, arena_size - x), jnp.minimum(y, arena_size - y))
     if boxes.shape[0] == 0:
@@ -247,7 +247,7 @@ def layout_lattice_search(
     num_headings: int = 24,
     max_steps: int | None = None,
 ) -> tuple[SearchResult, np.ndarray]:
-    """``lattice_search`` on an E1/E2 ``envs.layouts.Layout`` (static boxes and walls).
+    """``lattice_search`` on an E1/E2 ``envs.layouts.SceneLayout`` (static boxes and walls).
 
     Returns the ``SearchResult`` and the ``[3]`` pose the plan ends at (where the
     next leg of a tour starts); ``margin``: see ``_layout_expand_fn``.

@@ -5,7 +5,7 @@ aligned or rotated rectangles and circles (the MJX arenas E1/E2 and their moving
 cylinders), so the paper's Figs. 7-11 all come from ``render_topdown``. Uses
 matplotlib's Agg backend (no display); host-side only, never inside jitted code.
 At the end, the E1/E2 scenes (``envs/mjx/``): ``scene_drawing`` turns an
-``envs.layouts.Layout`` into those shapes, ``render_scene`` draws it, and
+``envs.layouts.SceneLayout`` into those shapes, ``render_scene`` draws it, and
 ``rollout_html`` is brax's 3-D HTML viewer of an MJX rollout.
 
 So that a reader can tell every trajectory apart: the start (a black square) and the
@@ -26,7 +26,7 @@ from typing import TYPE_CHECKING, NamedTuple
 import numpy as np
 
 if TYPE_CHECKING:
-    from envs.layouts import Layout
+    from envs.layouts import SceneLayout
 
 # The paper's colours (Figs. 7-9): NDDQN blue, DQN yellow, PPO red; others cycle.
 PAPER_COLOURS = {"NDDQN": "tab:blue", "DQN": "gold", "PPO": "tab:red"}
@@ -295,7 +295,7 @@ def first_episode_path(
 
 def render_scene(
     path,
-    layout: Layout,
+    layout: SceneLayout,
     *,
     trajectories=None,
     mover_paths: np.ndarray | None = None,
@@ -307,7 +307,7 @@ def render_scene(
 
     Args:
       path: output ``.png``.
-      layout: the scene's ``Layout``.
+      layout: the scene's ``SceneLayout``.
       trajectories: label -> ``[T, 2+]`` robot positions.
       mover_paths: ``[T, M, 2]`` capsule centres over time (E2): drawn as thin lines
         with the capsule at its last position.
@@ -336,7 +336,7 @@ def render_scene(
     )
 
 
-def scene_drawing(layout: Layout) -> dict:
+def scene_drawing(layout: SceneLayout) -> dict:
     """Keyword arguments of ``render_topdown`` that draw the static E1/E2 scene:
     boxes (obstacles and walls), the start ``S``, the waypoints ``P1..P6``, the extent."""
     size, wall = layout.arena_size, layout.wall_thickness

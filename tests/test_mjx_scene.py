@@ -19,7 +19,7 @@ import numpy as np
 import pytest
 
 from envs import robot as rb
-from envs.layouts import E1, E2, Layout, check_layout
+from envs.layouts import E1, E2, SceneLayout, check_layout
 from envs.mjx.config import default_config
 from envs.mjx.env import MjxSceneEnv
 from envs.mjx.geometry import MoverState
@@ -183,7 +183,7 @@ def wrap(angle):
     return (np.asarray(angle) + np.pi) % (2 * np.pi) - np.pi
 
 
-def random_free_poses(layout: Layout, num: int, clearance: float, seed: int) -> np.ndarray:
+def random_free_poses(layout: SceneLayout, num: int, clearance: float, seed: int) -> np.ndarray:
     rng = np.random.default_rng(seed)
     points = []
     while len(points) < num:
@@ -200,7 +200,7 @@ def random_free_poses(layout: Layout, num: int, clearance: float, seed: int) -> 
 _CELL = 0.1
 
 
-def distance_field(layout: Layout, target, inflate: float = 0.45) -> np.ndarray:
+def distance_field(layout: SceneLayout, target, inflate: float = 0.45) -> np.ndarray:
     """8-connected geodesic distance to ``target`` over cells ``inflate`` clear, [n, n]."""
     n = int(round(layout.arena_size / _CELL))
     centres = (np.arange(n) + 0.5) * _CELL
@@ -225,7 +225,7 @@ def distance_field(layout: Layout, target, inflate: float = 0.45) -> np.ndarray:
         dist = new
 
 
-def scripted_action(layout: Layout, field: np.ndarray, pose, margin: float = 0.3) -> int:
+def scripted_action(layout: SceneLayout, field: np.ndarray, pose, margin: float = 0.3) -> int:
     """Best first action of the 25 two-action plans that keep ``margin`` clearance."""
     n = field.shape[0]
     omegas = (0.0, 0.5, -0.5, 1.0, -1.0)

@@ -29,8 +29,9 @@ COMMITTED = {10: (10, 0.2), 20: (20, 0.2), 30: (30, 0.2)}
 
 
 @dataclasses.dataclass(frozen=True)
-class Layout:
-    """One grid layout with its solvability certificate.
+class GridLayout:
+    """One grid layout with its solvability certificate (the E1/E2 scenes' geometry is
+    ``envs.layouts.SceneLayout``).
 
     occupancy: ``[H, W]`` bool (row 0 at y = 0); fewest_steps: lattice-search plan
     length; shortest_length: A* length in metres; plan: the certifying actions.
@@ -50,7 +51,7 @@ def committed_names() -> tuple[str, ...]:
     return tuple(sorted((p.stem for p in MAPS_DIR.glob("grid*.txt")), key=lambda n: int(n[4:])))
 
 
-def format_layout(layout: Layout) -> str:
+def format_layout(layout: GridLayout) -> str:
     """The text form described in the module docstring."""
     from envs import grid
 
@@ -73,7 +74,7 @@ def format_layout(layout: Layout) -> str:
     return "\n".join(header + ["".join(r) for r in reversed(rows)]) + "\n"
 
 
-def parse_layout(text: str) -> Layout:
+def parse_layout(text: str) -> GridLayout:
     """Inverse of ``format_layout``; raises ValueError on a malformed file."""
     meta: dict[str, str] = {}
     lines = []
@@ -95,7 +96,7 @@ def parse_layout(text: str) -> Layout:
     for key in ("name", "seed", "density", "fewest_steps", "shortest_length", "plan"):
         if key not in meta:
             raise ValueError(f"layout header lacks '{key}'")
-    return Layout(
+    return GridLayout(
         name=meta["name"],
         occupancy=occupancy,
         seed=int(meta["seed"]),
@@ -106,7 +107,7 @@ def parse_layout(text: str) -> Layout:
     )
 
 
-def load_layout(name: str) -> Layout:
+def load_layout(name: str) -> GridLayout:
     """A committed layout by name (``'grid10'``); ValueError listing the valid names."""
     path = MAPS_DIR / f"{name}.txt"
     if not path.is_file():
@@ -154,8 +155,10 @@ def motion_robot(robot):
     return rb.RobotConfig(**{name: getattr(robot, name) for name in keep})
 
 
-def certify(name: str, occupancy: np.ndarray, seed: int, density: float, robot) -> Layout | None:
-    """Run both planners; a ``Layout`` if the robot can solve it, else None."""
+def certify(
+    name: str, occupancy: np.ndarray, seed: int, density: float, robot
+) -> GridLayout | None:
+    """Run both planners; a ``GridLayout`` if the robot can solve it, else None."""
     from envs import grid, planning
 
     robot = motion_robot(robot)
@@ -170,10 +173,10 @@ def certify(name: str, occupancy: np.ndarray, seed: int, density: float, robot) 
     )
     if not math.isfinite(length):
         return None
-    return Layout(name, occupancy, seed, density, result.fewest_steps, length, result.actions)
+    return GridLayout(name, occupancy, seed, density, result.fewest_steps, length, result.actions)
 
 
-def solvable_layout(name: str, size: int, seed: int, density: float, robot) -> Layout:
+def solvable_layout(name: str, size: int, seed: int, density: float, robot) -> GridLayout:
     """The first solvable layout drawn from ``seed`` (attempts use ``[seed, attempt]``)."""
     for attempt in range(1000):
         rng = np.random.default_rng([seed, attempt])
@@ -196,7 +199,7 @@ def _cache_dir() -> Path | None:
     return Path(base) / "nddqn-jax" / "maps"
 
 
-def random_pool(*, size: int, num_maps: int, seed: int, density: float, robot) -> list[Layout]:
+def random_pool(*, size: int, num_maps: int, seed: int, density: float, robot) -> list[GridLayout]:
     """``num_maps`` solvable random layouts; cached as ``.npz`` under the nddqn-jax cache.
 
     Layout ``k`` is ``solvable_layout(seed=seed * 1_000_003 + k)``, so pools with the
@@ -214,7 +217,7 @@ def random_pool(*, size: int, num_maps: int, seed: int, density: float, robot) -
         try:
             data = np.load(path)
             return [
-                Layout(
+                GridLayout(
                     f"grid{size}-random-{k}",
                     data["occupancy"][k],
                     int(data["seeds"][k]),

@@ -11,7 +11,7 @@ import dataclasses
 import math
 
 from envs import robot as rb
-from envs.layouts import Layout, get_layout
+from envs.layouts import SceneLayout, get_layout
 
 MODES = ("kinematic", "dynamic")
 TASKS = ("tour", "random-goals")
@@ -69,7 +69,7 @@ class SceneConfig:
       auto_reset: start a fresh episode inside ``step`` when one ends.
     """
 
-    layout: Layout = dataclasses.field(default_factory=lambda: get_layout("e1"))
+    layout: SceneLayout = dataclasses.field(default_factory=lambda: get_layout("e1"))
     mode: str = "kinematic"
     task: str = "tour"
     robot: rb.RobotConfig = dataclasses.field(default_factory=_default_robot)
@@ -87,7 +87,10 @@ class SceneConfig:
     auto_reset: bool = True
 
     def __post_init__(self):
-        _check(isinstance(self.layout, Layout), f"layout must be a Layout, got {self.layout!r}")
+        _check(
+            isinstance(self.layout, SceneLayout),
+            f"layout must be a SceneLayout, got {self.layout!r}",
+        )
         _check(self.mode in MODES, f"mode must be one of {MODES}, got {self.mode!r}")
         _check(self.task in TASKS, f"task must be one of {TASKS}, got {self.task!r}")
         _check(

@@ -19,7 +19,7 @@ import math
 import mujoco
 import numpy as np
 
-from envs.layouts import Layout
+from envs.layouts import SceneLayout
 from envs.mjx.config import SceneConfig
 
 # Geom groups: the sensors see static obstacles and movers, never the floor or the
@@ -157,7 +157,7 @@ def scene_xml(config: SceneConfig) -> str:
 """
 
 
-def nominal_mover_positions(layout: Layout) -> np.ndarray:
+def nominal_mover_positions(layout: SceneLayout) -> np.ndarray:
     """``[M, 2]`` f32: the movers' positions in the MJCF (``layout.mover_starts``)."""
     return np.asarray(layout.mover_starts, np.float32).reshape(-1, 2)
 
