@@ -859,15 +859,27 @@ def robot_step(
     target = target.astype(jnp.float32)
     reached = arc_min_distance(state.pose, v, omega, stop_time, target) <= config.goal_radius
     return finish_step(
-        config, reward, state, v, omega, stop_pose, collided_any, reached,
-        jnp.abs(v) * stop_time, target, key, ranges_fn, distance_fn,
-    )  # fmt: skip
+        config,
+        reward,
+        state,
+        v=v,
+        omega=omega,
+        stop_pose=stop_pose,
+        collided_any=collided_any,
+        reached=reached,
+        travelled=jnp.abs(v) * stop_time,
+        target=target,
+        key=key,
+        ranges_fn=ranges_fn,
+        distance_fn=distance_fn,
+    )
 
 
 def finish_step(
     config: RobotConfig,
     reward: RewardConfig,
     state: RobotState,
+    *,
     v: jax.Array,
     omega: jax.Array,
     stop_pose: jax.Array,
@@ -887,7 +899,7 @@ def finish_step(
     collision) and the distance ``travelled`` []; this applies the reward, safe state,
     termination, time-out, path metrics and observation. ``robot_step`` uses it for
     the exact arc, the MJX dynamic mode for physics poses; ``distance_fn`` is
-    ``robot_step``'s.
+    ``robot_step``'s. Everything after ``state`` is keyword-only.
     """
     collided = collided_any & ~reached
 

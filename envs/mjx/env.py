@@ -685,9 +685,19 @@ def transition_from_poses(
     reached = closest <= config.goal_radius
     travelled = jnp.sum(jnp.where(valid, jnp.sqrt(seg_len2), 0.0))
     return rb.finish_step(
-        config, reward, state, v, omega, stop_pose, collided_any, reached, travelled,
-        target, key, ranges_fn,
-    )  # fmt: skip
+        config,
+        reward,
+        state,
+        v=v,
+        omega=omega,
+        stop_pose=stop_pose,
+        collided_any=collided_any,
+        reached=reached,
+        travelled=travelled,
+        target=target,
+        key=key,
+        ranges_fn=ranges_fn,
+    )
 
 
 def _min_contact_distance(data: mjx.Data) -> jax.Array:
