@@ -35,7 +35,8 @@ from pathlib import Path
 
 import numpy as np
 
-from envs import maps
+from envs import maps, planning
+from envs import robot as rb
 
 MIN_SIDE = 3
 MAX_SIDE = 100
@@ -221,9 +222,6 @@ def load_map(
     Raises:
       ValueError: one line naming the file and the reason.
     """
-    from envs import planning
-    from envs import robot as rb
-
     robot = rb.RobotConfig() if robot is None else robot
     path = Path(path)
     occupancy, start_cell, target_cell = read_cells(path, start=start, target=target)

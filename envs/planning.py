@@ -39,7 +39,7 @@ import numpy as np
 from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import dijkstra
 
-from envs import grid
+from envs import grid_geometry as geometry
 from envs import robot as rb
 
 
@@ -75,8 +75,8 @@ def _expand_fn(robot: rb.RobotConfig):
             action,
             target,
             jax.random.key(0),
-            lambda p: grid.pose_ranges(occupancy, robot, p),
-            lambda ps: grid.disc_collides(occupancy, ps[:, :2], robot.radius),
+            lambda p: geometry.pose_ranges(occupancy, robot, p),
+            lambda ps: geometry.disc_collides(occupancy, ps[:, :2], robot.radius),
         )
         return out.state.pose, out.collided, out.reached
 
@@ -305,7 +305,7 @@ def free_nodes(
     ys = (np.arange(ny) + 0.5) * resolution
     gx, gy = np.meshgrid(xs, ys)
     points = jnp.asarray(np.stack([gx, gy], axis=-1), dtype=jnp.float32)
-    blocked = np.asarray(grid.disc_collides(jnp.asarray(occupancy, dtype=bool), points, radius))
+    blocked = np.asarray(geometry.disc_collides(jnp.asarray(occupancy, dtype=bool), points, radius))
     return ~blocked, xs
 
 
@@ -366,7 +366,7 @@ FIELD_RESOLUTION = 0.1  # metres between the nodes of the reward's distance fiel
 
 def inflated_free(occupancy: np.ndarray, radius: float, resolution: float) -> np.ndarray:
     """``[NY, NX]`` bool: lattice nodes ``((a + ½) res, (b + ½) res)`` where the robot disc
-    fits; numpy twin of ``grid.disc_collides`` (same rule: the four cells around the
+    fits; numpy twin of ``grid_geometry.disc_collides`` (same rule: the four cells around the
     nearest grid vertex, touching is not a hit, outside the map is occupied)."""
     if not 0 < radius < 0.5:
         raise ValueError(f"radius must be in (0, 0.5) for a 1 m grid, got {radius}")

@@ -1,4 +1,5 @@
-"""envs/grid.py, envs/planning.py, envs/maps: geometry vs brute force, maps, env contract."""
+"""envs/grid.py, envs/grid_geometry.py, envs/planning.py, envs/maps: geometry vs brute force,
+maps, env contract."""
 
 from __future__ import annotations
 
@@ -12,7 +13,7 @@ import numpy as np
 import pytest
 
 import envs
-from envs import grid, maps, planning
+from envs import grid, grid_geometry, maps, planning
 from envs import robot as rb
 
 COMMITTED = ("grid10", "grid20", "grid30")
@@ -94,15 +95,19 @@ def test_ranges_match_dense_sampling(grid_envs, name):
 def test_ranges_exact_axis_aligned_and_diagonal():
     occ = jnp.asarray(walled(5, 5))
     pose = jnp.asarray([1.5, 2.25, 0.0], jnp.float32)
-    got = np.asarray(grid.pose_ranges(occ, CFG, pose))
+    got = np.asarray(grid_geometry.pose_ranges(occ, CFG, pose))
     # -90°: floor at y = 1; -45°: x = 1.5 + t/√2 hits y = 1 first; 0°: wall x = 4;
     # +45°: y = 4 at t = 1.75√2; +90°: y = 4.
     expected = [1.25, 1.25 * math.sqrt(2), 2.5, 1.75 * math.sqrt(2), 1.75]
     np.testing.assert_allclose(got, np.minimum(expected, 4.0), atol=1e-5)
     # Inside an occupied cell the range is 0; beyond max_range it is capped.
-    assert np.all(np.asarray(grid.pose_ranges(occ, CFG, jnp.asarray([0.5, 0.5, 0.3]))) == 0.0)
+    assert np.all(
+        np.asarray(grid_geometry.pose_ranges(occ, CFG, jnp.asarray([0.5, 0.5, 0.3]))) == 0.0
+    )
     big = walled(12, 12)
-    capped = np.asarray(grid.pose_ranges(jnp.asarray(big), CFG, jnp.asarray([1.5, 6.0, 0.0])))
+    capped = np.asarray(
+        grid_geometry.pose_ranges(jnp.asarray(big), CFG, jnp.asarray([1.5, 6.0, 0.0]))
+    )
     assert capped[2] == CFG.max_range
 
 
@@ -126,7 +131,7 @@ def test_collisions_at_hand_placed_poses():
         (-0.5, 2.5): True,  # outside the map counts as occupied
     }
     points = np.asarray(list(cases), dtype=np.float32)
-    got = np.asarray(grid.disc_collides(jnp.asarray(occ), jnp.asarray(points), CFG.radius))
+    got = np.asarray(grid_geometry.disc_collides(jnp.asarray(occ), jnp.asarray(points), CFG.radius))
     np.testing.assert_array_equal(got, list(cases.values()))
 
 
@@ -150,8 +155,8 @@ def _grid_step_fn(occ: np.ndarray, cfg: rb.RobotConfig, target=(100.0, 100.0)):
             action,
             jnp.asarray(target, jnp.float32),
             jax.random.key(0),
-            lambda p: grid.pose_ranges(occ_j, cfg, p),
-            lambda ps: grid.disc_collides(occ_j, ps[:, :2], cfg.radius),
+            lambda p: grid_geometry.pose_ranges(occ_j, cfg, p),
+            lambda ps: grid_geometry.disc_collides(occ_j, ps[:, :2], cfg.radius),
         )
 
     return jax.jit(jax.vmap(one))
@@ -165,7 +170,7 @@ def _start_states(occ, cfg, poses):
             p,
             jnp.asarray([100.0, 100.0]),
             jax.random.key(0),
-            lambda q: grid.pose_ranges(occ_j, cfg, q),
+            lambda q: grid_geometry.pose_ranges(occ_j, cfg, q),
         )[0]
     )
     return reset(jnp.asarray(poses, jnp.float32))
@@ -279,17 +284,22 @@ def test_stored_shortest_length_equals_networkx_astar(name):
     layout = maps.load_layout(name)
     shape = layout.occupancy.shape
     expected = networkx_shortest(
-        layout.occupancy, grid.start_pose(shape)[:2], grid.target_point(shape), CFG.radius
+        layout.occupancy,
+        grid_geometry.start_pose(shape)[:2],
+        grid_geometry.target_point(shape),
+        CFG.radius,
     )
     assert layout.shortest_length == pytest.approx(expected, abs=1e-9)
     # The path cannot beat the straight line between cell centres.
-    straight = float(np.linalg.norm(grid.target_point(shape) - grid.start_pose(shape)[:2]))
+    straight = float(
+        np.linalg.norm(grid_geometry.target_point(shape) - grid_geometry.start_pose(shape)[:2])
+    )
     assert layout.shortest_length >= straight - 1e-9
 
 
 def test_planners_closed_forms_on_an_open_map():
     occ = walled(10, 10)
-    start, target = grid.start_pose(occ.shape), grid.target_point(occ.shape)
+    start, target = grid_geometry.start_pose(occ.shape), grid_geometry.target_point(occ.shape)
     # Straight at the target: 7√2 m, reached once within 0.5 m, 0.8 m per step.
     result = planning.lattice_search(occ, start, target, CFG)
     assert result.fewest_steps == math.ceil((7 * math.sqrt(2) - 0.5) / 0.8) == 12
@@ -316,8 +326,8 @@ def test_random_pool_layouts_are_solvable_and_cached(monkeypatch, tmp_path):
         _ = env.occupancy
     for k, layout in enumerate(env.layouts_info):
         occ = layout.occupancy
-        step = _grid_step_fn(occ, CFG, target=grid.target_point(occ.shape))
-        state = _start_states(occ, CFG, grid.start_pose(occ.shape)[None])
+        step = _grid_step_fn(occ, CFG, target=grid_geometry.target_point(occ.shape))
+        state = _start_states(occ, CFG, grid_geometry.start_pose(occ.shape)[None])
         for a in layout.plan:
             out = step(state, jnp.asarray([a], jnp.int32))
             assert not bool(out.collided[0])
@@ -325,7 +335,7 @@ def test_random_pool_layouts_are_solvable_and_cached(monkeypatch, tmp_path):
         assert bool(out.reached[0]), k
         assert env.fewest_steps[k] == len(layout.plan)
         expected = networkx_shortest(
-            occ, grid.start_pose(occ.shape)[:2], grid.target_point(occ.shape), 0.2
+            occ, grid_geometry.start_pose(occ.shape)[:2], grid_geometry.target_point(occ.shape), 0.2
         )
         assert env.shortest_length[k] == pytest.approx(expected, abs=1e-9)
 
@@ -450,7 +460,7 @@ def test_auto_reset_draws_fresh_maps(monkeypatch, tmp_path):
     new_maps = np.asarray(states.info["map"])
     assert (new_maps != first_maps).any()
     # The fresh obs is the reset obs of the new map, recomputed independently here.
-    start = jnp.asarray(grid.start_pose((10, 10)))
+    start = jnp.asarray(grid_geometry.start_pose((10, 10)))
     for e in range(8):
         ranges = np.asarray(env.ranges_at(start, map_index=int(new_maps[e])))
         np.testing.assert_allclose(np.asarray(states.obs[e, :5]), ranges / 4.0, atol=1e-6)

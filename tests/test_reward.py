@@ -28,7 +28,7 @@ import numpy as np
 import pytest
 
 import envs
-from envs import grid, planning
+from envs import grid_geometry, planning
 from envs import robot as rb
 from envs.mjx import config as scene_config
 from envs.mjx.env import MjxSceneEnv
@@ -519,7 +519,7 @@ def test_geodesic_field_matches_brute_force_dijkstra():
     # Blocked nodes next to free ones hold finite values, so every read is finite.
     assert np.isfinite(field).all()
     # Around the walls the path is much longer than the straight line.
-    at = lambda xy: np.asarray(grid.field_lookup(jnp.asarray(field), jnp.asarray(xy), res))
+    at = lambda xy: np.asarray(grid_geometry.field_lookup(jnp.asarray(field), jnp.asarray(xy), res))
     assert float(at(start)) > 1.3 * float(np.linalg.norm(start - target))
     # The jitted lookup is a bilinear read of the field (numpy twin), incl. a stack.
     rng = np.random.default_rng(1)
@@ -529,17 +529,17 @@ def test_geodesic_field_matches_brute_force_dijkstra():
     )
     stacked = jnp.asarray(np.stack([np.zeros_like(field), field]))
     np.testing.assert_allclose(
-        np.asarray(grid.field_lookup(stacked, jnp.asarray(xy), res, 1)), at(xy), atol=1e-6
+        np.asarray(grid_geometry.field_lookup(stacked, jnp.asarray(xy), res, 1)), at(xy), atol=1e-6
     )
 
 
 def test_geodesic_field_on_an_open_map_is_the_straight_line_within_octile_error():
     occ = np.zeros((10, 10), bool)
     occ[0, :] = occ[-1, :] = occ[:, 0] = occ[:, -1] = True
-    target = grid.target_point(occ.shape)
+    target = grid_geometry.target_point(occ.shape)
     field = planning.distance_field(occ, target, radius=0.2)
     xy = np.asarray([(1.5, 1.5), (5.0, 3.0), (2.0, 8.0), (8.0, 8.0)], np.float32)
-    geodesic = np.asarray(grid.field_lookup(jnp.asarray(field), jnp.asarray(xy), 0.1))
+    geodesic = np.asarray(grid_geometry.field_lookup(jnp.asarray(field), jnp.asarray(xy), 0.1))
     straight = np.linalg.norm(xy - target, axis=-1)
     # 8-connected lengths exceed the straight line by at most 1 / cos(22.5°) - 1 ≈ 8 %.
     assert np.all(geodesic >= straight - 0.02)

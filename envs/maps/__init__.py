@@ -21,6 +21,10 @@ from pathlib import Path
 
 import numpy as np
 
+from envs import grid_geometry as geometry
+from envs import planning
+from envs import robot as rb
+
 MAPS_DIR = Path(__file__).resolve().parent
 # Bump when the generator or the certificate changes, to invalidate cached pools.
 GENERATOR_VERSION = 1
@@ -53,13 +57,11 @@ def committed_names() -> tuple[str, ...]:
 
 def format_layout(layout: GridLayout) -> str:
     """The text form described in the module docstring."""
-    from envs import grid
-
     occ = layout.occupancy
     shape = occ.shape
     rows = [["X" if cell else "." for cell in row] for row in occ]
-    si, sj = grid.start_cell(shape)
-    ti, tj = grid.target_cell(shape)
+    si, sj = geometry.start_cell(shape)
+    ti, tj = geometry.target_cell(shape)
     rows[sj][si] = "S"
     rows[tj][ti] = "T"
     header = [
@@ -149,8 +151,6 @@ def motion_robot(robot):
     default: time-outs, sensors, noise and scaling do not change a layout's certificate
     (the search runs to the default 800-step horizon).
     """
-    from envs import robot as rb
-
     keep = ("radius", "speed", "omegas", "action_duration", "num_substeps", "goal_radius")
     return rb.RobotConfig(**{name: getattr(robot, name) for name in keep})
 
@@ -159,17 +159,15 @@ def certify(
     name: str, occupancy: np.ndarray, seed: int, density: float, robot
 ) -> GridLayout | None:
     """Run both planners; a ``GridLayout`` if the robot can solve it, else None."""
-    from envs import grid, planning
-
     robot = motion_robot(robot)
     shape = occupancy.shape
     result = planning.lattice_search(
-        occupancy, grid.start_pose(shape), grid.target_point(shape), robot
+        occupancy, geometry.start_pose(shape), geometry.target_point(shape), robot
     )
     if result.fewest_steps is None:
         return None
     length = planning.shortest_path_length(
-        occupancy, grid.start_pose(shape)[:2], grid.target_point(shape), radius=robot.radius
+        occupancy, geometry.start_pose(shape)[:2], geometry.target_point(shape), radius=robot.radius
     )
     if not math.isfinite(length):
         return None
@@ -259,8 +257,6 @@ def _pad_plans(plans: list[tuple[int, ...]]) -> np.ndarray:
 
 def write_committed(robot=None) -> list[Path]:
     """Regenerate ``grid10/20/30.txt`` from ``COMMITTED``; returns the paths written."""
-    from envs import robot as rb
-
     written = []
     for size, (seed, density) in COMMITTED.items():
         config = robot or rb.RobotConfig(distance_scale=float(size))
