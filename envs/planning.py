@@ -21,7 +21,7 @@ their results are stored with the layout (``envs/maps``) and certify it solvable
   (default 0.1 m) to the target over the same inflated free space, by Dijkstra
   (scipy), for the reward's potential (``envs/robot.py`` ``RewardConfig``); the grid
   env reads it at the robot's position by bilinear interpolation.
-- ``layout_lattice_search``: ``lattice_search`` on an E1/E2 ``Layout`` (boxes and
+- ``layout_lattice_search``: ``lattice_search`` on an E1/E2 ``SceneLayout`` (boxes and
   walls instead of cells), e.g. to script the tour.
 """
 
@@ -39,7 +39,7 @@ import numpy as np
 from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import dijkstra
 
-from envs import grid
+from envs import grid_geometry as geometry
 from envs import robot as rb
 
 
@@ -75,8 +75,8 @@ def _expand_fn(robot: rb.RobotConfig):
             action,
             target,
             jax.random.key(0),
-            lambda p: grid.pose_ranges(occupancy, robot, p),
-            lambda ps: grid.disc_collides(occupancy, ps[:, :2], robot.radius),
+            lambda p: geometry.pose_ranges(occupancy, robot, p),
+            lambda ps: geometry.disc_collides(occupancy, ps[:, :2], robot.radius),
         )
         return out.state.pose, out.collided, out.reached
 
@@ -193,7 +193,7 @@ def _breadth_first(
 
 
 def _layout_clearance(boxes: jax.Array, arena_size: float, xy: jax.Array) -> jax.Array:
-    """``layouts.Layout.clearance`` in JAX: ``xy [..., 2]`` -> ``[...]`` metres."""
+    """``layouts.SceneLayout.clearance`` in JAX: ``xy [..., 2]`` -> ``[...]`` metres."""
     x, y = xy[..., 0], xy[..., 1]
     wall = jnp.minimum(jnp.minimum(x, arena_size - x), jnp.minimum(y, arena_size - y))
     if boxes.shape[0] == 0:
@@ -247,7 +247,7 @@ def layout_lattice_search(
     num_headings: int = 24,
     max_steps: int | None = None,
 ) -> tuple[SearchResult, np.ndarray]:
-    """``lattice_search`` on an E1/E2 ``envs.layouts.Layout`` (static boxes and walls).
+    """``lattice_search`` on an E1/E2 ``envs.layouts.SceneLayout`` (static boxes and walls).
 
     Returns the ``SearchResult`` and the ``[3]`` pose the plan ends at (where the
     next leg of a tour starts); ``margin``: see ``_layout_expand_fn``.
@@ -305,7 +305,7 @@ def free_nodes(
     ys = (np.arange(ny) + 0.5) * resolution
     gx, gy = np.meshgrid(xs, ys)
     points = jnp.asarray(np.stack([gx, gy], axis=-1), dtype=jnp.float32)
-    blocked = np.asarray(grid.disc_collides(jnp.asarray(occupancy, dtype=bool), points, radius))
+    blocked = np.asarray(geometry.disc_collides(jnp.asarray(occupancy, dtype=bool), points, radius))
     return ~blocked, xs
 
 
@@ -366,7 +366,7 @@ FIELD_RESOLUTION = 0.1  # metres between the nodes of the reward's distance fiel
 
 def inflated_free(occupancy: np.ndarray, radius: float, resolution: float) -> np.ndarray:
     """``[NY, NX]`` bool: lattice nodes ``((a + ½) res, (b + ½) res)`` where the robot disc
-    fits; numpy twin of ``grid.disc_collides`` (same rule: the four cells around the
+    fits; numpy twin of ``grid_geometry.disc_collides`` (same rule: the four cells around the
     nearest grid vertex, touching is not a hit, outside the map is occupied)."""
     if not 0 < radius < 0.5:
         raise ValueError(f"radius must be in (0, 0.5) for a 1 m grid, got {radius}")
@@ -518,8 +518,8 @@ def random_pairs(
     targets = np.asarray(targets, np.float32).reshape(-1, 2)
     fields = np.stack([distance_field(occupancy, t, radius=radius, resolution=resolution)
                        for t in targets])  # fmt: skip
-    lookup = jax.vmap(lambda t: grid.field_lookup(jnp.asarray(fields), jnp.asarray(starts),
-                                                  resolution, t))  # fmt: skip
+    lookup = jax.vmap(lambda t: geometry.field_lookup(jnp.asarray(fields), jnp.asarray(starts),
+                                                      resolution, t))  # fmt: skip
     shortest = np.asarray(lookup(jnp.arange(len(targets))), np.float32)  # [T, C], bilinear
     valid = shortest >= min_distance
     if not valid.any():

@@ -21,6 +21,10 @@ from pathlib import Path
 
 import numpy as np
 
+from envs import grid_geometry as geometry
+from envs import planning
+from envs import robot as rb
+
 MAPS_DIR = Path(__file__).resolve().parent
 # Bump when the generator or the certificate changes, to invalidate cached pools.
 GENERATOR_VERSION = 1
@@ -29,8 +33,9 @@ COMMITTED = {10: (10, 0.2), 20: (20, 0.2), 30: (30, 0.2)}
 
 
 @dataclasses.dataclass(frozen=True)
-class Layout:
-    """One grid layout with its solvability certificate.
+class GridLayout:
+    """One grid layout with its solvability certificate (the E1/E2 scenes' geometry is
+    ``envs.layouts.SceneLayout``).
 
     occupancy: ``[H, W]`` bool (row 0 at y = 0); fewest_steps: lattice-search plan
     length; shortest_length: A* length in metres; plan: the certifying actions.
@@ -50,15 +55,13 @@ def committed_names() -> tuple[str, ...]:
     return tuple(sorted((p.stem for p in MAPS_DIR.glob("grid*.txt")), key=lambda n: int(n[4:])))
 
 
-def format_layout(layout: Layout) -> str:
+def format_layout(layout: GridLayout) -> str:
     """The text form described in the module docstring."""
-    from envs import grid
-
     occ = layout.occupancy
     shape = occ.shape
     rows = [["X" if cell else "." for cell in row] for row in occ]
-    si, sj = grid.start_cell(shape)
-    ti, tj = grid.target_cell(shape)
+    si, sj = geometry.start_cell(shape)
+    ti, tj = geometry.target_cell(shape)
     rows[sj][si] = "S"
     rows[tj][ti] = "T"
     header = [
@@ -73,7 +76,7 @@ def format_layout(layout: Layout) -> str:
     return "\n".join(header + ["".join(r) for r in reversed(rows)]) + "\n"
 
 
-def parse_layout(text: str) -> Layout:
+def parse_layout(text: str) -> GridLayout:
     """Inverse of ``format_layout``; raises ValueError on a malformed file."""
     meta: dict[str, str] = {}
     lines = []
@@ -95,7 +98,7 @@ def parse_layout(text: str) -> Layout:
     for key in ("name", "seed", "density", "fewest_steps", "shortest_length", "plan"):
         if key not in meta:
             raise ValueError(f"layout header lacks '{key}'")
-    return Layout(
+    return GridLayout(
         name=meta["name"],
         occupancy=occupancy,
         seed=int(meta["seed"]),
@@ -106,7 +109,7 @@ def parse_layout(text: str) -> Layout:
     )
 
 
-def load_layout(name: str) -> Layout:
+def load_layout(name: str) -> GridLayout:
     """A committed layout by name (``'grid10'``); ValueError listing the valid names."""
     path = MAPS_DIR / f"{name}.txt"
     if not path.is_file():
@@ -148,32 +151,30 @@ def motion_robot(robot):
     default: time-outs, sensors, noise and scaling do not change a layout's certificate
     (the search runs to the default 800-step horizon).
     """
-    from envs import robot as rb
-
     keep = ("radius", "speed", "omegas", "action_duration", "num_substeps", "goal_radius")
     return rb.RobotConfig(**{name: getattr(robot, name) for name in keep})
 
 
-def certify(name: str, occupancy: np.ndarray, seed: int, density: float, robot) -> Layout | None:
-    """Run both planners; a ``Layout`` if the robot can solve it, else None."""
-    from envs import grid, planning
-
+def certify(
+    name: str, occupancy: np.ndarray, seed: int, density: float, robot
+) -> GridLayout | None:
+    """Run both planners; a ``GridLayout`` if the robot can solve it, else None."""
     robot = motion_robot(robot)
     shape = occupancy.shape
     result = planning.lattice_search(
-        occupancy, grid.start_pose(shape), grid.target_point(shape), robot
+        occupancy, geometry.start_pose(shape), geometry.target_point(shape), robot
     )
     if result.fewest_steps is None:
         return None
     length = planning.shortest_path_length(
-        occupancy, grid.start_pose(shape)[:2], grid.target_point(shape), radius=robot.radius
+        occupancy, geometry.start_pose(shape)[:2], geometry.target_point(shape), radius=robot.radius
     )
     if not math.isfinite(length):
         return None
-    return Layout(name, occupancy, seed, density, result.fewest_steps, length, result.actions)
+    return GridLayout(name, occupancy, seed, density, result.fewest_steps, length, result.actions)
 
 
-def solvable_layout(name: str, size: int, seed: int, density: float, robot) -> Layout:
+def solvable_layout(name: str, size: int, seed: int, density: float, robot) -> GridLayout:
     """The first solvable layout drawn from ``seed`` (attempts use ``[seed, attempt]``)."""
     for attempt in range(1000):
         rng = np.random.default_rng([seed, attempt])
@@ -196,7 +197,7 @@ def _cache_dir() -> Path | None:
     return Path(base) / "nddqn-jax" / "maps"
 
 
-def random_pool(*, size: int, num_maps: int, seed: int, density: float, robot) -> list[Layout]:
+def random_pool(*, size: int, num_maps: int, seed: int, density: float, robot) -> list[GridLayout]:
     """``num_maps`` solvable random layouts; cached as ``.npz`` under the nddqn-jax cache.
 
     Layout ``k`` is ``solvable_layout(seed=seed * 1_000_003 + k)``, so pools with the
@@ -214,7 +215,7 @@ def random_pool(*, size: int, num_maps: int, seed: int, density: float, robot) -
         try:
             data = np.load(path)
             return [
-                Layout(
+                GridLayout(
                     f"grid{size}-random-{k}",
                     data["occupancy"][k],
                     int(data["seeds"][k]),
@@ -256,8 +257,6 @@ def _pad_plans(plans: list[tuple[int, ...]]) -> np.ndarray:
 
 def write_committed(robot=None) -> list[Path]:
     """Regenerate ``grid10/20/30.txt`` from ``COMMITTED``; returns the paths written."""
-    from envs import robot as rb
-
     written = []
     for size, (seed, density) in COMMITTED.items():
         config = robot or rb.RobotConfig(distance_scale=float(size))
