@@ -65,11 +65,27 @@ E1 = ExperimentDefaults(
 E2 = dataclasses.replace(E1, name="e2", env="e2")
 
 
+# The grid maps train from random starts (exploring starts: a random free cell and
+# heading, the map's own target; `envs.grid.GridConfig.task`) and are evaluated from the
+# map's start. Measured (NDDQN, grid30, shaped reward, 600k steps, 3 seeds): 0/3 greedy
+# policies reach the target when training always starts at the map's start, 2/3 from
+# random starts. Under the policy-invariant shaping nothing pulls an agent that has never
+# reached the target towards it; random starts put it near the target often.
+GRID_TRAIN_TASK = (("task", "random-starts"),)
+GRID_EVAL_TASK = (("task", "fixed"),)
+
+
 def grid_defaults(size: int) -> ExperimentDefaults:
     """`python -m experiments.grid --size N`: the committed N x N map and its budget."""
     if size not in GRID_BUDGETS:
         raise ValueError(f"--size must be one of {sorted(GRID_BUDGETS)}, got {size}")
-    return ExperimentDefaults(name="grid", env=f"grid{size}", total_steps=GRID_BUDGETS[size])
+    return ExperimentDefaults(
+        name="grid",
+        env=f"grid{size}",
+        total_steps=GRID_BUDGETS[size],
+        train_env_overrides=GRID_TRAIN_TASK,
+        eval_env_overrides=GRID_EVAL_TASK,
+    )
 
 
 def grid_size(env_name: str) -> int | None:
@@ -91,6 +107,8 @@ def experiment_defaults(env_name: str) -> ExperimentDefaults:
     if env_name == "e2":
         return E2
     size = grid_size(env_name)
+    if size in GRID_BUDGETS and env_name == f"grid{size}":
+        return grid_defaults(size)
     if size is not None or env_name.startswith("grid"):
         budget = GRID_BUDGETS.get(size, GRID_BUDGETS[10])
         return ExperimentDefaults(name="grid", env=env_name, total_steps=budget)
