@@ -1,6 +1,7 @@
 """After training: greedy evaluation, eval.json, the figures and summary.md of a run.
 
-Definitions (docs/metrics.md), per evaluation episode: *time* is steps × 1 s; *path length*
+Definitions (docs/metrics.md), per evaluation episode: *time* is steps × the env's
+`action_duration` (1 s by default); *path length*
 the sum of travelled arc lengths; a *turn* a maximal run of steps with ω ≠ 0;
 *average curvature* the mean |ω|/v over the steps; *length ratio* the path length
 over the shortest collision-free path of the map (A* under the robot's radius; grid
@@ -146,9 +147,19 @@ def _evaluator(agent, env, num_episodes: int, **options):
     return run
 
 
-def _per_seed_metrics(results, num_seeds: int, shortest: float | None) -> list[dict]:
+def _action_duration(env) -> float:
+    """Seconds one action lasts in `env` (its robot config's), 1 s if it does not say."""
+    robot = getattr(getattr(env, "config", None), "robot", None)
+    return float(getattr(robot, "action_duration", 1.0))
+
+
+def _per_seed_metrics(
+    results, num_seeds: int, shortest: float | None, action_duration: float = 1.0
+) -> list[dict]:
     return [
-        episode_metrics(jax.tree_util.tree_map(lambda x, k=k: x[k], results), shortest)
+        episode_metrics(
+            jax.tree_util.tree_map(lambda x, k=k: x[k], results), shortest, action_duration
+        )
         for k in range(num_seeds)
     ]
 
@@ -171,8 +182,10 @@ def pooled(results) -> dict[str, Any]:
     return out
 
 
-def _section(results, num_seeds: int, shortest: float | None, episodes: int) -> dict:
-    per_seed = _per_seed_metrics(results, num_seeds, shortest)
+def _section(
+    results, num_seeds: int, shortest: float | None, episodes: int, action_duration: float = 1.0
+) -> dict:
+    per_seed = _per_seed_metrics(results, num_seeds, shortest, action_duration)
     return {
         "episodes_per_seed": episodes,
         "per_seed": per_seed,
@@ -297,7 +310,8 @@ def evaluate_and_write(
     shortest = float(shortest) if np.ndim(shortest) == 0 and shortest else None
     run_main = _evaluator(agent, env, num_episodes)
     results = run_main(params, _seed_keys(10_000 + run_config.seed, num_seeds))
-    per_seed = _per_seed_metrics(results, num_seeds, shortest)
+    seconds = _action_duration(env)
+    per_seed = _per_seed_metrics(results, num_seeds, shortest, seconds)
     fixed_keys = np.stack([np.asarray(jax.random.PRNGKey(EVAL_KEY))] * num_seeds)
     evaluation = {
         "episodes_per_seed": num_episodes,
@@ -320,21 +334,21 @@ def evaluate_and_write(
     if random_goals_env is not None:
         goals = _evaluator(agent, random_goals_env, RANDOM_GOAL_EPISODES)(params, fixed_keys)
         evaluation["random_goals"] = {
-            **_section(goals, num_seeds, None, RANDOM_GOAL_EPISODES),
+            **_section(goals, num_seeds, None, RANDOM_GOAL_EPISODES, seconds),
             **_collision_section(random_goals_env, goals),
         }
     if random_pairs_env is not None:
         pairs = _evaluator(agent, random_pairs_env, RANDOM_PAIR_EPISODES)(params, fixed_keys)
-        evaluation["random_pairs"] = _section(pairs, num_seeds, None, RANDOM_PAIR_EPISODES)
+        evaluation["random_pairs"] = _section(pairs, num_seeds, None, RANDOM_PAIR_EPISODES, seconds)
     if robustness:
         rows = {}
         for std in NOISE_STDS:
             noisy = run_main(params, fixed_keys, std)
-            rows[f"noise_{std:g}"] = _section(noisy, num_seeds, shortest, num_episodes)
+            rows[f"noise_{std:g}"] = _section(noisy, num_seeds, shortest, num_episodes, seconds)
         reset_fn = jittered_reset(env, *JITTER)
         if reset_fn is not None:
             jittered = _evaluator(agent, env, num_episodes, reset_fn=reset_fn)(params, fixed_keys)
-            rows["start_jitter"] = _section(jittered, num_seeds, shortest, num_episodes)
+            rows["start_jitter"] = _section(jittered, num_seeds, shortest, num_episodes, seconds)
         evaluation["robustness"] = {
             "noise_stds_m": list(NOISE_STDS),
             "jitter": {"radius_m": JITTER[0], "max_angle_rad": JITTER[1]},
