@@ -414,7 +414,25 @@ def distance_field(
     nodes the target cannot reach (inside obstacles, closed pockets) get the
     largest finite value.
     """
-    free = inflated_free(occupancy, radius, resolution)
+    return free_distance_field(inflated_free(occupancy, radius, resolution), target, resolution)
+
+
+def scene_distance_field(
+    layout, target: np.ndarray, *, radius: float, resolution: float = FIELD_RESOLUTION
+) -> np.ndarray:
+    """``distance_field`` of an E1/E2 ``SceneLayout`` (boxes and the arena's walls):
+    the geodesic distance to ``target [2]`` over the lattice nodes where the robot
+    disc of ``radius`` fits (``layout.clearance >= radius``), ``[NY, NX]`` f32 with
+    nodes at ``((a + ½) res, (b + ½) res)``. The movers are not in it."""
+    n = int(round(layout.arena_size / resolution))
+    ticks = (np.arange(n) + 0.5) * resolution
+    grid = np.stack(np.meshgrid(ticks, ticks, indexing="xy"), axis=-1)  # [NY, NX, 2]
+    free = layout.clearance(grid) >= radius
+    return free_distance_field(free, target, resolution)
+
+
+def free_distance_field(free: np.ndarray, target: np.ndarray, resolution: float) -> np.ndarray:
+    """The Dijkstra of ``distance_field`` over a given ``free [NY, NX]`` lattice mask."""
     ny, nx = free.shape
     count = ny * nx
     index = np.arange(count).reshape(ny, nx)

@@ -176,14 +176,8 @@ def train_and_evaluate(
         and getattr(eval_config, "task", None) == "fixed"
         and getattr(eval_env, "num_maps", 0) == 1
     ):
-        random_pairs_env = make_env(
-            session,
-            spec.env,
-            **gamma,
-            **spec.env_overrides,
-            **spec.eval_env_overrides,
-            task="random-pairs",
-        )
+        pairs_overrides = {**spec.env_overrides, **spec.eval_env_overrides, "task": "random-pairs"}
+        random_pairs_env = make_env(session, spec.env, **gamma, **pairs_overrides)
     evaluation = reports.evaluate_and_write(
         out,
         agent,

@@ -63,6 +63,7 @@ def make_evaluate(
     max_steps: int,
     *,
     reset_fn: Callable[[jax.Array], Any] | None = None,
+    sees_state: bool = False,
 ) -> Callable[..., EvalResult]:
     """Bind the evaluation of `policy_fn(params, obs [N, O]) -> [N] i32` on `env`.
 
@@ -72,7 +73,8 @@ def make_evaluate(
     range], as the env's own `RobotConfig.range_noise_std` does (the env's dynamics,
     safety and reward still see the true ranges); it needs an env with `config.robot`.
     `reset_fn(key) -> State` replaces `env.reset` for the first episode (e.g. a start
-    pose with jitter).
+    pose with jitter). `sees_state=True` passes the policy the batched env state
+    instead of the observation (a privileged planner, `envs.lookahead`).
     """
     if num_episodes < 1:
         raise ValueError(f"num_episodes must be >= 1, got {num_episodes}")
@@ -128,8 +130,8 @@ def make_evaluate(
         def body(carry, step_key):
             state, finished, ret, length, outcome, path, legs = carry
             movers_tm1 = movers_of(state)
-            obs = observe(state.obs, step_key, range_noise_std)
-            state = env_step(state, policy_fn(params, obs))
+            seen = state if sees_state else observe(state.obs, step_key, range_noise_std)
+            state = env_step(state, policy_fn(params, seen))
             running = ~finished
             ret = ret + jnp.where(running, task_reward(state.reward, state.metrics), 0.0)
             length = length + running.astype(jnp.int32)

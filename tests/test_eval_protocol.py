@@ -225,3 +225,21 @@ def test_collision_classes_by_hand():
     )
     assert (classes["mover_seen"], classes["mover_unseen"]) == (1, 3)
     assert report.classify_collisions(WallAtFive(), SimpleNamespace(movers=None)) is None
+
+
+def test_a_grid_run_writes_every_evaluation_section(tmp_path):
+    """The grid experiment on its defaults (trained on random starts, evaluated on the
+    fixed task) adds the random-pairs, noise sections: the path `--quick` skips."""
+    import json
+
+    from experiments import grid
+
+    out = tmp_path / "run"
+    argv = ["--total-steps", "256", "--num-envs", "4", "--eval-episodes", "2",
+            "--no-progress", "--devices", "1", "--out", str(out)]  # fmt: skip
+    assert grid.cli(argv) == 0
+    config = json.loads((out / "config.json").read_text())
+    assert config["train_env_overrides"] == {"task": "random-starts"}
+    evaluation = json.loads((out / "eval.json").read_text())
+    assert evaluation["random_pairs"]["pooled"]["episodes"] == report.RANDOM_PAIR_EPISODES
+    assert "noise_0.05" in evaluation["robustness"]
