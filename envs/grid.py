@@ -51,6 +51,7 @@ a reward without distance terms, builds no field.
 from __future__ import annotations
 
 import dataclasses
+import math
 import os
 from functools import cached_property
 
@@ -100,7 +101,9 @@ class GridConfig:
         (``envs/map_files.py``; ``size`` is then ignored); env ``grid-file``.
       map_start, map_target: ``(i, j)`` cells replacing the file's start/target marks.
       task: ``"fixed"`` (the map's start and target) or ``"random-pairs"``: every
-        episode starts at a random free cell centre with a random heading and drives to
+        episode starts at a random free cell centre, heading along its shortest path
+        to the target within ``pair_heading_jitter`` radians (a random heading would
+        often face a wall too close to turn away from), and drives to
         one of ``num_pair_targets`` targets drawn with ``pair_seed`` when the env is
         built, at least ``min_pair_distance`` metres away along the free space
         (``planning.random_pairs``); ``info["shortest"]`` is the pair's geodesic
@@ -124,6 +127,7 @@ class GridConfig:
     num_pair_targets: int = 32
     pair_seed: int = 0
     min_pair_distance: float = 2.0
+    pair_heading_jitter: float = math.pi / 6
 
     def __post_init__(self):
         if not (isinstance(self.size, int) and self.size >= 5):
@@ -171,6 +175,10 @@ class GridConfig:
             raise ValueError(f"num_pair_targets must be an int >= 1, got {self.num_pair_targets!r}")
         if not isinstance(self.pair_seed, int):
             raise ValueError(f"pair_seed must be an int, got {self.pair_seed!r}")
+        if not 0.0 <= self.pair_heading_jitter <= math.pi:
+            raise ValueError(
+                f"pair_heading_jitter must be in [0, pi], got {self.pair_heading_jitter}"
+            )
         if not self.min_pair_distance >= 0.0:
             raise ValueError(f"min_pair_distance must be >= 0, got {self.min_pair_distance}")
 
@@ -376,7 +384,9 @@ class GridEnv(Env):
         pair = jax.random.randint(target_key, (), 0, pairs.targets.shape[0], dtype=jnp.int32)
         logits = jnp.where(pairs.valid[pair], 0.0, -jnp.inf)
         start = jax.random.categorical(start_key, logits)
-        heading = jax.random.uniform(heading_key, (), minval=-jnp.pi, maxval=jnp.pi)
+        jitter = self.config.pair_heading_jitter
+        turn = jax.random.uniform(heading_key, (), minval=-jitter, maxval=jitter)
+        heading = pairs.headings[pair, start] + turn
         pose = jnp.concatenate([pairs.starts[start], heading[None]]).astype(jnp.float32)
         return {
             "pair": pair,

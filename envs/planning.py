@@ -480,7 +480,9 @@ class PairTable(NamedTuple):
     fits, all in the free region of the map's own start; fields ``[T, NY, NX]``:
     ``distance_field`` of each target; shortest ``[T, C]``: the geodesic start-to-target
     length read from that field (metres); valid ``[T, C]``: the start is at least
-    ``min_distance`` from the target along the free space.
+    ``min_distance`` from the target along the free space; headings ``[T, C]``: the
+    direction (radians) in which the field falls fastest from the start, i.e. along
+    its shortest path (the best of 32 directions, probed 0.3 m away).
     """
 
     targets: np.ndarray
@@ -488,6 +490,7 @@ class PairTable(NamedTuple):
     fields: np.ndarray
     shortest: np.ndarray
     valid: np.ndarray
+    headings: np.ndarray
 
 
 def random_pairs(
@@ -542,4 +545,12 @@ def random_pairs(
     valid = shortest >= min_distance
     if not valid.any():
         raise ValueError(f"random_pairs: no start is {min_distance} m from any target")
-    return PairTable(targets, starts, fields.astype(np.float32), shortest, valid)
+    angles = np.linspace(-np.pi, np.pi, 32, endpoint=False)
+    probes = starts[:, None, :] + 0.3 * np.stack([np.cos(angles), np.sin(angles)], -1)  # [C, 32, 2]
+    probed = np.asarray(
+        jax.vmap(
+            lambda t: geometry.field_lookup(jnp.asarray(fields), jnp.asarray(probes), resolution, t)
+        )(jnp.arange(len(targets)))
+    )  # [T, C, 32]
+    headings = angles[np.argmin(probed, axis=-1)].astype(np.float32)
+    return PairTable(targets, starts, fields.astype(np.float32), shortest, valid, headings)
