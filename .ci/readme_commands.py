@@ -33,6 +33,7 @@ SMOKE_OPTIONS = {
     "experiments.e2": EXPERIMENT,
     "experiments.grid": EXPERIMENT,
     "experiments.ablation": EXPERIMENT,
+    "experiments.oracle": ("--quick",),
     "experiments.figures": (),
     "experiments.export": (),
     "experiments.replay": ("--episodes", "1", "--stride", "4"),
