@@ -168,15 +168,17 @@ def train_and_evaluate(
         spec.train_env_overrides.get("task") == "random-goals"
         and spec.eval_env_overrides.get("task") == "tour"
     )
-    # A single grid map is also evaluated on random start/goal pairs (SPL per pair).
+    # A single grid map, and a scene, are also evaluated on random start/goal pairs
+    # (SPL per pair): the grid's random-pairs task, a scene's random goals one at a time.
     random_pairs_env = None
     eval_config = getattr(eval_env, "config", None)
-    if (
-        spec.extra_evaluations
-        and getattr(eval_config, "task", None) == "fixed"
-        and getattr(eval_env, "num_maps", 0) == 1
-    ):
-        pairs_overrides = {**spec.env_overrides, **spec.eval_env_overrides, "task": "random-pairs"}
+    pairs_task = None
+    if getattr(eval_config, "task", None) == "fixed" and getattr(eval_env, "num_maps", 0) == 1:
+        pairs_task = {"task": "random-pairs"}
+    elif tour_from_random_goals:
+        pairs_task = {"task": "random-goals", "num_goals": 1}
+    if spec.extra_evaluations and pairs_task is not None:
+        pairs_overrides = {**spec.env_overrides, **spec.eval_env_overrides, **pairs_task}
         random_pairs_env = make_env(session, spec.env, **gamma, **pairs_overrides)
     evaluation = reports.evaluate_and_write(
         out,

@@ -147,6 +147,29 @@ def _evaluator(agent, env, num_episodes: int, **options):
     return run
 
 
+def scene_shortest(env, results):
+    """`results` with `shortest` [S, N] filled in for an MJX scene's single-goal
+    episodes: the geodesic length from each episode's start to its target over the
+    static layout (`envs.planning.scene_distance_field`; the movers are not in it)."""
+    from envs import planning
+    from envs.grid_geometry import field_lookup
+
+    layout, radius = env.config.layout, env.config.robot.radius
+    starts = np.asarray(results.poses)[:, 0, :, :2]  # [S, N, 2]
+    targets = np.asarray(results.target)  # [S, N, 2]
+    shortest = np.zeros(targets.shape[:2], np.float32)
+    fields: dict[tuple[float, float], np.ndarray] = {}
+    for index in np.ndindex(*targets.shape[:2]):
+        key = tuple(float(v) for v in targets[index])
+        if key not in fields:
+            fields[key] = planning.scene_distance_field(layout, np.asarray(key), radius=radius)
+        xy = jnp.asarray(starts[index], jnp.float32)
+        shortest[index] = float(
+            field_lookup(jnp.asarray(fields[key]), xy, planning.FIELD_RESOLUTION)
+        )
+    return results._replace(shortest=shortest)
+
+
 def _action_duration(env) -> float:
     """Seconds one action lasts in `env` (its robot config's), 1 s if it does not say."""
     robot = getattr(getattr(env, "config", None), "robot", None)
@@ -296,8 +319,8 @@ def evaluate_and_write(
     - `random_goals`: `RANDOM_GOAL_EPISODES` episodes of `random_goals_env` (E1/E2:
       a random start and 7 random goals), when given;
     - `random_pairs`: `RANDOM_PAIR_EPISODES` episodes of `random_pairs_env` (grid
-      maps: a random start and heading, one random target; SPL against each pair's
-      own shortest path), when given;
+      maps: a random start and heading, one random target; E1/E2: a random start and
+      one random goal; SPL against each pair's own shortest path), when given;
     - `robustness`: the main task under range noise of each of `NOISE_STDS`, and from
       a jittered start (`JITTER`, MJX scenes only), `num_episodes` each;
       `robustness=False` skips it.
@@ -339,6 +362,8 @@ def evaluate_and_write(
         }
     if random_pairs_env is not None:
         pairs = _evaluator(agent, random_pairs_env, RANDOM_PAIR_EPISODES)(params, fixed_keys)
+        if pairs.shortest is None:  # an MJX scene: the planner's lengths, on the host
+            pairs = scene_shortest(random_pairs_env, pairs)
         evaluation["random_pairs"] = _section(pairs, num_seeds, None, RANDOM_PAIR_EPISODES, seconds)
     if robustness:
         rows = {}

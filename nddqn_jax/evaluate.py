@@ -41,6 +41,8 @@ class EvalResult(NamedTuple):
     # envs that draw them (the grid maps' random-pairs task: ``info["shortest"]``);
     # None for envs with one start and target (their ``shortest_length``).
     shortest: Any = None
+    # [N, 2] f32 first target of each episode (the grid's random pairs, a scene's task).
+    target: Any = None
 
 
 def noisy_observation(
@@ -126,6 +128,9 @@ def make_evaluate(
         )
         movers0 = movers_of(state)
         shortest = state.info.get("shortest")
+        target = state.info.get("target")
+        if target is None and "task" in state.info:
+            target = state.info["task"].target
 
         def body(carry, step_key):
             state, finished, ret, length, outcome, path, legs = carry
@@ -157,6 +162,6 @@ def make_evaluate(
             recorded, movers = recorded
             movers = jnp.concatenate([movers0[None], movers], axis=0)
         poses = jnp.concatenate([first, recorded], axis=0)
-        return EvalResult(ret, length, outcome, path, poses, legs, movers, shortest)
+        return EvalResult(ret, length, outcome, path, poses, legs, movers, shortest, target)
 
     return evaluate

@@ -243,3 +243,29 @@ def test_a_grid_run_writes_every_evaluation_section(tmp_path):
     evaluation = json.loads((out / "eval.json").read_text())
     assert evaluation["random_pairs"]["pooled"]["episodes"] == report.RANDOM_PAIR_EPISODES
     assert "noise_0.05" in evaluation["robustness"]
+
+
+def test_scene_random_pairs_get_the_planners_lengths(tmp_path, monkeypatch):
+    """E1 one random goal at a time: every episode's shortest length is the static
+    layout's geodesic distance, at least the straight line from its start to its goal."""
+    import envs
+    from nddqn_jax import train
+    from nddqn_jax.agents import dqn
+
+    env = envs.make("e1")
+    pairs_env = envs.make("e1", task="random-goals", num_goals=1)
+    agent = dqn.make_train(dqn.preset("nddqn", num_envs=2, hidden_sizes=(8,)), env)
+    state = jax.vmap(agent.init)(jax.random.split(jax.random.PRNGKey(0), 2))
+    result = SimpleNamespace(state=state, converged_at=[None, None], wall_s=1.0)
+    run = train.RunConfig(total_env_steps=10, num_seeds=2)
+    monkeypatch.setattr(report, "RANDOM_PAIR_EPISODES", 8)  # a small batch: the test's time
+    evaluation = report.evaluate_and_write(
+        tmp_path, agent, env, result, 1, run, random_pairs_env=pairs_env, robustness=False
+    )
+    assert all(seed["spl"] is not None for seed in evaluation["random_pairs"]["per_seed"])
+    results = report._evaluator(agent, pairs_env, 8)(state.params, np.zeros((2, 2), np.uint32))
+    filled = report.scene_shortest(pairs_env, results)
+    start = np.asarray(results.poses)[:, 0, :, :2]
+    straight = np.linalg.norm(np.asarray(results.target) - start, axis=-1)
+    assert np.all(filled.shortest >= straight - 0.05)
+    assert np.all(filled.shortest <= 3.0 * straight + 1.0)  # a detour, not a wrong field
