@@ -31,7 +31,7 @@ time-out from, is ``info["last_obs"]`` (equal to ``obs`` on steps that do not en
 episode), its final pose ``info["last_pose"]`` and its path metrics ``info["path"]``
 (a ``robot.PathMetrics``).
 
-Reward distance: with the default reward (``robot.RewardConfig``, ``distance =
+Reward distance: with the default reward (``reward.RewardConfig``, ``distance =
 "geodesic"``) the env computes, when it is built, one distance field per layout
 (``planning.distance_field``: Dijkstra on a 0.1 m lattice over the free space inflated
 by the robot radius, about 0.1 s for a 30 x 30 map) and stacks them on the device
@@ -41,7 +41,7 @@ a reward without distance terms, builds no field.
 
 ``state.metrics`` holds, per step, f32: ``reward_collision``, ``reward_goal``,
 ``reward_safety``, ``reward_progress``, ``reward_shaping`` (the parts of
-``robot.RewardParts``) and ``success``, ``collision``, ``timeout`` (0/1).
+``reward.RewardParts``) and ``success``, ``collision``, ``timeout`` (0/1).
 ``state.info``: ``robot`` (``RobotState``), ``map`` ([] i32 layout index), ``key``,
 ``truncation``, ``last_obs``, ``last_pose``, ``path``; in the ``random-pairs`` task
 (``GridConfig.task``) also ``pair`` (target index), ``start`` (pose), ``target`` and
@@ -72,6 +72,7 @@ from envs.grid_geometry import (
     target_point,
     vertex_codes,
 )
+from envs.reward import RewardConfig, check_learner_gamma, potential
 
 # ---------------------------------------------------------------------------
 # The env
@@ -93,7 +94,8 @@ class GridConfig:
       num_maps: pool size in random mode.
       map_seed: seed of the random pool (use another one for held-out maps).
       density: fraction of interior cells made obstacles in random layouts.
-      robot, reward: the shared robot and reward configs (``envs/robot.py``).
+      robot, reward: the shared robot and reward configs (``envs/robot.py``,
+        ``envs/reward.py``).
       auto_reset: start a fresh episode inside ``step`` when one ends (module
         docstring); turn off to compose brax's wrappers instead.
       map_path: a text or PNG map file to use instead of the committed layout
@@ -115,7 +117,7 @@ class GridConfig:
     map_seed: int = 0
     density: float = 0.2
     robot: rb.RobotConfig = dataclasses.field(default_factory=lambda: _default_robot(10))
-    reward: rb.RewardConfig = dataclasses.field(default_factory=rb.RewardConfig)
+    reward: RewardConfig = dataclasses.field(default_factory=RewardConfig)
     auto_reset: bool = True
     map_path: str | None = None
     map_start: tuple[int, int] | None = None
@@ -136,7 +138,7 @@ class GridConfig:
             raise ValueError(f"density must be in [0, 0.6), got {self.density}")
         if not isinstance(self.robot, rb.RobotConfig):
             raise ValueError(f"robot must be a RobotConfig, got {type(self.robot).__name__}")
-        if not isinstance(self.reward, rb.RewardConfig):
+        if not isinstance(self.reward, RewardConfig):
             raise ValueError(f"reward must be a RewardConfig, got {type(self.reward).__name__}")
         if self.robot.radius >= 0.5:
             raise ValueError(
@@ -325,12 +327,12 @@ class GridEnv(Env):
 
     def potential_at(self, pose: jax.Array, map_index: int | jax.Array = 0) -> jax.Array:
         """The reward's potential ``Φ`` of live states at poses ``[..., 3]``: ``[...]`` f32."""
-        return rb.potential(self.config.reward, self.distance_at(pose, map_index))
+        return potential(self.config.reward, self.distance_at(pose, map_index))
 
     def check_gamma(self, gamma: float) -> None:
         """ValueError when the reward is shaped with another discount than the learner's
         ``gamma`` (the agents' ``make_train`` calls this)."""
-        rb.check_learner_gamma(self.config.reward, gamma)
+        check_learner_gamma(self.config.reward, gamma)
 
     # -- brax Env contract ----------------------------------------------------
 

@@ -19,7 +19,7 @@ their results are stored with the layout (``envs/maps``) and certify it solvable
   shortest (any-angle) length by at most ~8 %.
 - ``distance_field``: the geodesic distance from every node of a fine lattice
   (default 0.1 m) to the target over the same inflated free space, by Dijkstra
-  (scipy), for the reward's potential (``envs/robot.py`` ``RewardConfig``); the grid
+  (scipy), for the reward's potential (``envs/reward.py`` ``RewardConfig``); the grid
   env reads it at the robot's position by bilinear interpolation.
 - ``layout_lattice_search``: ``lattice_search`` on an E1/E2 ``SceneLayout`` (boxes and
   walls instead of cells), e.g. to script the tour.
@@ -41,6 +41,7 @@ from scipy.sparse.csgraph import dijkstra
 
 from envs import grid_geometry as geometry
 from envs import robot as rb
+from envs.reward import RewardConfig
 
 
 class SearchResult(NamedTuple):
@@ -64,7 +65,7 @@ def _bare_state(pose: jax.Array) -> rb.RobotState:
 @functools.lru_cache(maxsize=16)
 def _expand_fn(robot: rb.RobotConfig):
     """Jitted ``(occ [H, W], poses [N, 3], target [2]) -> (poses [N, A, 3], collided, reached)``."""
-    reward = rb.RewardConfig.paper()
+    reward = RewardConfig.paper()
     actions = jnp.arange(robot.num_actions, dtype=jnp.int32)
 
     def one(occupancy, pose, action, target):
@@ -210,7 +211,7 @@ def _layout_expand_fn(robot: rb.RobotConfig, boxes: tuple, arena_size: float, ma
     A pose collides when the robot disc comes within ``margin`` of a box or wall (a
     margin > 0 keeps the plan valid under the scenes' own, 3-D, collision test).
     """
-    reward = rb.RewardConfig.paper()
+    reward = RewardConfig.paper()
     actions = jnp.arange(robot.num_actions, dtype=jnp.int32)
     box_array = jnp.asarray(np.asarray(boxes, np.float32).reshape(-1, 4))
     reach = robot.radius + margin

@@ -1,4 +1,4 @@
-"""The shared differential-drive robot: kinematics, sensors, observation, reward, path metrics.
+"""The shared differential-drive robot: kinematics, sensors, observation, path metrics.
 
 Everything here is a pure, jittable function of arrays and knows nothing about the
 world's geometry. A scene (the grid maps, the MJX arenas) supplies two callables,
@@ -28,9 +28,10 @@ Conventions of one step (one action held for ``action_duration`` seconds):
   no collision penalty is paid.
 - The safe state (the paper's S, eq. (19)) is judged on the true ranges at the new
   pose: ``min(ranges) - radius >= safe_distance``. The agent sees the noisy ranges.
-- The reward is ``RewardConfig``'s (its docstring gives the default and why). The
-  observation's distance feature is always the straight line; a geodesic
-  ``distance_fn`` only changes the reward's potential.
+- The reward is ``RewardConfig``'s, computed by ``reward_parts``: both are in
+  ``envs/reward.py``, with every reward term (``RewardConfig``'s docstring gives the
+  default and why). The observation's distance feature is always the straight line; a
+  geodesic ``distance_fn`` only changes the reward's potential.
 
 Observation layout (``O = S + 5`` float32; this is the one place it is defined):
 
@@ -66,6 +67,9 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
+from envs.reward import RewardConfig, RewardParts, potential, reward_parts
+from envs.validation import check, check_field_types
+
 # Outcome codes of PathMetrics.outcome.
 OUTCOME_RUNNING = 0
 OUTCOME_SUCCESS = 1
@@ -79,41 +83,6 @@ _OMEGA_EPS = 1e-6
 RangesFn = Callable[[jax.Array], jax.Array]
 CollidesFn = Callable[[jax.Array], jax.Array]
 DistanceFn = Callable[[jax.Array], jax.Array]
-
-
-def _check(ok: bool, message: str) -> None:
-    if not ok:
-        raise ValueError(message)
-
-
-def _is_number(value) -> bool:
-    return isinstance(value, int | float) and not isinstance(value, bool) and math.isfinite(value)
-
-
-def check_field_types(config) -> None:
-    """ValueError unless every field of a config dataclass has its annotated kind.
-
-    Runs before the range checks so that a wrong type (None, a string, NaN) gets a
-    one-line message instead of a TypeError from a comparison. Handles the kinds our
-    configs use: ``float``, ``int``, ``bool`` and ``tuple[float, ...]``.
-    """
-    for field in dataclasses.fields(config):
-        value = getattr(config, field.name)
-        kind = str(field.type)
-        if kind == "float":
-            _check(_is_number(value), f"{field.name} must be a finite number, got {value!r}")
-        elif kind == "int":
-            _check(
-                isinstance(value, int) and not isinstance(value, bool),
-                f"{field.name} must be an int, got {value!r}",
-            )
-        elif kind == "bool":
-            _check(isinstance(value, bool), f"{field.name} must be a bool, got {value!r}")
-        elif kind.startswith("tuple[float"):
-            _check(
-                isinstance(value, tuple | list) and all(_is_number(v) for v in value),
-                f"{field.name} must be a sequence of finite numbers, got {value!r}",
-            )
 
 
 @dataclasses.dataclass(frozen=True)
@@ -159,32 +128,32 @@ class RobotConfig:
         # Tuples keep the config hashable (it is a static argument of jitted code).
         object.__setattr__(self, "omegas", tuple(float(w) for w in self.omegas))
         object.__setattr__(self, "sensor_angles", tuple(float(a) for a in self.sensor_angles))
-        _check(
+        check(
             self.wheel_separation > 0, f"wheel_separation must be > 0, got {self.wheel_separation}"
         )
-        _check(self.radius > 0, f"radius must be > 0, got {self.radius}")
-        _check(self.speed >= 0, f"speed must be >= 0, got {self.speed}")
-        _check(len(self.omegas) >= 1, "omegas must name at least one action")
-        _check(
+        check(self.radius > 0, f"radius must be > 0, got {self.radius}")
+        check(self.speed >= 0, f"speed must be >= 0, got {self.speed}")
+        check(len(self.omegas) >= 1, "omegas must name at least one action")
+        check(
             all(math.isfinite(w) for w in self.omegas), f"omegas must be finite, got {self.omegas}"
         )
-        _check(self.action_duration > 0, f"action_duration must be > 0, got {self.action_duration}")
-        _check(
+        check(self.action_duration > 0, f"action_duration must be > 0, got {self.action_duration}")
+        check(
             isinstance(self.num_substeps, int) and self.num_substeps >= 1,
             f"num_substeps must be an int >= 1, got {self.num_substeps!r}",
         )
-        _check(len(self.sensor_angles) >= 1, "sensor_angles must name at least one sensor")
-        _check(self.max_range > 0, f"max_range must be > 0, got {self.max_range}")
-        _check(
+        check(len(self.sensor_angles) >= 1, "sensor_angles must name at least one sensor")
+        check(self.max_range > 0, f"max_range must be > 0, got {self.max_range}")
+        check(
             self.range_noise_std >= 0, f"range_noise_std must be >= 0, got {self.range_noise_std}"
         )
-        _check(self.goal_radius > 0, f"goal_radius must be > 0, got {self.goal_radius}")
-        _check(self.safe_distance >= 0, f"safe_distance must be >= 0, got {self.safe_distance}")
-        _check(
+        check(self.goal_radius > 0, f"goal_radius must be > 0, got {self.goal_radius}")
+        check(self.safe_distance >= 0, f"safe_distance must be >= 0, got {self.safe_distance}")
+        check(
             isinstance(self.max_episode_steps, int) and self.max_episode_steps >= 1,
             f"max_episode_steps must be an int >= 1, got {self.max_episode_steps!r}",
         )
-        _check(self.distance_scale > 0, f"distance_scale must be > 0, got {self.distance_scale}")
+        check(self.distance_scale > 0, f"distance_scale must be > 0, got {self.distance_scale}")
 
     @property
     def num_actions(self) -> int:
@@ -201,200 +170,6 @@ class RobotConfig:
     @property
     def max_abs_omega(self) -> float:
         return max(max(abs(w) for w in self.omegas), 1e-12)
-
-
-DISTANCES = ("geodesic", "euclidean")
-
-
-@dataclasses.dataclass(frozen=True)
-class RewardConfig:
-    """The reward of one step: ``r = collision + goal + safety + progress + shaping``.
-
-    Attributes:
-      collision: paid on the step that collides (the episode ends).
-      goal: paid on the step that reaches a target (the last one ends the episode).
-      safe_to_safe, safe_to_unsafe, unsafe_to_safe, unsafe_to_unsafe: the safe-distance
-        term of the paper's eq. (19) for the transition S/NS -> S/NS (S: the robot's
-        surface is at least ``RobotConfig.safe_distance`` from every obstacle).
-      progress_gain: ``c`` of the undiscounted progress term ``c * (d_prev - d)`` (the
-        previous default's; 0 turns it off).
-      shaping_gain: ``k`` of the potential ``Φ(s) = -k d(s)``; the shaping term is
-        ``F = shaping_gamma * Φ(s') - Φ(s)`` with ``Φ = 0`` at terminal states
-        (collision, the final target). 0 turns it off.
-      shaping_gamma: the discount ``γ`` of ``F``. It must be the learner's own
-        discount (the agents' ``make_train`` refuses another one); pass it with
-        ``envs.make(name, shaping_gamma=agent_gamma)``.
-      distance: the distance ``d`` to the current target used by both terms:
-        ``"geodesic"`` (the length of the shortest path around the obstacles, inflated
-        by the robot radius, from a distance field computed when the env is built; grid
-        maps only) or ``"euclidean"`` (a straight line; what the MJX scenes use).
-
-    The default, and why:
-
-    - ``goal = +100``, ``collision = -100``, as in the paper.
-    - No step is paid for being safe: ``S -> S = 0``, ``NS -> S = 0``, ``NS -> NS = 0``,
-      ``S -> NS = -1``. The paper's ``+5`` per safe step makes idling safely forever
-      worth ``5 / (1 - γ) = 100`` at ``γ = 0.95``, as much as the goal, and its
-      ``NS -> S = +10`` pays ``+5`` net for every trip in and out of the unsafe band:
-      both are loopholes, and DQN and PPO learned to circle. Entering the band costs
-      ``-1``, not the paper's ``-5``, because at ``γ = 0.95`` the goal is worth little
-      from the start of a long map: the planner's path on grid30 takes 51 steps, so
-      the goal is worth ``100 γ^50 ≈ 7.7`` there, and that path enters the band 6
-      times (discounted sum 2.6). At ``-5`` an entry, idling somewhere safe forever
-      (0) would beat going to the target; at ``-1`` the target is worth 5.1 more. No
-      penalty per step spent in the band, for the same reason (15 of that path's
-      steps are in it, discounted sum 5.4; the grid's 1 m corridors are all unsafe).
-    - Potential-based shaping, ``Φ(s) = -k d(s)`` with ``k = 2`` per metre and
-      ``γ`` the learner's (0.95 by default, as ``DQNConfig`` and ``PPOConfig``).
-      Shaping ``γ Φ(s') - Φ(s)`` leaves the optimal policy unchanged (Ng, Harada &
-      Russell, "Policy invariance under reward transformations: theory and
-      application to reward shaping", ICML 1999): its discounted sum over any
-      episode telescopes to ``γ^T Φ(s_T) - Φ(s_0)``. Every episode that ends (goal or
-      collision, ``Φ = 0`` there) gets exactly ``-Φ(s_0) = k d(s_0)`` from it, and no
-      policy gets more, so it cannot be farmed: a closed loop of ``T`` steps gets
-      ``(γ^T - 1) Φ(s_0) = (1 - γ^T) k d(s_0)``, less than that. ``Φ = 0`` at
-      terminal states is what makes the sum independent of how the episode ends
-      (Grześ, "Reward shaping in episodic reinforcement learning", AAMAS 2017); on a
-      time-out ``Φ(s')`` is used as usual, the learner bootstraps from ``s'``. At a
-      tour's waypoint switch ``Φ(s')`` is the new target's (the state the learner
-      goes on from), so the next step is an ordinary one. Per step, a straight step
-      at the target earns ``2 k γ 0.8 ≈ 3.0`` more than one away from it. ``k = 2``
-      keeps ``k d`` below ``|collision|`` on the built-in maps (grid30's farthest
-      geodesic distance is 43 m), so a collision, which pays back ``-Φ(s) = k d``,
-      still costs at least 14. Note that idling pays ``(1 - γ) k d > 0`` a step from
-      the shaping (the potential's discounting; it sums to ``k d``, no more than any
-      other policy gets), so undiscounted episode returns are no longer a measure of
-      success: a time-out far from the target logs a large positive return.
-    - ``distance = "geodesic"``: on the grid maps the straight line points through
-      walls; the shortest path around them does not. Measured with DQN (the
-      experiments' settings: 16 envs, ε down to 0.01 over 40 % of the budget; 3 seeds,
-      the greedy episode of each): on grid20 (300 000 steps) geodesic 3/3 seeds reach
-      the target (28.8, 28.8, 28.0 m; A* 29.1 m), Euclidean 1/3 (44.8 m; one
-      collides, one circles to the time-out); on grid30 (600 000 steps) 0/3 either
-      way (geodesic: training success rising to 0.25 at the end; Euclidean: 0).
-      NDDQN with it on grid20: 3/3 seeds, paths 28.8-29.6 m, training success held
-      at 0.9 from 124 000-128 000 steps (the previous default: 4 of 6 seeds, at
-      276 000 on average).
-    - Known limit: being policy-invariant, the shaping cannot make the target worth
-      more than the task does, ``100 γ^T`` from ``T`` steps away (7.7 on grid30 at
-      ``γ = 0.95``). The previous default's safe-step and progress bonuses did, which
-      is how NDDQN and DQN solved grid30 with it; with this default neither did in
-      600 000 steps (3 seeds each; DQN also at ``γ = 0.99``), and PPO still circles on
-      grid20 (0/3 seeds at ``γ = 0.95``, 1/3 at 0.99).
-
-    Presets (``envs.make(name, reward=...)``, ``REWARD_PRESETS``): ``"shaped"`` is
-    this default, ``"paper"`` the paper's eq. (19)-(20) as printed, ``"progress"``
-    the previous default (the paper's terms plus ``5 (d_prev - d)``, Euclidean), kept
-    to reproduce older results.
-    """
-
-    collision: float = -100.0
-    goal: float = 100.0
-    safe_to_safe: float = 0.0
-    safe_to_unsafe: float = -1.0
-    unsafe_to_safe: float = 0.0
-    unsafe_to_unsafe: float = 0.0
-    progress_gain: float = 0.0
-    shaping_gain: float = 2.0
-    shaping_gamma: float = 0.95
-    distance: str = "geodesic"
-
-    def __post_init__(self):
-        for field in dataclasses.fields(self):
-            if field.name == "distance":
-                continue
-            value = getattr(self, field.name)
-            _check(
-                _is_number(value),
-                f"reward term {field.name} must be a finite number, got {value!r}",
-            )
-        _check(
-            isinstance(self.distance, str) and self.distance in DISTANCES,
-            f"distance must be one of {DISTANCES}, got {self.distance!r}",
-        )
-        _check(
-            0.0 < self.shaping_gamma <= 1.0,
-            f"shaping_gamma must be in (0, 1] (the learner's discount), got {self.shaping_gamma}",
-        )
-        _check(
-            self.shaping_gain >= 0.0,
-            f"shaping_gain must be >= 0 (the potential -gain * d pulls towards the target), "
-            f"got {self.shaping_gain}",
-        )
-
-    @property
-    def shaped(self) -> bool:
-        """Whether the potential-based shaping term is on (its γ then matters)."""
-        return self.shaping_gain != 0.0
-
-    @property
-    def uses_distance(self) -> bool:
-        """Whether any term reads the distance to the target."""
-        return self.shaping_gain != 0.0 or self.progress_gain != 0.0
-
-    @classmethod
-    def paper(cls) -> RewardConfig:
-        """The paper's values: eq. (19)-(20); NS->NS (left out by the paper) is 0.
-
-        The text says "the closer the agent is to the target, the higher the reward"
-        but gives no coefficient and eq. (20) has no such term, so no progress or
-        shaping term.
-        """
-        return cls(
-            safe_to_safe=5.0,
-            safe_to_unsafe=-5.0,
-            unsafe_to_safe=10.0,
-            unsafe_to_unsafe=0.0,
-            progress_gain=0.0,
-            shaping_gain=0.0,
-            distance="euclidean",
-        )
-
-    @classmethod
-    def progress(cls) -> RewardConfig:
-        """The previous default: the paper's terms plus ``5 (d_prev - d)``, Euclidean.
-
-        Kept to reproduce older results. Its ``+5`` per safe step makes circling
-        safely forever worth as much as the goal at ``γ = 0.95``, and the progress
-        term is not discounted (so not policy-invariant); prefer the default.
-        """
-        return dataclasses.replace(cls.paper(), progress_gain=5.0)
-
-    @classmethod
-    def from_preset(cls, name: str, default: RewardConfig | None = None) -> RewardConfig:
-        """The config of a preset name (``REWARD_PRESETS``); ValueError listing them.
-
-        ``default``: the env's own default reward, which ``"shaped"`` means when given
-        (the MJX scenes' default is this preset with the Euclidean distance)."""
-        if name == "shaped":
-            return cls() if default is None else default
-        if name == "paper":
-            return cls.paper()
-        if name == "progress":
-            return cls.progress()
-        raise ValueError(f"unknown reward preset {name!r}; choose from {list(REWARD_PRESETS)}")
-
-
-# Preset names of ``RewardConfig.from_preset`` (``envs.make(name, reward=...)``).
-REWARD_PRESETS = ("shaped", "paper", "progress")
-
-
-def check_learner_gamma(reward: RewardConfig, gamma: float) -> None:
-    """ValueError when shaping is on and its ``γ`` is not the learner's ``gamma``.
-
-    Potential-based shaping keeps the optimal policy only with the learner's own
-    discount: with ``F = γ_env Φ(s') - Φ(s)`` the learner's discounted sum is
-    ``-Φ(s_0) + (γ_env - γ_agent) Σ_t γ_agent^(t-1) Φ(s_t)``, and the second part
-    depends on the path (with ``γ_env < γ_agent`` and ``Φ <= 0``, staying far from the
-    target pays).
-    """
-    if reward.shaped and not math.isclose(reward.shaping_gamma, gamma, rel_tol=0, abs_tol=1e-12):
-        raise ValueError(
-            f"the env's reward shaping uses shaping_gamma={reward.shaping_gamma} but the "
-            f"agent's gamma is {gamma}: potential-based shaping is policy-invariant only "
-            f"with the learner's discount; build the env with "
-            f"envs.make(name, shaping_gamma={gamma})"
-        )
 
 
 # ---------------------------------------------------------------------------
@@ -575,77 +350,9 @@ def observation(
     ).astype(jnp.float32)
 
 
-# ---------------------------------------------------------------------------
-# Reward
-# ---------------------------------------------------------------------------
-
-
-class RewardParts(NamedTuple):
-    """The reward terms of one step, each ``[...]`` f32 (``RewardConfig``)."""
-
-    collision: jax.Array
-    goal: jax.Array
-    safety: jax.Array
-    progress: jax.Array
-    shaping: jax.Array
-
-    def total(self) -> jax.Array:
-        return self.collision + self.goal + self.safety + self.progress + self.shaping
-
-
 def is_safe(config: RobotConfig, ranges: jax.Array) -> jax.Array:
     """Safe state S: smallest range minus the body radius >= safe distance. ``[S] -> []`` bool."""
     return jnp.min(ranges, axis=-1) - config.radius >= config.safe_distance
-
-
-def safety_reward(reward: RewardConfig, safe_tm1: jax.Array, safe_t: jax.Array) -> jax.Array:
-    """Eq. (19) plus the NS->NS case: ``[...]`` bool, ``[...]`` bool -> ``[...]`` f32."""
-    from_safe = jnp.where(safe_t, reward.safe_to_safe, reward.safe_to_unsafe)
-    from_unsafe = jnp.where(safe_t, reward.unsafe_to_safe, reward.unsafe_to_unsafe)
-    return jnp.where(safe_tm1, from_safe, from_unsafe).astype(jnp.float32)
-
-
-def potential(reward: RewardConfig, distance: jax.Array) -> jax.Array:
-    """``Φ = -shaping_gain * d`` of a non-terminal state at ``distance`` ``[...]`` f32."""
-    return (-reward.shaping_gain * distance).astype(jnp.float32)
-
-
-def shaping_reward(
-    reward: RewardConfig, distance_tm1: jax.Array, distance_t: jax.Array, terminal: jax.Array
-) -> jax.Array:
-    """``F = γ Φ(s') - Φ(s)``, with ``Φ(s') = 0`` where ``terminal``. ``[...]`` f32.
-
-    ``distance_tm1``/``distance_t``: distances of ``s``/``s'`` to *their* targets (at a
-    waypoint switch, ``s'``'s is the new target's).
-    """
-    phi_t = jnp.where(terminal, 0.0, potential(reward, distance_t))
-    return (reward.shaping_gamma * phi_t - potential(reward, distance_tm1)).astype(jnp.float32)
-
-
-def reward_parts(
-    reward: RewardConfig,
-    *,
-    collided: jax.Array,
-    reached: jax.Array,
-    safe_tm1: jax.Array,
-    safe_t: jax.Array,
-    distance_tm1: jax.Array,
-    distance_t: jax.Array,
-) -> RewardParts:
-    """All terms of one step. Flags ``[...]`` bool, distances ``[...]`` f32 (metres).
-
-    ``collided`` and ``reached`` are exclusive by construction in ``robot_step``; both
-    end the episode here (``Φ(s') = 0``). A scene whose target is only a waypoint
-    fixes the shaping term with ``continue_after_waypoint``.
-    """
-    zero = jnp.zeros_like(distance_t, dtype=jnp.float32)
-    return RewardParts(
-        collision=jnp.where(collided, reward.collision, zero),
-        goal=jnp.where(reached, reward.goal, zero),
-        safety=safety_reward(reward, safe_tm1, safe_t),
-        progress=(reward.progress_gain * (distance_tm1 - distance_t)).astype(jnp.float32),
-        shaping=shaping_reward(reward, distance_tm1, distance_t, collided | reached),
-    )
 
 
 # ---------------------------------------------------------------------------

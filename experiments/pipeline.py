@@ -36,7 +36,7 @@ class RunSpec:
       quick: whether this is a `--quick` smoke run (recorded for the readers).
       cli: the command-line options to record for `--resume` (None: none).
       label: how the env is named in messages (e.g. with the map file's name).
-      reward: the reward preset (`envs.robot.REWARD_PRESETS`; "shaped" is each env's
+      reward: the reward preset (`envs.reward.REWARD_PRESETS`; "shaped" is each env's
         default), recorded as config.json's `reward`.
       extra_evaluations: also evaluate on random goals and under noise and start
         jitter (`experiments.report.evaluate_and_write`); off for `--quick` runs, whose

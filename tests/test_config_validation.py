@@ -14,7 +14,8 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from envs.grid import GridConfig
-from envs.robot import RewardConfig, RobotConfig
+from envs.reward import RewardConfig
+from envs.robot import RobotConfig
 from nddqn_jax.agents.dqn import DQNConfig
 from nddqn_jax.agents.ppo import PPOConfig
 from nddqn_jax.replay import ReplayConfig

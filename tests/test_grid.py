@@ -15,6 +15,7 @@ import pytest
 import envs
 from envs import grid, grid_geometry, maps, planning
 from envs import robot as rb
+from envs.reward import RewardConfig
 
 COMMITTED = ("grid10", "grid20", "grid30")
 CFG = rb.RobotConfig()
@@ -150,7 +151,7 @@ def _grid_step_fn(occ: np.ndarray, cfg: rb.RobotConfig, target=(100.0, 100.0)):
     def one(state, action):
         return rb.robot_step(
             cfg,
-            rb.RewardConfig(),
+            RewardConfig(),
             state,
             action,
             jnp.asarray(target, jnp.float32),

@@ -11,6 +11,7 @@ import envs
 from envs import registry
 from envs import robot as rb
 from envs.grid import GridConfig, GridEnv
+from envs.reward import RewardConfig
 
 GRIDS = ("grid10", "grid20", "grid30", "grid10-random", "grid20-random", "grid30-random")
 
@@ -58,7 +59,7 @@ def test_overrides_top_level_nested_and_presets():
     assert env.config.reward.goal == 50.0 and env.config.auto_reset is False
     # Untouched fields keep the env's defaults (distance scale of grid10).
     assert env.config.robot.distance_scale == 10.0
-    assert envs.make("grid10", reward="paper").config.reward == rb.RewardConfig.paper()
+    assert envs.make("grid10", reward="paper").config.reward == RewardConfig.paper()
     robot = rb.RobotConfig(max_range=2.0, distance_scale=10.0)
     assert envs.make("grid10", robot=robot).config.robot == robot
     # A whole nested config plus a field of it: the field wins on top of the given one.
@@ -70,26 +71,26 @@ def test_overrides_top_level_nested_and_presets():
 
 def test_reward_presets_and_the_shaping_gamma_override():
     config = envs.default_config("grid10")
-    assert config.reward == rb.RewardConfig() and config.reward.distance == "geodesic"
+    assert config.reward == RewardConfig() and config.reward.distance == "geodesic"
     # The previous default stays available by name, for old results.
     progress = registry.apply_overrides(config, {"reward": "progress"}).reward
-    assert progress == rb.RewardConfig.progress()
+    assert progress == RewardConfig.progress()
     assert (progress.safe_to_safe, progress.unsafe_to_safe, progress.progress_gain) == (5, 10, 5)
     # The learner's γ goes in as a field of reward, on top of a preset in the same call.
     for overrides in ({"shaping_gamma": 0.99}, {"reward": "shaped", "shaping_gamma": 0.99}):
         reward = registry.apply_overrides(config, overrides).reward
-        assert reward == dataclasses.replace(rb.RewardConfig(), shaping_gamma=0.99)
+        assert reward == dataclasses.replace(RewardConfig(), shaping_gamma=0.99)
     assert registry.apply_overrides(config, {"distance": "euclidean"}).reward.distance == (
         "euclidean"
     )
     # The MJX scenes default to the Euclidean distance, which their "shaped" preset
     # keeps, and refuse the geodesic one.
     scene = envs.default_config("e1")
-    assert scene.reward == dataclasses.replace(rb.RewardConfig(), distance="euclidean")
+    assert scene.reward == dataclasses.replace(RewardConfig(), distance="euclidean")
     assert registry.apply_overrides(scene, {"reward": "shaped"}).reward == scene.reward
     with pytest.raises(ValueError, match="euclidean"):
         registry.apply_overrides(scene, {"distance": "geodesic"})
-    assert registry.apply_overrides(scene, {"reward": "paper"}).reward == rb.RewardConfig.paper()
+    assert registry.apply_overrides(scene, {"reward": "paper"}).reward == RewardConfig.paper()
     for bad, field in ((0.0, "shaping_gamma"), (1.5, "shaping_gamma"), ("0.9", "shaping_gamma")):
         with pytest.raises(ValueError, match=field):
             registry.apply_overrides(config, {"shaping_gamma": bad})

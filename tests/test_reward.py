@@ -33,11 +33,12 @@ from envs import robot as rb
 from envs.mjx import config as scene_config
 from envs.mjx.env import MjxSceneEnv
 from envs.mjx.geometry import MoverState
+from envs.reward import RewardConfig, check_learner_gamma, safety_reward, shaping_reward
 from nddqn_jax.agents import dqn, ppo
 
 F32 = jnp.float32
 MAPS = Path(envs.__file__).resolve().parent / "maps"
-DEFAULT = rb.RewardConfig()
+DEFAULT = RewardConfig()
 
 
 def f32(x):
@@ -74,7 +75,7 @@ def test_make_train_refuses_another_gamma():
     dqn.make_train(dqn.DQNConfig(gamma=0.9), env)
     unshaped = envs.make("grid10", reward="progress")
     ppo.make_train(ppo.PPOConfig(gamma=0.99), unshaped)
-    rb.check_learner_gamma(rb.RewardConfig.paper(), 0.5)
+    check_learner_gamma(RewardConfig.paper(), 0.5)
 
 
 # ---------------------------------------------------------------------------
@@ -155,7 +156,7 @@ def rollout_fn(env):
     return jax.jit(run)
 
 
-def numpy_potential(reward: rb.RewardConfig, d) -> np.ndarray:
+def numpy_potential(reward: RewardConfig, d) -> np.ndarray:
     """``Φ = -k d`` of live states at distance ``d``, in numpy."""
     return -reward.shaping_gain * np.asarray(d, np.float64)
 
@@ -322,14 +323,14 @@ def test_closed_loop_shaping_matches_theory_geodesic_and_euclidean(gain, grid10)
             d = distance_of(xy).astype(np.float32)
             terminal = jnp.zeros(len(d) - 1, bool)
             shaping = np.asarray(
-                rb.shaping_reward(reward, f32(d[:-1]), f32(d[1:]), terminal), np.float64
+                shaping_reward(reward, f32(d[:-1]), f32(d[1:]), terminal), np.float64
             )
             steps = len(shaping)
             total = float(np.sum(gamma ** np.arange(steps) * shaping))
             phi0 = float(numpy_potential(reward, d[0]))
             assert total == pytest.approx((gamma**steps - 1) * phi0, rel=1e-5, abs=1e-4)
             # Undiscounted, a closed loop earns nothing at all from a potential.
-            undiscounted = rb.shaping_reward(
+            undiscounted = shaping_reward(
                 dataclasses.replace(reward, shaping_gamma=1.0), f32(d[:-1]), f32(d[1:]), terminal
             )
             assert float(np.sum(np.asarray(undiscounted, np.float64))) == pytest.approx(
@@ -340,7 +341,7 @@ def test_closed_loop_shaping_matches_theory_geodesic_and_euclidean(gain, grid10)
         d = rng.uniform(0, 20, 9).astype(np.float32)
         terminal = np.zeros(8, bool)
         terminal[-1] = rng.random() < 0.5
-        shaping = np.asarray(rb.shaping_reward(reward, f32(d[:-1]), f32(d[1:]), terminal))
+        shaping = np.asarray(shaping_reward(reward, f32(d[:-1]), f32(d[1:]), terminal))
         total = float(np.sum(gamma ** np.arange(8) * shaping.astype(np.float64)))
         last = 0.0 if terminal[-1] else float(numpy_potential(reward, d[-1]))
         expected = gamma**8 * last - float(numpy_potential(reward, d[0]))
@@ -431,14 +432,14 @@ def test_paper_presets_had_the_loopholes_the_default_closes():
     safe = jnp.asarray(True)
     unsafe = jnp.asarray(False)
     for preset in ("paper", "progress"):
-        reward = rb.RewardConfig.from_preset(preset)
-        assert float(rb.safety_reward(reward, safe, safe)) == 5.0
+        reward = RewardConfig.from_preset(preset)
+        assert float(safety_reward(reward, safe, safe)) == 5.0
         # In and out of the unsafe band: -5 + 10 per round trip.
-        cycle = rb.safety_reward(reward, safe, unsafe) + rb.safety_reward(reward, unsafe, safe)
+        cycle = safety_reward(reward, safe, unsafe) + safety_reward(reward, unsafe, safe)
         assert float(cycle) == 5.0
     for a in (safe, unsafe):
         for b in (safe, unsafe):
-            assert float(rb.safety_reward(DEFAULT, a, b)) <= 0.0
+            assert float(safety_reward(DEFAULT, a, b)) <= 0.0
 
 
 # ---------------------------------------------------------------------------

@@ -1,4 +1,4 @@
-"""envs/robot.py: kinematics vs closed forms, observation layout, reward table, path metrics."""
+"""envs/robot.py, envs/reward.py: kinematics vs closed forms, observation, rewards, path metrics."""
 
 from __future__ import annotations
 
@@ -11,12 +11,13 @@ import numpy as np
 import pytest
 
 from envs import robot as rb
+from envs.reward import REWARD_PRESETS, RewardConfig, safety_reward
 
 CFG = rb.RobotConfig()
 # The hand-computed cases below were written for the previous default, kept as the
 # "progress" preset (the paper's terms plus 5 (d_prev - d)); tests/test_reward.py
 # covers today's default.
-REWARD = rb.RewardConfig.progress()
+REWARD = RewardConfig.progress()
 F32 = jnp.float32
 
 
@@ -157,7 +158,7 @@ def test_observation_layout():
     [(True, True, 5.0), (True, False, -5.0), (False, True, 10.0), (False, False, 0.0)],
 )
 def test_safety_table(safe_tm1, safe_t, expected):
-    assert float(rb.safety_reward(REWARD, jnp.asarray(safe_tm1), jnp.asarray(safe_t))) == expected
+    assert float(safety_reward(REWARD, jnp.asarray(safe_tm1), jnp.asarray(safe_t))) == expected
 
 
 def test_is_safe_threshold_from_surface():
@@ -167,7 +168,7 @@ def test_is_safe_threshold_from_surface():
 
 
 def test_reward_presets_and_validation():
-    paper = rb.RewardConfig.paper()
+    paper = RewardConfig.paper()
     assert (paper.collision, paper.goal, paper.progress_gain, paper.shaping_gain) == (
         -100.0,
         100.0,
@@ -178,13 +179,13 @@ def test_reward_presets_and_validation():
     assert paper.unsafe_to_unsafe == 0.0
     assert REWARD == dataclasses.replace(paper, progress_gain=5.0)
     assert REWARD.distance == "euclidean" and not REWARD.shaped
-    for name in rb.REWARD_PRESETS:
-        assert isinstance(rb.RewardConfig.from_preset(name), rb.RewardConfig)
-    assert rb.RewardConfig.from_preset("shaped") == rb.RewardConfig()
+    for name in REWARD_PRESETS:
+        assert isinstance(RewardConfig.from_preset(name), RewardConfig)
+    assert RewardConfig.from_preset("shaped") == RewardConfig()
     with pytest.raises(ValueError, match="preset"):
-        rb.RewardConfig.from_preset("nope")
+        RewardConfig.from_preset("nope")
     with pytest.raises(ValueError, match="goal"):
-        rb.RewardConfig(goal=float("nan"))
+        RewardConfig(goal=float("nan"))
     for bad, field in (
         ({"shaping_gamma": 0.0}, "shaping_gamma"),
         ({"shaping_gamma": 1.5}, "shaping_gamma"),
@@ -194,7 +195,7 @@ def test_reward_presets_and_validation():
         ({"collision": True}, "collision"),
     ):
         with pytest.raises(ValueError, match=field):
-            rb.RewardConfig(**bad)
+            RewardConfig(**bad)
 
 
 def test_robot_config_validation():
@@ -358,7 +359,7 @@ def test_progress_term_and_unsafe_to_safe():
         state,
         0,
         (5.0, 0.0),
-        reward=rb.RewardConfig.paper(),
+        reward=RewardConfig.paper(),
         ranges_fn=ranges_after,
         collides_fn=no_collision,
     )

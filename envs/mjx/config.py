@@ -12,6 +12,7 @@ import math
 
 from envs import robot as rb
 from envs.layouts import SceneLayout, get_layout
+from envs.reward import RewardConfig
 
 MODES = ("kinematic", "dynamic")
 TASKS = ("tour", "random-goals")
@@ -26,9 +27,9 @@ def _default_robot() -> rb.RobotConfig:
     return rb.RobotConfig(distance_scale=12.0)
 
 
-def _default_reward() -> rb.RewardConfig:
+def _default_reward() -> RewardConfig:
     """``RewardConfig``'s default with the Euclidean distance (see ``SceneConfig``)."""
-    return rb.RewardConfig(distance="euclidean")
+    return RewardConfig(distance="euclidean")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -40,14 +41,14 @@ class SceneConfig:
       mode: ``"kinematic"`` (exact arcs, geometric collisions) or ``"dynamic"``
         (``mjx.step`` physics with velocity servos).
       task: ``"tour"`` (S -> P1..P6 -> S) or ``"random-goals"``.
-      robot, reward: the shared robot and reward configs (``envs/robot.py``). The
-        reward's distance must be Euclidean here: ``random-goals`` (training) draws
-        each goal from 329 candidate points (E1/E2 at ``goal_clearance = 1``), so a
-        geodesic field per goal would cost about 19 MB and several seconds at every
-        env build; E2's movers would not be in a static field anyway; and the 13
-        boxes are convex and at least 1.8 m apart, so the straight line is a fair
-        guide. The shaping stays exactly potential-based (policy-invariant); only its
-        potential is less informed than on the grid maps.
+      robot, reward: the shared robot and reward configs (``envs/robot.py``,
+        ``envs/reward.py``). The reward's distance must be Euclidean here:
+        ``random-goals`` (training) draws each goal from 329 candidate points (E1/E2
+        at ``goal_clearance = 1``), so a geodesic field per goal would cost about
+        19 MB and several seconds at every env build; E2's movers would not be in a
+        static field anyway; and the 13 boxes are convex and at least 1.8 m apart, so
+        the straight line is a fair guide. The shaping stays exactly potential-based
+        (policy-invariant); only its potential is less informed than on the grid maps.
       physics_substeps: ``mjx.step`` calls per action in dynamic mode (timestep =
         ``action_duration / physics_substeps``).
       servo_gain: velocity-servo stiffness as ``kv * timestep / mass``; the implicit
@@ -73,7 +74,7 @@ class SceneConfig:
     mode: str = "kinematic"
     task: str = "tour"
     robot: rb.RobotConfig = dataclasses.field(default_factory=_default_robot)
-    reward: rb.RewardConfig = dataclasses.field(default_factory=_default_reward)
+    reward: RewardConfig = dataclasses.field(default_factory=_default_reward)
     physics_substeps: int = 8
     servo_gain: float = 50.0
     solver_iterations: int = 2
@@ -98,7 +99,7 @@ class SceneConfig:
             f"robot must be a RobotConfig, got {type(self.robot).__name__}",
         )
         _check(
-            isinstance(self.reward, rb.RewardConfig),
+            isinstance(self.reward, RewardConfig),
             f"reward must be a RewardConfig, got {type(self.reward).__name__}",
         )
         _check(

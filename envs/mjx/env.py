@@ -74,6 +74,7 @@ from envs.mjx.mjcf import (
     build_mj_model,
     nominal_mover_positions,
 )
+from envs.reward import RewardConfig, check_learner_gamma
 
 
 def _mjx_promotion():
@@ -251,7 +252,7 @@ class MjxSceneEnv(Env):
     def check_gamma(self, gamma: float) -> None:
         """ValueError when the reward is shaped with another discount than the learner's
         ``gamma`` (the agents' ``make_train`` calls this)."""
-        rb.check_learner_gamma(self.config.reward, gamma)
+        check_learner_gamma(self.config.reward, gamma)
 
     # -- brax Env contract -----------------------------------------------------
 
@@ -641,7 +642,7 @@ def _leg_metrics(task: TaskState) -> LegMetrics:
 
 def transition_from_poses(
     config: rb.RobotConfig,
-    reward: rb.RewardConfig,
+    reward: RewardConfig,
     state: rb.RobotState,
     v: jax.Array,
     omega: jax.Array,
