@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from experiments import figures, outputs
+from experiments import curves, figures, outputs
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -99,10 +99,10 @@ def test_read_csv_numbers_strings_and_empty_cells(tmp_path):
 
 
 def test_moving_average_hand_computed():
-    np.testing.assert_allclose(outputs.moving_average([1, 2, 3, 4], 2), [1, 1.5, 2.5, 3.5])
-    np.testing.assert_allclose(outputs.moving_average([2, 4], 5), [2, 3])
+    np.testing.assert_allclose(curves.moving_average([1, 2, 3, 4], 2), [1, 1.5, 2.5, 3.5])
+    np.testing.assert_allclose(curves.moving_average([2, 4], 5), [2, 3])
     with pytest.raises(ValueError, match="window"):
-        outputs.moving_average([1.0], 0)
+        curves.moving_average([1.0], 0)
 
 
 def test_find_runs_parent_glob_and_newest(tmp_path):
@@ -150,7 +150,7 @@ def test_seed_curves_band_and_steps_to_threshold(tmp_path):
     x, values = outputs.seed_curves(run)
     np.testing.assert_array_equal(x, [100, 200, 300, 400])
     assert values.shape == (2, 4) and math.isnan(values[1, 3])
-    stats = outputs.band(values)
+    stats = curves.band(values)
     np.testing.assert_allclose(stats["mean"], [0.5, 3.0, 2.0, 6.0])
     np.testing.assert_allclose(stats["std"], [0.5, 2.0, 0.0, 0.0])
     np.testing.assert_array_equal(stats["n"], [2, 2, 2, 1])

@@ -142,7 +142,7 @@ def test_wilson_interval_hand_computed_and_closed_form():
 def test_bands_of_rates_never_leave_the_unit_interval():
     import numpy as np
 
-    from experiments import outputs
+    from experiments import curves
 
     # Three seeds' success rates: two saturated, one not (mean ± std reaches 1.26).
     rates = np.array([[0.0, 0.9, 1.0, 1.0], [0.0, 0.0, 1.0, 1.0], [0.0, 0.1, 0.2, 0.3]])
@@ -168,11 +168,11 @@ def test_bands_of_rates_never_leave_the_unit_interval():
 
     for kind in ("std", "minmax"):
         ax = Axes()
-        outputs.plot_band(ax, np.arange(4), rates, "NDDQN", kind=kind, bounds=(0.0, 1.0))
+        curves.plot_band(ax, np.arange(4), rates, "NDDQN", kind=kind, bounds=(0.0, 1.0))
         lo, hi = ax.band
         assert np.all((lo >= 0.0) & (hi <= 1.0) & (lo <= hi))
     ax = Axes()
-    outputs.plot_band(ax, np.arange(4), rates, "NDDQN")  # a return: not clipped
+    curves.plot_band(ax, np.arange(4), rates, "NDDQN")  # a return: not clipped
     assert ax.band[1].max() > 1.0
     lows, highs = stats.clip_interval(np.array([-0.2, 0.5, np.nan]), np.array([0.3, 1.4, np.nan]))
     np.testing.assert_array_equal(lows, [0.0, 0.5, np.nan])
