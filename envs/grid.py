@@ -176,6 +176,27 @@ class GridConfig:
         if not self.min_pair_distance >= 0.0:
             raise ValueError(f"min_pair_distance must be >= 0, got {self.min_pair_distance}")
 
+    def follow_overrides(self, before: GridConfig, given: frozenset[str]) -> GridConfig:
+        """This config (``before`` plus the overrides ``given``, by key) with the
+        robot's ``distance_scale`` following a changed ``size``, as in ``default_config``
+        (``envs.registry.apply_overrides`` calls it).
+
+        Kept as it is when the caller gave ``robot`` or ``distance_scale``, when
+        ``before``'s scale did not follow its own size (a robot of the caller's), or for
+        a map file (``size`` is ignored there).
+        """
+        follows = (
+            self.size != before.size
+            and self.map_path is None
+            and not given & {"robot", "distance_scale"}
+            and before.robot.distance_scale == float(before.size)
+        )
+        if not follows:
+            return self
+        return dataclasses.replace(
+            self, robot=dataclasses.replace(self.robot, distance_scale=float(self.size))
+        )
+
 
 GRID_TASKS = ("fixed", "random-pairs", "random-starts")
 

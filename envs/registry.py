@@ -10,6 +10,11 @@ preset: ``from_preset(name)`` when the config class has one (``reward="paper"``,
 ``"progress"``, ``"shaped"``: ``RewardConfig.from_preset``), else a classmethod of
 that name returning the config.
 
+A config whose defaults depend on one another defines ``follow_overrides(before,
+given)``: called with the config before the overrides and the override keys, it
+returns the config with the dependent fields the caller did not give brought into
+line (``GridConfig``: the robot's ``distance_scale`` follows ``size``).
+
 The reward's shaping discount must be the learner's: pass
 ``envs.make(name, shaping_gamma=agent_config.gamma)`` (a field of ``reward``, so it
 applies on top of a ``reward=`` preset given in the same call).
@@ -142,7 +147,11 @@ def apply_overrides(config, overrides: dict[str, Any]):
     for owner, fields in nested.items():
         base = direct.get(owner, getattr(config, owner))
         direct[owner] = dataclasses.replace(base, **fields)
-    return dataclasses.replace(config, **direct)
+    result = dataclasses.replace(config, **direct)
+    follow = getattr(result, "follow_overrides", None)
+    if callable(follow):
+        result = follow(config, frozenset(overrides))
+    return result
 
 
 def make(name: str, config=None, **overrides):

@@ -159,3 +159,26 @@ def test_the_shaped_preset_is_each_envs_own_default():
     assert apply_overrides(envs.default_config("e1"), {"reward": "shaped"}).reward.distance == (
         "euclidean"
     )
+
+
+def test_size_override_moves_the_distance_scale_unless_the_robot_is_given():
+    # The observation's distance feature is scaled by the map size (grid.default_config).
+    assert envs.make("grid10", size=20).config.robot.distance_scale == 20.0
+    assert envs.default_config("grid20").robot == envs.make("grid10", size=20).config.robot
+    base = envs.default_config("grid10-random")
+    follow = registry.apply_overrides(base, {"size": 30, "max_range": 5.0}).robot
+    assert follow == rb.RobotConfig(distance_scale=30.0, max_range=5.0)
+    # A robot or a scale of the caller's is kept.
+    own = rb.RobotConfig(distance_scale=3.0)
+    assert registry.apply_overrides(base, {"size": 20, "robot": own}).robot == own
+    assert registry.apply_overrides(base, {"robot": own, "size": 20}).robot == own
+    kept = registry.apply_overrides(base, {"size": 20, "robot": rb.RobotConfig()}).robot
+    assert kept.distance_scale == 10.0
+    scale = registry.apply_overrides(base, {"size": 20, "distance_scale": 7.0}).robot
+    assert scale.distance_scale == 7.0
+    mine = dataclasses.replace(base, robot=own)
+    assert envs.make("grid10-random", config=mine, size=20, num_maps=1).config.robot == own
+    # A map file ignores size, and so does its scale.
+    file_config = envs.default_config("grid-file")
+    moved = registry.apply_overrides(file_config, {"map_path": "m.txt", "size": 20})
+    assert moved.robot.distance_scale == 10.0
