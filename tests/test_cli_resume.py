@@ -15,7 +15,7 @@ import jax
 import pytest
 
 from experiments import ablation, cli, grid
-from nddqn_jax import train
+from nddqn_jax import logs, train
 from nddqn_jax.presets import LABELS, PRESETS, canonical
 
 DEVICES = ["--devices", str(jax.local_device_count())]
@@ -81,6 +81,11 @@ def test_algo_all_resumes_every_algorithm_from_the_parent_directory(tmp_path, mo
     assert code == 0, printed.err
     assert printed.out.count("resumed from chunk") == 2  # nddqn (finished) and dqn
     assert (out / "comparison.md").is_file() and (out / "ppo" / "eval.json").is_file()
+    # PPO has no epsilon or beta: nan in its metrics.csv, numbers in the DQN family's.
+    ppo_rows = logs.read_csv(out / "ppo" / "metrics.csv")
+    assert ppo_rows and all(r["epsilon"] == r["beta"] == "nan" for r in ppo_rows)
+    dqn_rows = logs.read_csv(out / "dqn" / "metrics.csv")
+    assert dqn_rows and all(0.0 <= float(r["epsilon"]) <= 1.0 for r in dqn_rows)
 
 
 def test_resume_refuses_a_run_of_another_experiment(tmp_path, capsys):

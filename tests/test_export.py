@@ -130,7 +130,7 @@ def _params(algo: str, config, env, seed: int):
 
 def _reference(agent, params, obs):
     """The JAX policy at full float32 matmul precision (a GPU's default is TF32)."""
-    both = jax.jit(lambda p, o: (agent.q_values(p, o), agent.greedy_action(p, o)))
+    both = jax.jit(lambda p, o: (agent.action_values(p, o), agent.greedy_action(p, o)))
     with jax.default_matmul_precision("float32"):
         q, action = both(params, obs)
     return np.asarray(q), np.asarray(action)
@@ -165,6 +165,7 @@ def test_onnx_and_numpy_act_as_the_jax_policy(algo, scene_name, request, tmp_pat
     path = policy.save_onnx(tmp_path / "policy.onnx")
     session = ort.InferenceSession(str(path), providers=["CPUExecutionProvider"])
     out_name = "logits" if algo == "ppo" else "q_values"
+    assert agent.output_name == policy.output_name == out_name
     assert [o.name for o in session.get_outputs()] == [out_name, "action"]
     (inp,) = session.get_inputs()
     assert inp.name == "obs" and inp.type == "tensor(float)" and inp.shape[1] == obs.shape[1]

@@ -394,7 +394,8 @@ def test_train_chunk_episode_records_and_counts():
     assert (int(metrics.timeouts), int(metrics.collisions), int(metrics.successes)) == (4, 4, 0)
     assert float(metrics.return_sum) == 48.0 and int(metrics.length_sum) == 24
     assert int(metrics.env_steps) == 28 and int(metrics.updates) == 2
-    assert float(metrics.epsilon) == 0.0 and float(metrics.beta) == 0.0
+    # PPO has neither schedule: NaN, not a number that reads like one.
+    assert np.isnan(float(metrics.epsilon)) and np.isnan(float(metrics.beta))
     assert not bool(metrics.nonfinite)
     # The running episode carries over: 2 steps into the fifth one.
     np.testing.assert_array_equal(np.asarray(state.episode_length), [2, 2])
@@ -453,9 +454,10 @@ def test_agent_shapes_and_train_chunk_traces_once(grid10, trace_counter):
     obs = state.env_state.obs
     assert agent.greedy_action(state.params, obs).shape == (4,)
     assert agent.greedy_action(state.params, obs).dtype == jnp.int32
-    assert agent.q_values(state.params, obs).shape == (4, grid10.action_size)
+    assert agent.action_values(state.params, obs).shape == (4, grid10.action_size)
+    assert agent.output_name == "logits"
     # The policy starts close to uniform (scaled-down output layer).
-    logits = agent.q_values(state.params, obs)
+    logits = agent.action_values(state.params, obs)
     assert float(jnp.max(jnp.abs(logits))) < 0.1
     chunk, counter = trace_counter(agent.train_chunk)
     for _ in range(3):

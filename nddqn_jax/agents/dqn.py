@@ -171,19 +171,27 @@ class ChunkMetrics(NamedTuple):
     loss_sum: jax.Array  # [] f32, over gradient updates in this chunk
     abs_td_sum: jax.Array  # [] f32, mean |delta| of each update, summed
     updates: jax.Array  # [] i32, gradient updates in this chunk
-    epsilon: jax.Array  # [] f32 at the end of the chunk
-    beta: jax.Array  # [] f32 at the end of the chunk
+    epsilon: jax.Array  # [] f32 at the end of the chunk (NaN for PPO: none)
+    beta: jax.Array  # [] f32 at the end of the chunk (NaN for PPO: none)
     nonfinite: jax.Array  # [] bool, a loss, Q-value or priority was NaN/inf
 
 
 class Agent(NamedTuple):
-    """Bound pure functions of one configured agent on one env."""
+    """Bound pure functions of one configured agent on one env (DQN family and PPO).
+
+    `action_values(params, obs [..., O]) -> [..., A]` f32 is what the greedy action is
+    the argmax of: Q-values for the DQN family, the policy logits for PPO (which
+    learns no Q-function). `output_name` says which: "q_values" or "logits", the names
+    the exported policy uses (`nddqn_jax.export.OUTPUT_NAMES`). PPO's `ChunkMetrics`
+    have NaN for `epsilon` and `beta` (it has neither schedule).
+    """
 
     config: DQNConfig
     init: Callable[[jax.Array], TrainState]
     train_chunk: Callable[[TrainState], tuple[TrainState, ChunkMetrics, EpisodeRecords]]
     greedy_action: Callable[[networks.MLPParams, jax.Array], jax.Array]
-    q_values: Callable[[networks.MLPParams, jax.Array], jax.Array]
+    action_values: Callable[[networks.MLPParams, jax.Array], jax.Array]
+    output_name: str
 
 
 def epsilon_schedule(config: DQNConfig) -> optax.Schedule:
@@ -446,5 +454,6 @@ def make_train(config: DQNConfig, env) -> Agent:
         init=init,
         train_chunk=train_chunk,
         greedy_action=greedy_action,
-        q_values=q_values,
+        action_values=q_values,
+        output_name="q_values",
     )

@@ -36,11 +36,12 @@ What the shared records mean here:
   update, the minibatch mean of `|return - V(obs)|`, the critic's error against its
   GAE(lambda) target (the analogue of the DQN family's |TD error|); `updates` counts
   gradient updates (`iterations * update_epochs * num_minibatches`); `epsilon` and
-  `beta` are 0 (PPO has neither); `nonfinite` is set when a loss, a logit, a value
-  or a parameter became NaN/inf.
+  `beta` are NaN (PPO has neither; metrics.csv logs them as `nan`); `nonfinite` is
+  set when a loss, a logit, a value or a parameter became NaN/inf.
 * `Agent.greedy_action(params, obs)` is the argmax of the policy logits (the mode
-  of the policy), used for evaluation; `Agent.q_values(params, obs)` returns the
-  policy *logits* `[..., A]`, not action values: PPO learns no Q-function.
+  of the policy), used for evaluation; `Agent.action_values(params, obs)` returns the
+  policy *logits* `[..., A]` (`Agent.output_name` is "logits"): PPO learns no
+  Q-function.
 
 Termination vs truncation (docs/env-contract.md): a time-out bootstraps from the critic's value
 of `info["last_obs"]`, the true last observation of the finished episode; a
@@ -196,7 +197,7 @@ class PPOConfig:
 
 
 class PPOParams(NamedTuple):
-    """The two networks; `greedy_action` and `q_values` take this."""
+    """The two networks; `greedy_action` and `action_values` take this."""
 
     actor: networks.MLPParams  # obs [..., O] -> logits [..., A]
     critic: networks.MLPParams  # obs [..., O] -> value [..., 1]
@@ -479,7 +480,7 @@ def make_train(config: PPOConfig, env) -> Agent:
         )
 
     def policy_logits(params: PPOParams, obs: jax.Array) -> jax.Array:
-        """obs [..., O] f32 -> logits [..., A] f32 (what `q_values` returns)."""
+        """obs [..., O] f32 -> logits [..., A] f32 (what `action_values` returns)."""
         return actor_net.apply_fn(params.actor, obs)
 
     def state_value(params: PPOParams, obs: jax.Array) -> jax.Array:
@@ -622,7 +623,7 @@ def make_train(config: PPOConfig, env) -> Agent:
         records = jax.tree_util.tree_map(
             lambda x: x.reshape((-1, *x.shape[2:])), records
         )  # [C, T, E] -> [C * T, E]
-        zero = jnp.zeros((), jnp.float32)
+        none = jnp.full((), jnp.nan, jnp.float32)  # PPO has no epsilon or beta
         metrics = ChunkMetrics(
             env_steps=state.env_steps,
             num_updates=state.num_updates,
@@ -632,8 +633,8 @@ def make_train(config: PPOConfig, env) -> Agent:
             updates=jnp.asarray(
                 config.iterations_per_chunk * config.updates_per_iteration, jnp.int32
             ),
-            epsilon=zero,
-            beta=zero,
+            epsilon=none,
+            beta=none,
             nonfinite=~jnp.all(finite),
         )
         return state, metrics, records
@@ -643,5 +644,6 @@ def make_train(config: PPOConfig, env) -> Agent:
         init=init,
         train_chunk=train_chunk,
         greedy_action=greedy_action,
-        q_values=policy_logits,
+        action_values=policy_logits,
+        output_name="logits",
     )
