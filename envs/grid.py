@@ -62,7 +62,7 @@ import numpy as np
 # whose first line imports envs._quiet.
 from brax.envs.base import Env, State
 
-from envs import map_files, maps, planning
+from envs import episode, map_files, maps, planning
 from envs import robot as rb
 from envs.grid_geometry import (
     disc_collides_codes,
@@ -456,19 +456,24 @@ class GridEnv(Env):
         episode_key, carry_key = jax.random.split(rng)
         robot_state, obs, map_index, pair = self._new_episode(episode_key, map_index)
         zero = jnp.zeros((), jnp.float32)
-        metrics = {name: zero for name in _METRIC_NAMES}
-        info = {
-            "robot": robot_state,
-            "map": map_index,
-            "key": carry_key,
-            "truncation": zero,
-            "last_obs": obs,
-            "last_pose": robot_state.pose,
-            "path": robot_state.metrics,
+        info = episode.episode_info(
+            {},
+            robot=robot_state,
+            key=carry_key,
+            truncated=zero,
+            last_obs=obs,
+            last_pose=robot_state.pose,
+            path=robot_state.metrics,
+            map=map_index,
             **pair,
-        }
+        )
         return State(
-            pipeline_state=None, obs=obs, reward=zero, done=zero, metrics=metrics, info=info
+            pipeline_state=None,
+            obs=obs,
+            reward=zero,
+            done=zero,
+            metrics=episode.zero_metrics(),
+            info=info,
         )
 
     def step(self, state: State, action: jax.Array) -> State:
@@ -494,54 +499,38 @@ class GridEnv(Env):
             self._distance_fn(map_index, pair),
         )
         done = out.terminated | out.truncated
-        f32 = lambda b: b.astype(jnp.float32)
-        metrics = {
-            "reward_collision": out.parts.collision,
-            "reward_goal": out.parts.goal,
-            "reward_safety": out.parts.safety,
-            "reward_progress": out.parts.progress,
-            "reward_shaping": out.parts.shaping,
-            "success": f32(out.reached),
-            "collision": f32(out.collided),
-            "timeout": f32(out.truncated),
-        }
+        metrics = episode.step_metrics(
+            out.parts, success=out.reached, collision=out.collided, timeout=out.truncated
+        )
         robot_state, obs = out.state, out.obs
         pair_info = {
             key: info[key] for key in ("pair", "start", "target", "shortest") if key in info
         }
         if config.auto_reset:
             fresh_robot, fresh_obs, fresh_map, fresh_pair = self._new_episode(reset_key)
-            robot_state = rb.where_done(done, fresh_robot, robot_state)
-            obs = jnp.where(done, fresh_obs, obs)
-            map_index = jnp.where(done, fresh_map, map_index)
-            pair_info = rb.where_done(done, fresh_pair, pair_info)
-        # Start from the incoming info so keys added by wrappers (brax's) survive.
-        new_info = {
-            **info,
-            "robot": robot_state,
-            "map": map_index,
-            "key": key,
-            "truncation": f32(out.truncated),
-            "last_obs": out.obs,
-            "last_pose": out.state.pose,
-            "path": out.state.metrics,
+            robot_state, obs, map_index, pair_info = rb.where_done(
+                done,
+                (fresh_robot, fresh_obs, fresh_map, fresh_pair),
+                (robot_state, obs, map_index, pair_info),
+            )
+        new_info = episode.episode_info(
+            info,
+            robot=robot_state,
+            key=key,
+            truncated=out.truncated,
+            last_obs=out.obs,
+            last_pose=out.state.pose,
+            path=out.state.metrics,
+            map=map_index,
             **pair_info,
-        }
-        return state.replace(
-            obs=obs, reward=out.reward, done=f32(done), metrics=metrics, info=new_info
         )
-
-
-_METRIC_NAMES = (
-    "reward_collision",
-    "reward_goal",
-    "reward_safety",
-    "reward_progress",
-    "reward_shaping",
-    "success",
-    "collision",
-    "timeout",
-)
+        return state.replace(
+            obs=obs,
+            reward=out.reward,
+            done=done.astype(jnp.float32),
+            metrics=metrics,
+            info=new_info,
+        )
 
 
 def make_env(config: GridConfig) -> GridEnv:

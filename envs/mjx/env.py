@@ -63,7 +63,7 @@ import numpy as np
 from brax.envs.base import Env, State
 from mujoco import mjx
 
-from envs import render
+from envs import episode, render
 from envs import robot as rb
 from envs.mjx.config import SceneConfig
 from envs.mjx.geometry import MoverState, move_movers, robot_clearance, scene_geometry
@@ -404,20 +404,25 @@ class MjxSceneEnv(Env):
         episode_key, carry_key = jax.random.split(rng)
         robot_state, obs, task, movers, data = self._new_episode(episode_key, pose, movers)
         zero = jnp.zeros((), jnp.float32)
-        info = {
-            "robot": robot_state,
-            "task": task,
-            "movers": movers,
-            "key": carry_key,
-            "truncation": zero,
-            "last_obs": obs,
-            "last_pose": robot_state.pose,
-            "path": robot_state.metrics,
-            "legs": _leg_metrics(task),
-        }
-        metrics = {name: zero for name in METRIC_NAMES}
+        info = episode.episode_info(
+            {},
+            robot=robot_state,
+            key=carry_key,
+            truncated=zero,
+            last_obs=obs,
+            last_pose=robot_state.pose,
+            path=robot_state.metrics,
+            task=task,
+            movers=movers,
+            legs=_leg_metrics(task),
+        )
         return State(
-            pipeline_state=data, obs=obs, reward=zero, done=zero, metrics=metrics, info=info
+            pipeline_state=data,
+            obs=obs,
+            reward=zero,
+            done=zero,
+            metrics=episode.zero_metrics(METRIC_NAMES),
+            info=info,
         )
 
     # -- transitions -----------------------------------------------------------
@@ -578,18 +583,9 @@ class MjxSceneEnv(Env):
             self._advance_task(out, task, task_key, robot_state.metrics.path_length)
         )
         done = terminated | truncated
-        f32 = lambda b: b.astype(jnp.float32)
-        metrics = {
-            "reward_collision": out.parts.collision,
-            "reward_goal": out.parts.goal,
-            "reward_safety": out.parts.safety,
-            "reward_progress": out.parts.progress,
-            "reward_shaping": out.parts.shaping,
-            "success": f32(success),
-            "collision": f32(out.collided),
-            "timeout": f32(truncated),
-            "waypoint": f32(advance),
-        }
+        metrics = episode.step_metrics(
+            out.parts, success=success, collision=out.collided, timeout=truncated, waypoint=advance
+        )
         last_obs, last_pose, path = obs, robot_state.pose, robot_state.metrics
         if config.auto_reset:
             fresh_robot, fresh_obs, fresh_task, fresh_movers, _ = self._new_episode(reset_key)
@@ -600,40 +596,30 @@ class MjxSceneEnv(Env):
             )
             if dynamic:
                 data = self._reset_physics(data, done, robot_state.pose, movers)
-        # Keep keys that wrappers added (brax's EpisodeWrapper adds "steps", ...).
-        new_info = {
-            **info,
-            "robot": robot_state,
-            "task": task,
-            "movers": movers,
-            "key": key,
-            "truncation": f32(truncated),
-            "last_obs": last_obs,
-            "last_pose": last_pose,
-            "path": path,
-            "legs": legs,
-        }
+        new_info = episode.episode_info(
+            info,
+            robot=robot_state,
+            key=key,
+            truncated=truncated,
+            last_obs=last_obs,
+            last_pose=last_pose,
+            path=path,
+            task=task,
+            movers=movers,
+            legs=legs,
+        )
         return state.replace(
             pipeline_state=data,
             obs=obs,
             reward=out.reward,
-            done=f32(done),
+            done=done.astype(jnp.float32),
             metrics=metrics,
             info=new_info,
         )
 
 
-METRIC_NAMES = (
-    "reward_collision",
-    "reward_goal",
-    "reward_safety",
-    "reward_progress",
-    "reward_shaping",
-    "success",
-    "collision",
-    "timeout",
-    "waypoint",
-)
+# ``state.metrics``: the shared ones, then whether the step reached a tour's waypoint.
+METRIC_NAMES = (*episode.METRIC_NAMES, "waypoint")
 
 
 def _leg_metrics(task: TaskState) -> LegMetrics:
