@@ -31,7 +31,7 @@ time-out from, is ``info["last_obs"]`` (equal to ``obs`` on steps that do not en
 episode), its final pose ``info["last_pose"]`` and its path metrics ``info["path"]``
 (a ``robot.PathMetrics``).
 
-Reward distance: with the default reward (``robot.RewardConfig``, ``distance =
+Reward distance: with the default reward (``reward.RewardConfig``, ``distance =
 "geodesic"``) the env computes, when it is built, one distance field per layout
 (``planning.distance_field``: Dijkstra on a 0.1 m lattice over the free space inflated
 by the robot radius, about 0.1 s for a 30 x 30 map) and stacks them on the device
@@ -41,7 +41,7 @@ a reward without distance terms, builds no field.
 
 ``state.metrics`` holds, per step, f32: ``reward_collision``, ``reward_goal``,
 ``reward_safety``, ``reward_progress``, ``reward_shaping`` (the parts of
-``robot.RewardParts``) and ``success``, ``collision``, ``timeout`` (0/1).
+``reward.RewardParts``) and ``success``, ``collision``, ``timeout`` (0/1).
 ``state.info``: ``robot`` (``RobotState``), ``map`` ([] i32 layout index), ``key``,
 ``truncation``, ``last_obs``, ``last_pose``, ``path``; in the ``random-pairs`` task
 (``GridConfig.task``) also ``pair`` (target index), ``start`` (pose), ``target`` and
@@ -63,7 +63,7 @@ import numpy as np
 # whose first line imports envs._quiet.
 from brax.envs.base import Env, State
 
-from envs import map_files, maps, planning
+from envs import episode, map_files, maps, planning
 from envs import robot as rb
 from envs.grid_geometry import (
     disc_collides_codes,
@@ -73,6 +73,7 @@ from envs.grid_geometry import (
     target_point,
     vertex_codes,
 )
+from envs.reward import RewardConfig, check_learner_gamma, potential
 
 # ---------------------------------------------------------------------------
 # The env
@@ -94,7 +95,8 @@ class GridConfig:
       num_maps: pool size in random mode.
       map_seed: seed of the random pool (use another one for held-out maps).
       density: fraction of interior cells made obstacles in random layouts.
-      robot, reward: the shared robot and reward configs (``envs/robot.py``).
+      robot, reward: the shared robot and reward configs (``envs/robot.py``,
+        ``envs/reward.py``).
       auto_reset: start a fresh episode inside ``step`` when one ends (module
         docstring); turn off to compose brax's wrappers instead.
       map_path: a text or PNG map file to use instead of the committed layout
@@ -118,7 +120,7 @@ class GridConfig:
     map_seed: int = 0
     density: float = 0.2
     robot: rb.RobotConfig = dataclasses.field(default_factory=lambda: _default_robot(10))
-    reward: rb.RewardConfig = dataclasses.field(default_factory=rb.RewardConfig)
+    reward: RewardConfig = dataclasses.field(default_factory=RewardConfig)
     auto_reset: bool = True
     map_path: str | None = None
     map_start: tuple[int, int] | None = None
@@ -140,7 +142,7 @@ class GridConfig:
             raise ValueError(f"density must be in [0, 0.6), got {self.density}")
         if not isinstance(self.robot, rb.RobotConfig):
             raise ValueError(f"robot must be a RobotConfig, got {type(self.robot).__name__}")
-        if not isinstance(self.reward, rb.RewardConfig):
+        if not isinstance(self.reward, RewardConfig):
             raise ValueError(f"reward must be a RewardConfig, got {type(self.reward).__name__}")
         if self.robot.radius >= 0.5:
             raise ValueError(
@@ -181,6 +183,27 @@ class GridConfig:
             )
         if not self.min_pair_distance >= 0.0:
             raise ValueError(f"min_pair_distance must be >= 0, got {self.min_pair_distance}")
+
+    def follow_overrides(self, before: GridConfig, given: frozenset[str]) -> GridConfig:
+        """This config (``before`` plus the overrides ``given``, by key) with the
+        robot's ``distance_scale`` following a changed ``size``, as in ``default_config``
+        (``envs.registry.apply_overrides`` calls it).
+
+        Kept as it is when the caller gave ``robot`` or ``distance_scale``, when
+        ``before``'s scale did not follow its own size (a robot of the caller's), or for
+        a map file (``size`` is ignored there).
+        """
+        follows = (
+            self.size != before.size
+            and self.map_path is None
+            and not given & {"robot", "distance_scale"}
+            and before.robot.distance_scale == float(before.size)
+        )
+        if not follows:
+            return self
+        return dataclasses.replace(
+            self, robot=dataclasses.replace(self.robot, distance_scale=float(self.size))
+        )
 
 
 GRID_TASKS = ("fixed", "random-pairs", "random-starts")
@@ -333,12 +356,12 @@ class GridEnv(Env):
 
     def potential_at(self, pose: jax.Array, map_index: int | jax.Array = 0) -> jax.Array:
         """The reward's potential ``Φ`` of live states at poses ``[..., 3]``: ``[...]`` f32."""
-        return rb.potential(self.config.reward, self.distance_at(pose, map_index))
+        return potential(self.config.reward, self.distance_at(pose, map_index))
 
     def check_gamma(self, gamma: float) -> None:
         """ValueError when the reward is shaped with another discount than the learner's
         ``gamma`` (the agents' ``make_train`` calls this)."""
-        rb.check_learner_gamma(self.config.reward, gamma)
+        check_learner_gamma(self.config.reward, gamma)
 
     # -- brax Env contract ----------------------------------------------------
 
@@ -443,19 +466,24 @@ class GridEnv(Env):
         episode_key, carry_key = jax.random.split(rng)
         robot_state, obs, map_index, pair = self._new_episode(episode_key, map_index)
         zero = jnp.zeros((), jnp.float32)
-        metrics = {name: zero for name in _METRIC_NAMES}
-        info = {
-            "robot": robot_state,
-            "map": map_index,
-            "key": carry_key,
-            "truncation": zero,
-            "last_obs": obs,
-            "last_pose": robot_state.pose,
-            "path": robot_state.metrics,
+        info = episode.episode_info(
+            {},
+            robot=robot_state,
+            key=carry_key,
+            truncated=zero,
+            last_obs=obs,
+            last_pose=robot_state.pose,
+            path=robot_state.metrics,
+            map=map_index,
             **pair,
-        }
+        )
         return State(
-            pipeline_state=None, obs=obs, reward=zero, done=zero, metrics=metrics, info=info
+            pipeline_state=None,
+            obs=obs,
+            reward=zero,
+            done=zero,
+            metrics=episode.zero_metrics(),
+            info=info,
         )
 
     def step(self, state: State, action: jax.Array) -> State:
@@ -481,54 +509,38 @@ class GridEnv(Env):
             self._distance_fn(map_index, pair),
         )
         done = out.terminated | out.truncated
-        f32 = lambda b: b.astype(jnp.float32)
-        metrics = {
-            "reward_collision": out.parts.collision,
-            "reward_goal": out.parts.goal,
-            "reward_safety": out.parts.safety,
-            "reward_progress": out.parts.progress,
-            "reward_shaping": out.parts.shaping,
-            "success": f32(out.reached),
-            "collision": f32(out.collided),
-            "timeout": f32(out.truncated),
-        }
+        metrics = episode.step_metrics(
+            out.parts, success=out.reached, collision=out.collided, timeout=out.truncated
+        )
         robot_state, obs = out.state, out.obs
         pair_info = {
             key: info[key] for key in ("pair", "start", "target", "shortest") if key in info
         }
         if config.auto_reset:
             fresh_robot, fresh_obs, fresh_map, fresh_pair = self._new_episode(reset_key)
-            robot_state = rb.where_done(done, fresh_robot, robot_state)
-            obs = jnp.where(done, fresh_obs, obs)
-            map_index = jnp.where(done, fresh_map, map_index)
-            pair_info = rb.where_done(done, fresh_pair, pair_info)
-        # Start from the incoming info so keys added by wrappers (brax's) survive.
-        new_info = {
-            **info,
-            "robot": robot_state,
-            "map": map_index,
-            "key": key,
-            "truncation": f32(out.truncated),
-            "last_obs": out.obs,
-            "last_pose": out.state.pose,
-            "path": out.state.metrics,
+            robot_state, obs, map_index, pair_info = rb.where_done(
+                done,
+                (fresh_robot, fresh_obs, fresh_map, fresh_pair),
+                (robot_state, obs, map_index, pair_info),
+            )
+        new_info = episode.episode_info(
+            info,
+            robot=robot_state,
+            key=key,
+            truncated=out.truncated,
+            last_obs=out.obs,
+            last_pose=out.state.pose,
+            path=out.state.metrics,
+            map=map_index,
             **pair_info,
-        }
-        return state.replace(
-            obs=obs, reward=out.reward, done=f32(done), metrics=metrics, info=new_info
         )
-
-
-_METRIC_NAMES = (
-    "reward_collision",
-    "reward_goal",
-    "reward_safety",
-    "reward_progress",
-    "reward_shaping",
-    "success",
-    "collision",
-    "timeout",
-)
+        return state.replace(
+            obs=obs,
+            reward=out.reward,
+            done=done.astype(jnp.float32),
+            metrics=metrics,
+            info=new_info,
+        )
 
 
 def make_env(config: GridConfig) -> GridEnv:

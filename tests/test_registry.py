@@ -11,6 +11,7 @@ import envs
 from envs import registry
 from envs import robot as rb
 from envs.grid import GridConfig, GridEnv
+from envs.reward import RewardConfig
 
 GRIDS = ("grid10", "grid20", "grid30", "grid10-random", "grid20-random", "grid30-random")
 
@@ -58,7 +59,7 @@ def test_overrides_top_level_nested_and_presets():
     assert env.config.reward.goal == 50.0 and env.config.auto_reset is False
     # Untouched fields keep the env's defaults (distance scale of grid10).
     assert env.config.robot.distance_scale == 10.0
-    assert envs.make("grid10", reward="paper").config.reward == rb.RewardConfig.paper()
+    assert envs.make("grid10", reward="paper").config.reward == RewardConfig.paper()
     robot = rb.RobotConfig(max_range=2.0, distance_scale=10.0)
     assert envs.make("grid10", robot=robot).config.robot == robot
     # A whole nested config plus a field of it: the field wins on top of the given one.
@@ -70,26 +71,26 @@ def test_overrides_top_level_nested_and_presets():
 
 def test_reward_presets_and_the_shaping_gamma_override():
     config = envs.default_config("grid10")
-    assert config.reward == rb.RewardConfig() and config.reward.distance == "geodesic"
+    assert config.reward == RewardConfig() and config.reward.distance == "geodesic"
     # The previous default stays available by name, for old results.
     progress = registry.apply_overrides(config, {"reward": "progress"}).reward
-    assert progress == rb.RewardConfig.progress()
+    assert progress == RewardConfig.progress()
     assert (progress.safe_to_safe, progress.unsafe_to_safe, progress.progress_gain) == (5, 10, 5)
     # The learner's γ goes in as a field of reward, on top of a preset in the same call.
     for overrides in ({"shaping_gamma": 0.99}, {"reward": "shaped", "shaping_gamma": 0.99}):
         reward = registry.apply_overrides(config, overrides).reward
-        assert reward == dataclasses.replace(rb.RewardConfig(), shaping_gamma=0.99)
+        assert reward == dataclasses.replace(RewardConfig(), shaping_gamma=0.99)
     assert registry.apply_overrides(config, {"distance": "euclidean"}).reward.distance == (
         "euclidean"
     )
     # The MJX scenes default to the Euclidean distance, which their "shaped" preset
     # keeps, and refuse the geodesic one.
     scene = envs.default_config("e1")
-    assert scene.reward == dataclasses.replace(rb.RewardConfig(), distance="euclidean")
+    assert scene.reward == dataclasses.replace(RewardConfig(), distance="euclidean")
     assert registry.apply_overrides(scene, {"reward": "shaped"}).reward == scene.reward
     with pytest.raises(ValueError, match="euclidean"):
         registry.apply_overrides(scene, {"distance": "geodesic"})
-    assert registry.apply_overrides(scene, {"reward": "paper"}).reward == rb.RewardConfig.paper()
+    assert registry.apply_overrides(scene, {"reward": "paper"}).reward == RewardConfig.paper()
     for bad, field in ((0.0, "shaping_gamma"), (1.5, "shaping_gamma"), ("0.9", "shaping_gamma")):
         with pytest.raises(ValueError, match=field):
             registry.apply_overrides(config, {"shaping_gamma": bad})
@@ -158,3 +159,26 @@ def test_the_shaped_preset_is_each_envs_own_default():
     assert apply_overrides(envs.default_config("e1"), {"reward": "shaped"}).reward.distance == (
         "euclidean"
     )
+
+
+def test_size_override_moves_the_distance_scale_unless_the_robot_is_given():
+    # The observation's distance feature is scaled by the map size (grid.default_config).
+    assert envs.make("grid10", size=20).config.robot.distance_scale == 20.0
+    assert envs.default_config("grid20").robot == envs.make("grid10", size=20).config.robot
+    base = envs.default_config("grid10-random")
+    follow = registry.apply_overrides(base, {"size": 30, "max_range": 5.0}).robot
+    assert follow == rb.RobotConfig(distance_scale=30.0, max_range=5.0)
+    # A robot or a scale of the caller's is kept.
+    own = rb.RobotConfig(distance_scale=3.0)
+    assert registry.apply_overrides(base, {"size": 20, "robot": own}).robot == own
+    assert registry.apply_overrides(base, {"robot": own, "size": 20}).robot == own
+    kept = registry.apply_overrides(base, {"size": 20, "robot": rb.RobotConfig()}).robot
+    assert kept.distance_scale == 10.0
+    scale = registry.apply_overrides(base, {"size": 20, "distance_scale": 7.0}).robot
+    assert scale.distance_scale == 7.0
+    mine = dataclasses.replace(base, robot=own)
+    assert envs.make("grid10-random", config=mine, size=20, num_maps=1).config.robot == own
+    # A map file ignores size, and so does its scale.
+    file_config = envs.default_config("grid-file")
+    moved = registry.apply_overrides(file_config, {"map_path": "m.txt", "size": 20})
+    assert moved.robot.distance_scale == 10.0
