@@ -11,6 +11,7 @@ import dataclasses
 import math
 
 from envs import robot as rb
+from envs import validation
 from envs.layouts import SceneLayout, get_layout
 from envs.reward import RewardConfig
 
@@ -18,9 +19,7 @@ MODES = ("kinematic", "dynamic")
 TASKS = ("tour", "random-goals")
 
 
-def _check(ok: bool, message: str) -> None:
-    if not ok:
-        raise ValueError(message)
+_check = validation.check
 
 
 def _default_robot() -> rb.RobotConfig:

@@ -41,8 +41,8 @@ import jax
 import jax.numpy as jnp
 import optax
 
+from envs import validation as v
 from nddqn_jax import losses, networks, replay, returns
-from nddqn_jax import validation as v
 from nddqn_jax.episodes import (  # noqa: F401  (OUTCOMES, EpisodeRecords re-exported)
     OUTCOMES,
     EpisodeRecords,

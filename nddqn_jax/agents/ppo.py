@@ -61,8 +61,8 @@ import jax
 import jax.numpy as jnp
 import optax
 
+from envs import validation as v
 from nddqn_jax import networks
-from nddqn_jax import validation as v
 from nddqn_jax.agents.dqn import Agent, ChunkMetrics
 from nddqn_jax.episodes import EpisodeRecords, episode_totals, outcome_code, task_reward
 
