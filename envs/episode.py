@@ -18,12 +18,39 @@ observation and the scene's entries together.
 
 from __future__ import annotations
 
+from functools import cached_property
 from typing import Any
 
 import jax
 import jax.numpy as jnp
+from brax.envs.base import Env
 
-from envs.reward import RewardParts
+from envs.reward import RewardParts, check_learner_gamma
+
+
+class RobotEnv(Env):
+    """The brax ``Env`` members the grid maps and the MJX scenes share: the observation
+    size (from one traced reset), the action count of the robot's action table and the
+    shaped reward's discount check. Subclasses set ``self.config`` (with ``robot`` and
+    ``reward``) and ``backend``."""
+
+    @property
+    def observation_size(self) -> int:
+        return self._observation_size
+
+    @cached_property
+    def _observation_size(self) -> int:
+        return int(jax.eval_shape(self.reset, jax.random.key(0)).obs.shape[-1])
+
+    @property
+    def action_size(self) -> int:
+        return self.config.robot.num_actions
+
+    def check_gamma(self, gamma: float) -> None:
+        """ValueError when the reward is shaped with another discount than the learner's
+        ``gamma`` (the agents' ``make_train`` calls this)."""
+        check_learner_gamma(self.config.reward, gamma)
+
 
 # The keys of ``state.metrics`` every scene reports; a scene may add its own after them.
 METRIC_NAMES = (

@@ -53,7 +53,6 @@ from __future__ import annotations
 import dataclasses
 import math
 import os
-from functools import cached_property
 
 import jax
 import jax.numpy as jnp
@@ -61,7 +60,7 @@ import numpy as np
 
 # Safe to import brax here: importing any envs.* module first runs envs/__init__.py,
 # whose first line imports envs._quiet.
-from brax.envs.base import Env, State
+from brax.envs.base import State
 
 from envs import episode, map_files, maps, planning
 from envs import robot as rb
@@ -73,7 +72,7 @@ from envs.grid_geometry import (
     target_point,
     vertex_codes,
 )
-from envs.reward import RewardConfig, check_learner_gamma, potential
+from envs.reward import RewardConfig, potential
 
 # ---------------------------------------------------------------------------
 # The env
@@ -219,7 +218,7 @@ def default_config_fn(size: int, random_maps: bool):
     return lambda: default_config(size, random_maps)
 
 
-class GridEnv(Env):
+class GridEnv(episode.RobotEnv):
     """A grid-map path-planning env (module docstring) behind brax's ``Env`` contract.
 
     ``action_size`` is the number of discrete actions (an int action in
@@ -358,25 +357,7 @@ class GridEnv(Env):
         """The reward's potential ``Φ`` of live states at poses ``[..., 3]``: ``[...]`` f32."""
         return potential(self.config.reward, self.distance_at(pose, map_index))
 
-    def check_gamma(self, gamma: float) -> None:
-        """ValueError when the reward is shaped with another discount than the learner's
-        ``gamma`` (the agents' ``make_train`` calls this)."""
-        check_learner_gamma(self.config.reward, gamma)
-
     # -- brax Env contract ----------------------------------------------------
-
-    @property
-    def observation_size(self) -> int:
-        return self._observation_size
-
-    @cached_property
-    def _observation_size(self) -> int:
-        shape = jax.eval_shape(self.reset, jax.random.key(0)).obs.shape
-        return int(shape[-1])
-
-    @property
-    def action_size(self) -> int:
-        return self.config.robot.num_actions
 
     @property
     def backend(self) -> str:

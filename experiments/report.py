@@ -157,16 +157,19 @@ def scene_shortest(env, results):
     layout, radius = env.config.layout, env.config.robot.radius
     starts = np.asarray(results.poses)[:, 0, :, :2]  # [S, N, 2]
     targets = np.asarray(results.target)  # [S, N, 2]
-    shortest = np.zeros(targets.shape[:2], np.float32)
-    fields: dict[tuple[float, float], np.ndarray] = {}
-    for index in np.ndindex(*targets.shape[:2]):
-        key = tuple(float(v) for v in targets[index])
-        if key not in fields:
-            fields[key] = planning.scene_distance_field(layout, np.asarray(key), radius=radius)
-        xy = jnp.asarray(starts[index], jnp.float32)
-        shortest[index] = float(
-            field_lookup(jnp.asarray(fields[key]), xy, planning.FIELD_RESOLUTION)
-        )
+    # One field per distinct target (the fixed evaluation key gives every seed the same
+    # episodes), then one batched lookup of every start in its own target's field.
+    unique, which = np.unique(targets.reshape(-1, 2), axis=0, return_inverse=True)
+    fields = np.stack(
+        [planning.scene_distance_field(layout, t, radius=radius) for t in unique]
+    )  # [U, NY, NX]
+    shortest = field_lookup(
+        jnp.asarray(fields),
+        jnp.asarray(starts.reshape(-1, 2), jnp.float32),
+        planning.FIELD_RESOLUTION,
+        jnp.asarray(which.reshape(-1), jnp.int32),
+    )
+    shortest = np.asarray(shortest).reshape(targets.shape[:2])
     return results._replace(shortest=shortest)
 
 

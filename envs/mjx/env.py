@@ -60,7 +60,7 @@ import jax
 import jax.numpy as jnp
 import mujoco
 import numpy as np
-from brax.envs.base import Env, State
+from brax.envs.base import State
 from mujoco import mjx
 
 from envs import episode, render
@@ -74,7 +74,7 @@ from envs.mjx.mjcf import (
     build_mj_model,
     nominal_mover_positions,
 )
-from envs.reward import RewardConfig, check_learner_gamma
+from envs.reward import RewardConfig
 
 
 def _mjx_promotion():
@@ -112,7 +112,7 @@ class LegMetrics(NamedTuple):
 # ---------------------------------------------------------------------------
 
 
-class MjxSceneEnv(Env):
+class MjxSceneEnv(episode.RobotEnv):
     """An E1/E2 path-planning env (module docstring) behind brax's ``Env`` contract.
 
     ``action_size`` is the number of discrete actions (an int action in
@@ -249,24 +249,7 @@ class MjxSceneEnv(Env):
         """Whether the robot at positions ``[..., 2]`` (or poses) overlaps an obstacle."""
         return self.clearance_at(xy, mover_xy) < 0
 
-    def check_gamma(self, gamma: float) -> None:
-        """ValueError when the reward is shaped with another discount than the learner's
-        ``gamma`` (the agents' ``make_train`` calls this)."""
-        check_learner_gamma(self.config.reward, gamma)
-
     # -- brax Env contract -----------------------------------------------------
-
-    @property
-    def observation_size(self) -> int:
-        return self._observation_size
-
-    @cached_property
-    def _observation_size(self) -> int:
-        return int(jax.eval_shape(self.reset, jax.random.key(0)).obs.shape[-1])
-
-    @property
-    def action_size(self) -> int:
-        return self.config.robot.num_actions
 
     @property
     def backend(self) -> str:
