@@ -111,6 +111,8 @@ class GridConfig:
         length, for SPL. ``"random-starts"``: the same random starts, to the map's own
         target (exploring starts for training; evaluate on ``"fixed"``). Single-map
         envs only.
+      map_start_fraction: in the ``random-starts`` task, the probability that an
+        episode starts at the map's own start pose instead of a random cell (0: never).
     """
 
     size: int = 10
@@ -129,6 +131,7 @@ class GridConfig:
     pair_seed: int = 0
     min_pair_distance: float = 2.0
     pair_heading_jitter: float = math.pi / 6
+    map_start_fraction: float = 0.0
 
     def __post_init__(self):
         if not (isinstance(self.size, int) and self.size >= 5):
@@ -182,6 +185,15 @@ class GridConfig:
             )
         if not self.min_pair_distance >= 0.0:
             raise ValueError(f"min_pair_distance must be >= 0, got {self.min_pair_distance}")
+        if not 0.0 <= self.map_start_fraction <= 1.0:
+            raise ValueError(
+                f"map_start_fraction must be in [0, 1], got {self.map_start_fraction!r}"
+            )
+        if self.map_start_fraction > 0 and self.task != "random-starts":
+            raise ValueError(
+                f"map_start_fraction needs task='random-starts' (got task={self.task!r}): "
+                "the other tasks start at the map's start always or never"
+            )
 
     def follow_overrides(self, before: GridConfig, given: frozenset[str]) -> GridConfig:
         """This config (``before`` plus the overrides ``given``, by key) with the
@@ -392,11 +404,19 @@ class GridEnv(episode.RobotEnv):
         turn = jax.random.uniform(heading_key, (), minval=-jitter, maxval=jitter)
         heading = pairs.headings[pair, start] + turn
         pose = jnp.concatenate([pairs.starts[start], heading[None]]).astype(jnp.float32)
+        shortest = pairs.shortest[pair, start]
+        if self.config.map_start_fraction > 0:  # random-starts only (checked by the config)
+            at_map_start = jax.random.bernoulli(
+                jax.random.fold_in(key, 1), self.config.map_start_fraction
+            )
+            pose = jnp.where(at_map_start, self._start_pose, pose)
+            at_start = field_lookup(pairs.fields, self._start_pose[:2], self.field_resolution, pair)
+            shortest = jnp.where(at_map_start, at_start, shortest)
         return {
             "pair": pair,
             "start": pose,
             "target": pairs.targets[pair],
-            "shortest": pairs.shortest[pair, start],
+            "shortest": shortest,
         }
 
     def _new_episode(

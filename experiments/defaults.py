@@ -15,8 +15,16 @@ from typing import Any
 COMPARED_ALGOS = ("nddqn", "dqn", "ppo")
 # `--quick`: a tiny smoke-test budget (any size given explicitly on the command line wins).
 QUICK = {"total_steps": 4_096, "num_envs": 8, "iterations_per_chunk": 64, "eval_episodes": 8}
-# Env-step budgets per seed of the grid maps (Table 3).
-GRID_BUDGETS = {10: 100_000, 20: 300_000, 30: 600_000}
+# Env-step budgets per seed of the grid maps (Table 3). grid30 trains 1.2M steps: at 600k
+# NDDQN reached the target on 4 of 6 seeds under the shaped reward, at 1.2M on 6 of 6
+# (RESULTS.md, "Table 3 under the shaped reward").
+GRID_BUDGETS = {10: 100_000, 20: 300_000, 30: 1_200_000}
+# Convergence on the grids: the moving training success (last 100 episodes) stays >= 0.75.
+# Training starts anywhere on the map with epsilon-greedy exploration, so success levels off
+# at 0.75-0.9 even when the greedy policy reaches the target from the map's start on every
+# seed (measured on Table 3's shaped runs); 0.9 was reached on grid20 only. The full budget
+# is trained either way, so every seed and algorithm is compared at equal env steps.
+GRID_THRESHOLD = 0.75
 # Default return thresholds of the ablation's "steps to threshold", per reward preset and
 # env family, on the logged task return (the reward without its shaping term). Grid maps
 # have one target worth +100 and a crash costs -100. Under the paper's rewards (`paper`,
@@ -70,8 +78,12 @@ E2 = dataclasses.replace(E1, name="e2", env="e2")
 # map's start. Measured (NDDQN, grid30, shaped reward, 600k steps, 3 seeds): 0/3 greedy
 # policies reach the target when training always starts at the map's start, 2/3 from
 # random starts. Under the policy-invariant shaping nothing pulls an agent that has never
-# reached the target towards it; random starts put it near the target often.
-GRID_TRAIN_TASK = (("task", "random-starts"),)
+# reached the target towards it; random starts put it near the target often. A quarter of
+# the episodes still start at the map's own start (`map_start_fraction`), the pose the
+# evaluation starts from: measured with PPO on grid20 (gamma 0.99, 300k steps, 6 seeds),
+# the greedy policy reached the target from the map's start on 1 of 6 seeds without
+# them (crashing within 5 steps of a start pose it had rarely met) and on 4 of 6 with them.
+GRID_TRAIN_TASK = (("task", "random-starts"), ("map_start_fraction", 0.25))
 GRID_EVAL_TASK = (("task", "fixed"),)
 
 
@@ -83,6 +95,8 @@ def grid_defaults(size: int) -> ExperimentDefaults:
         name="grid",
         env=f"grid{size}",
         total_steps=GRID_BUDGETS[size],
+        threshold=GRID_THRESHOLD,
+        stop_at_threshold=False,
         train_env_overrides=GRID_TRAIN_TASK,
         eval_env_overrides=GRID_EVAL_TASK,
     )

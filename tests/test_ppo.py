@@ -249,7 +249,7 @@ def test_config_defaults_and_dict():
     assert config.minibatch_size == 16 * 128 // 4
     assert config.updates_per_iteration == 16
     as_dict = config.to_dict()
-    assert as_dict["gamma"] == 0.95 and as_dict["num_envs"] == 16
+    assert as_dict["gamma"] == 0.99 and as_dict["num_envs"] == 16
     assert json.loads(json.dumps(as_dict)) == as_dict  # survives checkpoint metadata
     assert ppo.PPOConfig(**as_dict) == config
     hash(config)

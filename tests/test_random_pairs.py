@@ -120,3 +120,25 @@ def test_random_starts_drive_to_the_maps_own_target():
     np.testing.assert_allclose(
         states.info["shortest"], fixed.distance_at(states.info["start"]), rtol=1e-5, atol=1e-4
     )
+
+
+def test_map_start_fraction_mixes_the_maps_own_start_into_random_starts():
+    fixed = envs.make("grid10", auto_reset=False)
+    keys = jax.random.split(jax.random.key(2), 400)
+    always = envs.make("grid10", task="random-starts", map_start_fraction=1.0, auto_reset=False)
+    states = jax.vmap(always.reset)(keys[:8])
+    np.testing.assert_array_equal(
+        np.asarray(states.info["start"]), np.broadcast_to(fixed.start_pose, (8, 3))
+    )
+    np.testing.assert_allclose(states.obs, np.broadcast_to(fixed.reset(keys[0]).obs, (8, 10)))
+    np.testing.assert_allclose(
+        states.info["shortest"], fixed.distance_at(fixed.start_pose[None]).repeat(8), rtol=1e-5
+    )
+    half = envs.make("grid10", task="random-starts", map_start_fraction=0.5, auto_reset=False)
+    starts = np.asarray(jax.vmap(half.reset)(keys).info["start"])
+    at_map_start = np.all(starts == np.asarray(fixed.start_pose, np.float32), axis=1)
+    assert 160 <= at_map_start.sum() <= 240  # Binomial(400, 0.5): mean 200, sd 10
+    for bad in ({"map_start_fraction": 1.5, "task": "random-starts"},
+                {"map_start_fraction": 0.2}):  # fmt: skip
+        with pytest.raises(ValueError, match="map_start_fraction"):
+            envs.make("grid10", **bad)

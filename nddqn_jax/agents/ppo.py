@@ -73,10 +73,15 @@ class PPOConfig:
 
     Defaults, and why:
 
-    * `gamma = 0.95`: the discount of the DQN family (paper Table 1), so PPO and
-      NDDQN optimise the same discounted return and the comparison is between
-      algorithms, not objectives; a shaped reward must also use the learner's own
-      discount, which `make_train` checks (`env.check_gamma`; docs/reward.md).
+    * `gamma = 0.99`, PPO's usual discount, not the DQN family's 0.95 (paper Table
+      1). Measured on grid20 (shaped reward, 300k env steps, 6 seeds, training from
+      random starts with a quarter of the episodes at the map's start): at 0.95 the
+      greedy policy reaches the target from the map's start on 1 seed of 6 (the
+      other five time out), at 0.99 on 4 of 6. PPO's advantages (GAE, normalised
+      per minibatch) barely separate a goal worth `100 γ^T` from a time-out when
+      `T` is 40+ steps and γ = 0.95. A shaped reward uses the learner's own
+      discount, which `make_train` checks (`env.check_gamma`; docs/reward.md); the
+      experiments pass it to the env.
     * `gae_lambda = 0.95`, `clip_eps = 0.2`, `vf_coef = 0.5`, `ent_coef = 0.01`,
       `learning_rate = 3e-4`, `max_grad_norm = 0.5`, `update_epochs = 4`,
       `num_minibatches = 4`, `rollout_length = 128`: the common PPO settings (PPO
@@ -109,7 +114,7 @@ class PPOConfig:
     lr_schedule: Literal["constant", "linear"] = "constant"
     lr_decay_steps: int = 0
     max_grad_norm: float | None = 0.5
-    gamma: float = 0.95
+    gamma: float = 0.99
     gae_lambda: float = 0.95
     clip_eps: float = 0.2
     value_clip_eps: float | None = 0.2
