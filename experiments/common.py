@@ -20,7 +20,7 @@ from pathlib import Path
 from typing import Any
 
 from experiments import cli
-from experiments.defaults import COMPARED_ALGOS, QUICK, ExperimentDefaults
+from experiments.defaults import COMPARED_ALGOS, PPO_GAMMA, QUICK, ExperimentDefaults
 
 # Re-exported for older imports (`experiments.common.ExperimentDefaults` etc.).
 __all__ = ["COMPARED_ALGOS", "QUICK", "ExperimentDefaults", "agent_config", "main"]
@@ -43,7 +43,13 @@ def agent_config(
     action in a 1 m corridor crashes so often that the training success rate stalls
     near 60 % even when the greedy policy is perfect; beta anneals over the whole
     budget; 4 gradient updates per iteration of `num_envs` env steps. `algo="ppo"`
-    gives `PPOConfig`'s documented defaults with chunks of about 512 steps per env.
+    gives `PPOConfig`'s documented defaults with chunks of about 512 steps per env,
+    except gamma = 0.99 (PPO's usual discount; the env's shaping follows it): measured
+    on grid20 (shaped reward, 300k env steps, 6 seeds, random starts with a quarter at
+    the map's start), the greedy policy reaches the target from the map's start on 1 of
+    6 seeds at 0.95 (five time-outs) and on 4 of 6 at 0.99. With GAE advantages
+    normalised per minibatch, a goal worth `100 gamma^T` barely stands out from a
+    time-out when the path is 40+ steps long and gamma = 0.95.
     """
     from nddqn_jax.agents import dqn, ppo
 
@@ -51,6 +57,7 @@ def agent_config(
         rollout = ppo.PPOConfig.rollout_length
         per_chunk = (QUICK["iterations_per_chunk"] if quick else 512) // rollout
         return ppo.PPOConfig(
+            gamma=PPO_GAMMA,
             num_envs=num_envs,
             iterations_per_chunk=max(1, min(per_chunk, total_steps // (num_envs * rollout))),
             hidden_sizes=(64, 64) if quick else ppo.PPOConfig.hidden_sizes,

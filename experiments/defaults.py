@@ -15,6 +15,9 @@ from typing import Any
 COMPARED_ALGOS = ("nddqn", "dqn", "ppo")
 # `--quick`: a tiny smoke-test budget (any size given explicitly on the command line wins).
 QUICK = {"total_steps": 4_096, "num_envs": 8, "iterations_per_chunk": 64, "eval_episodes": 8}
+# PPO's discount in the experiments (`experiments.common.agent_config` says why); the
+# DQN family keeps the paper's 0.95.
+PPO_GAMMA = 0.99
 # Env-step budgets per seed of the grid maps (Table 3). grid30 trains 1.2M steps: at 600k
 # NDDQN reached the target on 4 of 6 seeds under the shaped reward, at 1.2M on 6 of 6
 # (RESULTS.md, "Table 3 under the shaped reward").

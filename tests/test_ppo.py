@@ -249,7 +249,7 @@ def test_config_defaults_and_dict():
     assert config.minibatch_size == 16 * 128 // 4
     assert config.updates_per_iteration == 16
     as_dict = config.to_dict()
-    assert as_dict["gamma"] == 0.99 and as_dict["num_envs"] == 16
+    assert as_dict["gamma"] == 0.95 and as_dict["num_envs"] == 16
     assert json.loads(json.dumps(as_dict)) == as_dict  # survives checkpoint metadata
     assert ppo.PPOConfig(**as_dict) == config
     hash(config)
@@ -557,3 +557,12 @@ def test_config_is_a_frozen_dataclass():
     config = ppo.PPOConfig()
     with pytest.raises(dataclasses.FrozenInstanceError):
         config.gamma = 0.5  # type: ignore[misc]
+
+
+def test_the_experiments_train_ppo_at_their_own_discount():
+    from experiments import common, defaults
+
+    config = common.agent_config(defaults.E1, "ppo", total_steps=100_000, num_envs=16)
+    assert config.gamma == defaults.PPO_GAMMA == 0.99
+    # The env is then built with the same discount for its shaping (experiments.pipeline).
+    ppo.make_train(config, envs.make("grid10", shaping_gamma=config.gamma))

@@ -73,15 +73,11 @@ class PPOConfig:
 
     Defaults, and why:
 
-    * `gamma = 0.99`, PPO's usual discount, not the DQN family's 0.95 (paper Table
-      1). Measured on grid20 (shaped reward, 300k env steps, 6 seeds, training from
-      random starts with a quarter of the episodes at the map's start): at 0.95 the
-      greedy policy reaches the target from the map's start on 1 seed of 6 (the
-      other five time out), at 0.99 on 4 of 6. PPO's advantages (GAE, normalised
-      per minibatch) barely separate a goal worth `100 γ^T` from a time-out when
-      `T` is 40+ steps and γ = 0.95. A shaped reward uses the learner's own
-      discount, which `make_train` checks (`env.check_gamma`; docs/reward.md); the
-      experiments pass it to the env.
+    * `gamma = 0.95`: the DQN family's discount (paper Table 1) and the envs' default
+      `shaping_gamma`, so a default agent and a default env agree; a shaped reward
+      must use the learner's own discount, which `make_train` checks
+      (`env.check_gamma`; docs/reward.md). The experiments train PPO at 0.99
+      (`experiments.common.agent_config`, measured there) and build the env with it.
     * `gae_lambda = 0.95`, `clip_eps = 0.2`, `vf_coef = 0.5`, `ent_coef = 0.01`,
       `learning_rate = 3e-4`, `max_grad_norm = 0.5`, `update_epochs = 4`,
       `num_minibatches = 4`, `rollout_length = 128`: the common PPO settings (PPO
@@ -114,7 +110,7 @@ class PPOConfig:
     lr_schedule: Literal["constant", "linear"] = "constant"
     lr_decay_steps: int = 0
     max_grad_norm: float | None = 0.5
-    gamma: float = 0.99
+    gamma: float = 0.95
     gae_lambda: float = 0.95
     clip_eps: float = 0.2
     value_clip_eps: float | None = 0.2
