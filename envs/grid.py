@@ -20,7 +20,7 @@ PNG, ``GridConfig.map_path``, env ``grid-file``) is read, validated and certifie
 
 Episodes and auto-reset: ``GridEnv`` follows ``brax.envs.base.Env`` (``reset(key)``,
 ``step(state, action)`` for one env; ``jax.vmap`` them for a batch). The time-out is
-inside the env (``RobotConfig.max_episode_steps``) and so is the auto-reset
+inside the env (``RobotConfig.episode_step_limit``) and so is the auto-reset
 (``GridConfig.auto_reset``, on by default; turn it off to use brax's own wrappers,
 e.g. ``brax.envs.wrappers.training.wrap``, which then own time-outs and resets):
 when a step ends an episode it returns ``done = 1``, the step's reward and metrics,

@@ -22,13 +22,14 @@ JAX env underneath and move only the step's outputs to the host.
 
 Spaces: ``action_space = Discrete(A)`` (A = 5 for the paper's robot);
 ``observation_space = Box(low, high, (O,), float32)`` with the layout of
-``envs/robot.py``: ranges / max range in ``[0, 1]``, target distance / distance scale
-in ``[0, scene diagonal / distance scale]`` (the robot and its targets never leave the
-scene), ``sin θ'``, ``cos θ'`` in ``[-1, 1]``, previous ``v / v_max`` in ``[0, 1]`` and
+``envs/robot.py``: ranges / max range in ``[0, 1]`` (every range frame), target
+distance / distance scale in ``[0, scene diagonal / distance scale]`` (the robot and
+its targets never leave the scene), ``sin θ'``, ``cos θ'`` in ``[-1, 1]``, previous
+``v / v_max`` in ``[0, 1]`` and
 ``ω / |ω|_max`` in ``[-1, 1]``.
 
 ``terminated`` is ``done and not info["truncation"]`` (collision or task done: no
-bootstrap); ``truncated`` is the time-out (``RobotConfig.max_episode_steps``;
+bootstrap); ``truncated`` is the time-out (``RobotConfig.episode_step_limit``;
 bootstrap from the returned observation).
 
 Seeding: ``reset(seed=s)`` starts the JAX env from ``seed_key(s)``, which equals
@@ -113,7 +114,7 @@ def _scene_diagonal(env) -> float:
 def observation_space(env) -> spaces.Box:
     """The ``Box`` of a JAX env's observation (layout: ``envs/robot.py``); module docstring.
 
-    Raises ValueError if the env's observation size is not the robot's ``S + 5``.
+    Raises ValueError if the env's observation size is not the robot's ``k S + 5``.
     """
     robot = env.config.robot
     size = robot.observation_size
@@ -121,11 +122,11 @@ def observation_space(env) -> spaces.Box:
         raise ValueError(
             f"observation size {env.observation_size} is not the robot layout's {size}"
         )
-    num_sensors = robot.num_sensors
+    num_ranges = robot.num_ranges  # k frames of S ranges
     # A hair above the exact bound: float32 rounding of the distance must stay inside.
     max_distance = _scene_diagonal(env) / robot.distance_scale * (1 + 1e-4)
-    low = np.concatenate([np.zeros(num_sensors + 1), [-1.0, -1.0, 0.0, -1.0]])
-    high = np.concatenate([np.ones(num_sensors), [max_distance, 1.0, 1.0, 1.0, 1.0]])
+    low = np.concatenate([np.zeros(num_ranges + 1), [-1.0, -1.0, 0.0, -1.0]])
+    high = np.concatenate([np.ones(num_ranges), [max_distance, 1.0, 1.0, 1.0, 1.0]])
     return spaces.Box(low.astype(np.float32), high.astype(np.float32), (size,), np.float32)
 
 

@@ -217,7 +217,7 @@ def load_map(
     Args:
       path: the file (``.png``: an image; anything else: text).
       robot: the ``RobotConfig`` whose disc and motion must reach the target
-        (default: ``RobotConfig()``); its ``max_episode_steps`` bounds the search.
+        (default: ``RobotConfig()``); its ``episode_step_limit`` bounds the search.
       start, target: ``(i, j)`` cells replacing the file's marks.
     Raises:
       ValueError: one line naming the file and the reason.
@@ -226,13 +226,13 @@ def load_map(
     path = Path(path)
     occupancy, start_cell, target_cell = read_cells(path, start=start, target=target)
     motion = dataclasses.replace(
-        maps.motion_robot(robot), max_episode_steps=robot.max_episode_steps
+        maps.motion_robot(robot), max_episode_steps=robot.episode_step_limit
     )
     pose = start_pose(start_cell, target_cell)
     goal = cell_centre(target_cell)
     unreachable = (
         f"target {target_cell} is unreachable from start {start_cell} for the robot's disc "
-        f"(radius {robot.radius} m) within {robot.max_episode_steps} steps"
+        f"(radius {robot.radius} m) within {robot.episode_step_limit} steps"
     )
     length = planning.shortest_path_length(occupancy, pose[:2], goal, radius=robot.radius)
     if not math.isfinite(length):

@@ -52,13 +52,15 @@ class SearchResult(NamedTuple):
     expanded: int
 
 
-def _bare_state(pose: jax.Array) -> rb.RobotState:
+def _bare_state(robot: rb.RobotConfig, pose: jax.Array) -> rb.RobotState:
+    past = robot.range_frames - 1  # the ranges do not move the robot: any frames do
     return rb.RobotState(
         pose=pose,
         velocity=jnp.zeros((2,), jnp.float32),
         distance=jnp.zeros((), jnp.float32),
         safe=jnp.ones((), bool),
         metrics=rb.PathMetrics.zeros(),
+        frames=jnp.zeros((past, robot.num_sensors), jnp.float32) if past else None,
     )
 
 
@@ -72,7 +74,7 @@ def _expand_fn(robot: rb.RobotConfig):
         out = rb.robot_step(
             robot,
             reward,
-            _bare_state(pose),
+            _bare_state(robot, pose),
             action,
             target,
             jax.random.key(0),
@@ -103,7 +105,7 @@ def lattice_search(
       start: ``[3]`` start pose; target: ``[2]`` target centre.
       robot: the robot (noise is ignored: the search sees true geometry).
       cell, num_headings: lattice used to merge poses (metres, headings per turn).
-      max_steps: depth limit (default ``robot.max_episode_steps``).
+      max_steps: depth limit (default ``robot.episode_step_limit``).
     Returns:
       ``SearchResult``; replaying ``actions`` from ``start`` in the env reaches the
       target on the last action without colliding.
@@ -119,7 +121,7 @@ def lattice_search(
         (float(width), float(height)),
         start,
         target,
-        robot.max_episode_steps if max_steps is None else max_steps,
+        robot.episode_step_limit if max_steps is None else max_steps,
         cell,
         num_headings,
     )
@@ -223,7 +225,7 @@ def _layout_expand_fn(robot: rb.RobotConfig, boxes: tuple, arena_size: float, ma
         out = rb.robot_step(
             robot,
             reward,
-            _bare_state(pose),
+            _bare_state(robot, pose),
             action,
             target,
             jax.random.key(0),
@@ -262,7 +264,7 @@ def layout_lattice_search(
         (float(layout.arena_size), float(layout.arena_size)),
         start,
         target,
-        robot.max_episode_steps if max_steps is None else max_steps,
+        robot.episode_step_limit if max_steps is None else max_steps,
         cell,
         num_headings,
     )

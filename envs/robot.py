@@ -33,22 +33,27 @@ Conventions of one step (one action held for ``action_duration`` seconds):
   default and why). The observation's distance feature is always the straight line; a
   geodesic ``distance_fn`` only changes the reward's potential.
 
-Observation layout (``O = S + 5`` float32; this is the one place it is defined):
+Observation layout (``O = R + 5`` float32 with ``R = k S`` range entries, ``k =
+range_frames``, 1 by default; this is the one place it is defined):
 
 ====================  ========================================================
 index                 content
 ====================  ========================================================
-``0 .. S-1``          ranges / ``max_range``, in [0, 1] (noisy if noise > 0)
-``S``                 distance to the target / ``distance_scale`` (eq. 17)
-``S+1``, ``S+2``      ``sin θ'``, ``cos θ'``: bearing of the target relative to
+``0 .. R-1``          ranges / ``max_range``, in [0, 1] (noisy if noise > 0):
+                      frame ``j`` (``j = 0..k-1``, entries ``jS .. jS+S-1``)
+                      holds the ranges observed ``j`` steps ago (frame 0 the
+                      current ones); after a reset every frame is the first
+``R``                 distance to the target / ``distance_scale`` (eq. 17)
+``R+1``, ``R+2``      ``sin θ'``, ``cos θ'``: bearing of the target relative to
                       the heading, ``atan2``-based (eq. 18 without its bug)
-``S+3``, ``S+4``      previous action's ``v / max|v|``, ``ω / max|ω|`` (zeros
+``R+3``, ``R+4``      previous action's ``v / max v``, ``ω / max|ω|`` (zeros
                       after a reset): the robot's "current speed"
 ====================  ========================================================
 
 Path metrics (those of the paper's tables), accumulated per episode in ``PathMetrics``:
 
-- *time* is steps × ``action_duration`` seconds;
+- *time* is steps × ``action_duration`` seconds (the time-out comes after
+  ``RobotConfig.episode_step_limit`` steps);
 - *path length* is the sum of the arc lengths actually travelled (a collision stops
   the robot at its last free sub-step);
 - a *turn* is a maximal run of consecutive steps with ω ≠ 0 (left then right without
@@ -68,7 +73,14 @@ import jax
 import jax.numpy as jnp
 
 from envs.reward import RewardConfig, RewardParts, potential, reward_parts
-from envs.validation import check, check_field_types
+from envs.validation import (
+    check,
+    check_action_speeds,
+    check_episode_time,
+    check_field_types,
+    episode_time_steps,
+    int_at_least,
+)
 
 # Outcome codes of PathMetrics.outcome.
 OUTCOME_RUNNING = 0
@@ -76,6 +88,9 @@ OUTCOME_SUCCESS = 1
 OUTCOME_COLLISION = 2
 OUTCOME_TIMEOUT = 3
 OUTCOME_NAMES = ("running", "success", "collision", "timeout")
+
+# RobotConfig.max_episode_steps' default; with max_episode_time set it may stay so.
+DEFAULT_MAX_EPISODE_STEPS = 800
 
 # Below this |ω| the arc formulas switch to their straight-line limit.
 _OMEGA_EPS = 1e-6
@@ -92,9 +107,12 @@ class RobotConfig:
     Attributes:
       wheel_separation: ``W_p`` in metres, for wheel <-> body speed conversions.
       radius: body (a disc seen from above) radius in metres.
-      speed: forward speed ``v`` of every action, m/s.
+      speed: forward speed ``v`` of every action, m/s (unused when ``speeds`` is set).
       omegas: angular speed ``ω`` of each action, rad/s, REP-103 sign (left is +):
         forward, left, right, quick left, quick right.
+      speeds: None (every action drives at ``speed``) or one forward speed per entry
+        of ``omegas``, m/s, each >= 0 and at least one > 0 (a 0 is a stop, or a turn
+        on the spot). ``action_set("paper-stop")`` gives the paper's five plus a stop.
       action_duration: seconds each action is held.
       num_substeps: collision checks along each action's arc (the last one is the end
         pose); 8 puts them 0.1 m apart at 0.8 m/s, so a 0.2 m disc can clip an
@@ -107,6 +125,12 @@ class RobotConfig:
       max_episode_steps: time-out (truncation) after this many steps.
       distance_scale: the observed target distance is divided by this (metres); scenes
         set it to their size so the feature stays near [0, 1].
+      range_frames: ``k >= 1``, how many range frames the observation holds (the
+        current one and the ``k - 1`` before it, module docstring).
+      max_episode_time: None, or the time-out in seconds: the episode is truncated
+        after ``round(max_episode_time / action_duration)`` steps. ``max_episode_steps``
+        must then be left at its default (800) or equal that count.
+        ``episode_step_limit`` is the step limit in force either way.
     """
 
     wheel_separation: float = 0.4
@@ -120,14 +144,19 @@ class RobotConfig:
     range_noise_std: float = 0.0
     goal_radius: float = 0.5
     safe_distance: float = 0.5
-    max_episode_steps: int = 800
+    max_episode_steps: int = DEFAULT_MAX_EPISODE_STEPS
     distance_scale: float = 10.0
+    speeds: tuple[float, ...] | None = None
+    range_frames: int = 1
+    max_episode_time: float | None = None
 
     def __post_init__(self):
         check_field_types(self)
         # Tuples keep the config hashable (it is a static argument of jitted code).
         object.__setattr__(self, "omegas", tuple(float(w) for w in self.omegas))
         object.__setattr__(self, "sensor_angles", tuple(float(a) for a in self.sensor_angles))
+        if self.speeds is not None:
+            object.__setattr__(self, "speeds", tuple(float(v) for v in self.speeds))
         check(
             self.wheel_separation > 0, f"wheel_separation must be > 0, got {self.wheel_separation}"
         )
@@ -154,6 +183,14 @@ class RobotConfig:
             f"max_episode_steps must be an int >= 1, got {self.max_episode_steps!r}",
         )
         check(self.distance_scale > 0, f"distance_scale must be > 0, got {self.distance_scale}")
+        check_action_speeds(self.speeds, len(self.omegas))
+        int_at_least(self, "range_frames", 1)
+        check_episode_time(
+            self.max_episode_time,
+            self.action_duration,
+            self.max_episode_steps,
+            DEFAULT_MAX_EPISODE_STEPS,
+        )
 
     @property
     def num_actions(self) -> int:
@@ -164,12 +201,44 @@ class RobotConfig:
         return len(self.sensor_angles)
 
     @property
+    def num_ranges(self) -> int:
+        """``R = range_frames * S``: the range entries at the start of the observation."""
+        return self.range_frames * self.num_sensors
+
+    @property
     def observation_size(self) -> int:
-        return self.num_sensors + 5
+        return self.num_ranges + 5
+
+    @property
+    def action_speeds(self) -> tuple[float, ...]:
+        """The forward speed ``v`` of each action, m/s (``speeds``, else ``speed`` each)."""
+        return self.speeds if self.speeds is not None else (self.speed,) * self.num_actions
+
+    @property
+    def speed_scale(self) -> float:
+        """The divisor of the observed previous ``v``: the largest action speed."""
+        return max(max(self.action_speeds), 1e-12)
+
+    @property
+    def episode_step_limit(self) -> int:
+        """The time-out in steps: ``max_episode_time`` in steps when set, else
+        ``max_episode_steps``."""
+        if self.max_episode_time is None:
+            return self.max_episode_steps
+        return episode_time_steps(self.max_episode_time, self.action_duration)
 
     @property
     def max_abs_omega(self) -> float:
         return max(max(abs(w) for w in self.omegas), 1e-12)
+
+
+def action_set(name: str, speed: float = 0.8) -> dict[str, tuple[float, ...] | None]:
+    """``omegas`` and ``speeds`` of a named action set, as ``RobotConfig`` keywords:
+    ``paper`` (the default five at ``speed``) or ``paper-stop`` (those and a stop)."""
+    paper = (0.0, 0.5, -0.5, 1.0, -1.0)
+    sets = {"paper": (paper, None), "paper-stop": ((*paper, 0.0), (speed,) * 5 + (0.0,))}
+    check(name in sets, f"action set must be one of {sorted(sets)}, got {name!r}")
+    return dict(zip(("omegas", "speeds"), sets[name], strict=True))
 
 
 # ---------------------------------------------------------------------------
@@ -197,7 +266,8 @@ def body_to_wheel(
 
 def action_table(config: RobotConfig) -> jax.Array:
     """``[A, 2]`` f32: ``(v, ω)`` of each discrete action."""
-    return jnp.asarray([(config.speed, w) for w in config.omegas], dtype=jnp.float32)
+    pairs = zip(config.action_speeds, config.omegas, strict=True)
+    return jnp.asarray([(v, w) for v, w in pairs], dtype=jnp.float32)
 
 
 def action_velocity(config: RobotConfig, action: jax.Array) -> tuple[jax.Array, jax.Array]:
@@ -332,13 +402,15 @@ def observation(
     """The agent's observation; the layout is in this module's docstring.
 
     Args:
-      pose: ``[3]`` f32; target: ``[2]`` f32; ranges: ``[S]`` f32 metres (as seen,
-      i.e. noisy); last_velocity: ``[2]`` f32 previous action's ``(v, ω)``.
+      pose: ``[3]`` f32; target: ``[2]`` f32; ranges: ``[R]`` f32 metres (as seen,
+      i.e. noisy), ``R = k S``: the ``k = range_frames`` frames newest first
+      (``range_stack``; the ``[S]`` current ranges when ``k = 1``); last_velocity:
+      ``[2]`` f32 previous action's ``(v, ω)``.
     Returns:
-      ``[O]`` f32 with ``O = S + 5``.
+      ``[O]`` f32 with ``O = R + 5``.
     """
     bearing = target_bearing(pose, target)
-    speed_scale = jnp.asarray([max(config.speed, 1e-12), config.max_abs_omega], jnp.float32)
+    speed_scale = jnp.asarray([config.speed_scale, config.max_abs_omega], jnp.float32)
     return jnp.concatenate(
         [
             jnp.clip(ranges / config.max_range, 0.0, 1.0),
@@ -348,6 +420,12 @@ def observation(
             last_velocity / speed_scale,
         ]
     ).astype(jnp.float32)
+
+
+def range_stack(ranges: jax.Array, frames: jax.Array | None) -> jax.Array:
+    """The observation's range block ``[k S]``: the current ``ranges [S]``, then the
+    past ``frames [k-1, S]`` (``RobotState.frames``, newest first; None when ``k = 1``)."""
+    return ranges if frames is None else jnp.concatenate([ranges, frames.reshape(-1)])
 
 
 def is_safe(config: RobotConfig, ranges: jax.Array) -> jax.Array:
@@ -427,7 +505,10 @@ class RobotState(NamedTuple):
     after a reset); distance: ``[]`` f32 to the current target, the ``d`` of the
     progress and shaping terms (geodesic or Euclidean, as the scene's ``distance_fn``
     gives it); safe: ``[]`` bool safe state at ``pose``; metrics: ``PathMetrics`` of
-    the episode so far.
+    the episode so far; frames: ``[k-1, S]`` f32 the observed (noisy) ranges of the
+    last ``k - 1`` steps, newest first, for the next observation's range frames
+    (``k = range_frames``); None when ``k = 1`` (no leaf, so the state's pytree is
+    the one-frame robot's).
     """
 
     pose: jax.Array
@@ -435,6 +516,7 @@ class RobotState(NamedTuple):
     distance: jax.Array
     safe: jax.Array
     metrics: PathMetrics
+    frames: jax.Array | None = None
 
 
 class StepResult(NamedTuple):
@@ -443,8 +525,9 @@ class StepResult(NamedTuple):
     state: the new ``RobotState``; obs: ``[O]`` f32; reward: ``[]`` f32; parts:
     ``RewardParts``; terminated: ``[]`` bool (collision or success: no bootstrap);
     truncated: ``[]`` bool (time-out without termination: bootstrap); collided,
-    reached: ``[]`` bool; ranges: ``[S]`` f32 observed (noisy) ranges at the new pose,
-    so a scene that switches targets can rebuild the observation.
+    reached: ``[]`` bool; ranges: ``[R]`` f32 the observation's range frames in metres
+    (``range_stack``: the observed, noisy ranges at the new pose, then the past
+    frames), so a scene that switches targets can rebuild the observation.
     """
 
     state: RobotState
@@ -481,14 +564,19 @@ def robot_reset(
     target = target.astype(jnp.float32)
     ranges = ranges_fn(pose)
     velocity = jnp.zeros((2,), jnp.float32)
+    seen = noisy_ranges(config, ranges, key)
+    past = config.range_frames - 1
+    # Every past frame is the first one.
+    frames = None if past == 0 else jnp.broadcast_to(seen, (past, seen.shape[-1]))
     state = RobotState(
         pose=pose,
         velocity=velocity,
         distance=_distance(distance_fn, pose, target),
         safe=is_safe(config, ranges),
         metrics=PathMetrics.zeros(),
+        frames=frames,
     )
-    obs = observation(config, pose, target, noisy_ranges(config, ranges, key), velocity)
+    obs = observation(config, pose, target, range_stack(seen, frames), velocity)
     return state, obs
 
 
@@ -625,7 +713,7 @@ def finish_step(
 
     terminated = collided | reached
     steps_t = state.metrics.num_steps + 1
-    truncated = (steps_t >= config.max_episode_steps) & ~terminated
+    truncated = (steps_t >= config.episode_step_limit) & ~terminated
     outcome = jnp.select(
         [reached, collided, truncated],
         [OUTCOME_SUCCESS, OUTCOME_COLLISION, OUTCOME_TIMEOUT],
@@ -641,19 +729,22 @@ def finish_step(
     )
     velocity = jnp.stack([v, omega]).astype(jnp.float32)
     seen = noisy_ranges(config, true_ranges, key)
-    new_state = RobotState(
-        pose=stop_pose, velocity=velocity, distance=distance_t, safe=safe_t, metrics=metrics
-    )
+    past = config.range_frames - 1
+    check((past > 0) == (state.frames is not None), f"RobotState.frames: {past} frames needed")
+    stack = range_stack(seen, state.frames)
+    # The next step's past frames: this one's first k - 1.
+    frames = None if past == 0 else stack[: past * seen.shape[-1]].reshape(past, -1)
+    new_state = RobotState(stop_pose, velocity, distance_t, safe_t, metrics, frames)
     return StepResult(
         state=new_state,
-        obs=observation(config, stop_pose, target, seen, velocity),
+        obs=observation(config, stop_pose, target, stack, velocity),
         reward=parts.total(),
         parts=parts,
         terminated=terminated,
         truncated=truncated,
         collided=collided,
         reached=reached,
-        ranges=seen,
+        ranges=stack,
     )
 
 

@@ -31,11 +31,16 @@ def check_field_types(config) -> None:
 
     Runs before the range checks so that a wrong type (None, a string, NaN) gets a
     one-line message instead of a TypeError from a comparison. Handles the kinds our
-    configs use: ``float``, ``int``, ``bool`` and ``tuple[float, ...]``.
+    configs use: ``float``, ``int``, ``bool`` and ``tuple[float, ...]``, each also as
+    ``... | None`` (None then passes).
     """
     for field in dataclasses.fields(config):
         value = getattr(config, field.name)
         kind = str(field.type)
+        if kind.endswith(" | None"):
+            if value is None:
+                continue
+            kind = kind.removesuffix(" | None")
         if kind == "float":
             check(is_number(value), f"{field.name} must be a finite number, got {value!r}")
         elif kind == "int":
@@ -98,3 +103,43 @@ def hidden_sizes_tuple(config: Any, name: str = "hidden_sizes") -> None:
     value = getattr(config, name)
     check(isinstance(value, tuple | list), f"{name} must be a sequence of ints, got {value!r}")
     object.__setattr__(config, name, tuple(value))
+
+
+def check_action_speeds(speeds, num_actions: int) -> None:
+    """``RobotConfig.speeds``: None, or one speed per action, each >= 0, one > 0 at least."""
+    if speeds is None:
+        return
+    check(
+        len(speeds) == num_actions,
+        f"speeds must give one speed per entry of omegas ({num_actions}), got {len(speeds)}: "
+        f"{speeds!r}",
+    )
+    check(all(v >= 0 for v in speeds), f"speeds must all be >= 0, got {speeds!r}")
+    check(any(v > 0 for v in speeds), f"speeds must have at least one > 0, got {speeds!r}")
+
+
+def episode_time_steps(max_episode_time: float, action_duration: float) -> int:
+    """The step count of a time-out of ``max_episode_time`` seconds: the nearest integer
+    to ``max_episode_time / action_duration`` (Python's ``round``)."""
+    return round(max_episode_time / action_duration)
+
+
+def check_episode_time(
+    max_episode_time, action_duration: float, max_episode_steps: int, default_steps: int
+) -> None:
+    """``RobotConfig.max_episode_time``: None, or seconds > 0 giving at least one step;
+    ``max_episode_steps`` must then be left at ``default_steps`` or agree with it."""
+    if max_episode_time is None:
+        return
+    check(max_episode_time > 0, f"max_episode_time must be None or > 0, got {max_episode_time!r}")
+    steps = episode_time_steps(max_episode_time, action_duration)
+    check(
+        steps >= 1,
+        f"max_episode_time {max_episode_time} s is under one action of {action_duration} s",
+    )
+    check(
+        max_episode_steps in (default_steps, steps),
+        f"max_episode_steps {max_episode_steps} disagrees with max_episode_time "
+        f"{max_episode_time} s / action_duration {action_duration} s = {steps} steps; "
+        f"leave max_episode_steps at {default_steps} or set it to {steps}",
+    )

@@ -48,25 +48,30 @@ def observation_spec(robot) -> dict[str, Any]:
     unit before scaling and the divisor that scales it.
     """
     angles = [float(a) for a in robot.sensor_angles]
-    speed_scale = max(float(robot.speed), 1e-12)
+    frames = int(getattr(robot, "range_frames", 1))
+    speed_scale = float(robot.speed_scale)
     omega_scale = float(robot.max_abs_omega)
     fields = []
-    for k, angle in enumerate(angles):
-        deg = math.degrees(angle)
-        fields.append(
-            {
-                "index": k,
-                "name": f"range_{k}",
-                "angle_rad": angle,
-                "angle_deg": round(deg, 6),
-                "unit": "m",
-                "scale": float(robot.max_range),
-                "range": [0.0, 1.0],
-                "description": f"range of the beam at {deg:+.1f} deg ({_beam_side(angle)}) from "
-                f"the heading / max_range, clipped to [0, 1]; no return reads max_range",
-            }
-        )
-    s = len(angles)
+    for j in range(frames):
+        when = "" if j == 0 else f", observed {j} step{'s' if j > 1 else ''} ago"
+        for k, angle in enumerate(angles):
+            deg = math.degrees(angle)
+            fields.append(
+                {
+                    "index": j * len(angles) + k,
+                    "name": f"range_{k}" if j == 0 else f"range_{k}_t-{j}",
+                    "frame": j,
+                    "angle_rad": angle,
+                    "angle_deg": round(deg, 6),
+                    "unit": "m",
+                    "scale": float(robot.max_range),
+                    "range": [0.0, 1.0],
+                    "description": f"range of the beam at {deg:+.1f} deg ({_beam_side(angle)}) "
+                    f"from the heading{when} / max_range, clipped to [0, 1]; no return reads "
+                    "max_range",
+                }
+            )
+    s = frames * len(angles)
     fields += [
         {
             "index": s,
@@ -98,7 +103,8 @@ def observation_spec(robot) -> dict[str, Any]:
             "name": "last_v",
             "unit": "m/s",
             "scale": speed_scale,
-            "description": "the previous action's forward speed / speed (0 at the first step)",
+            "description": "the previous action's forward speed / the largest action speed "
+            "(0 at the first step)",
         },
         {
             "index": s + 4,
@@ -115,6 +121,8 @@ def observation_spec(robot) -> dict[str, Any]:
         "names": [f["name"] for f in fields],
         "fields": fields,
         "sensor_angles_rad": angles,
+        "range_frames": frames,
+        "num_ranges": s,
         "max_range": float(robot.max_range),
         "range_noise_std": float(robot.range_noise_std),
         "distance_scale": float(robot.distance_scale),
@@ -127,12 +135,16 @@ def observation_spec(robot) -> dict[str, Any]:
     }
 
 
-def _action_names(omegas: Sequence[float]) -> list[str]:
-    """forward / left / right / quick left / quick right (docs/robot.md), by |ω| rank."""
+def _action_names(omegas: Sequence[float], speeds: Sequence[float] | None = None) -> list[str]:
+    """forward / left / right / quick left / quick right (docs/robot.md), by |ω| rank;
+    with per-action `speeds`, ω = 0 is stop at v = 0 and slow forward below the fastest
+    straight action."""
+    speeds = [1.0] * len(omegas) if speeds is None else list(speeds)
+    straight = max((v for v, w in zip(speeds, omegas, strict=True) if w == 0), default=0.0)
     names = []
-    for omega in omegas:
+    for omega, v in zip(omegas, speeds, strict=True):
         if omega == 0:
-            names.append("forward")
+            names.append("stop" if v == 0 else "forward" if v == straight else "slow forward")
             continue
         side = "left" if omega > 0 else "right"
         same_side = sorted({abs(w) for w in omegas if w != 0 and (w > 0) == (omega > 0)})
@@ -145,10 +157,9 @@ def action_spec(robot) -> list[dict[str, Any]]:
     """One entry per action index: its name, `(v, ω)` and wheel rim speeds, JSON-ready."""
     out = []
     half = float(robot.wheel_separation) / 2
-    v = float(robot.speed)
-    for index, (omega, name) in enumerate(
-        zip(robot.omegas, _action_names(robot.omegas), strict=True)
-    ):
+    speeds = tuple(float(v) for v in robot.action_speeds)
+    names = _action_names(robot.omegas, speeds)
+    for index, (omega, v, name) in enumerate(zip(robot.omegas, speeds, names, strict=True)):
         omega = float(omega)
         out.append(
             {

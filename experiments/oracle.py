@@ -55,7 +55,7 @@ def run(session: cli.Session, args: argparse.Namespace) -> int:
     out.mkdir(parents=True, exist_ok=True)
     act = lookahead.make_lookahead(env, horizon)
     policy = lambda params, states: jax.vmap(act)(states)  # noqa: E731
-    limit = env.config.robot.max_episode_steps + 1
+    limit = env.config.robot.episode_step_limit + 1
     evaluate = jax.jit(make_evaluate(env, policy, episodes, limit, sees_state=True))
     start = time.time()
     results = jax.device_get(evaluate(None, jax.random.PRNGKey(report.EVAL_KEY)))

@@ -114,9 +114,11 @@ def aggregate(per_seed: list[dict[str, float]]) -> dict[str, dict[str, float]]:
 
 
 def _episode_limit(env) -> int:
-    """The env's time-out in steps (its robot config's), 800 if it does not say."""
+    """The env's time-out in steps (its robot config's `episode_step_limit`), 800 if it
+    does not say."""
     robot = getattr(getattr(env, "config", None), "robot", None)
-    return int(getattr(robot, "max_episode_steps", 800))
+    limit = getattr(robot, "episode_step_limit", None)
+    return int(getattr(robot, "max_episode_steps", 800) if limit is None else limit)
 
 
 # Evaluations beyond the main one (docs/metrics.md). Their episodes come from one

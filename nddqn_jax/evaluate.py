@@ -49,9 +49,11 @@ def noisy_observation(
     obs: jax.Array, key: jax.Array, noise_std, num_ranges: int, max_range: float
 ) -> jax.Array:
     """`obs [..., O]` with Gaussian noise of std `noise_std` metres on its first
-    `num_ranges` entries (ranges / `max_range`), clipped to [0, 1]: the observation the
-    env itself gives with `RobotConfig.range_noise_std = noise_std` (same draw from
-    `key`); unchanged when `noise_std` is 0."""
+    `num_ranges` entries (ranges / `max_range`, every range frame:
+    `RobotConfig.num_ranges`), clipped to [0, 1]: the observation the env itself gives
+    with `RobotConfig.range_noise_std = noise_std` (same draw from `key`; with several
+    range frames each step draws fresh noise for the past frames too, where the env
+    keeps the noise a frame was observed with); unchanged when `noise_std` is 0."""
     noise = jax.random.normal(key, obs[..., :num_ranges].shape, obs.dtype)
     scale = jnp.asarray(noise_std, obs.dtype) / max_range
     ranges = jnp.clip(obs[..., :num_ranges] + noise * scale, 0.0, 1.0)
@@ -89,7 +91,7 @@ def make_evaluate(
     def observe(obs: jax.Array, key: jax.Array, noise_std) -> jax.Array:
         if robot is None:  # an env without the robot's sensors: nothing to perturb
             return obs
-        return noisy_observation(obs, key, noise_std, len(robot.sensor_angles), robot.max_range)
+        return noisy_observation(obs, key, noise_std, robot.num_ranges, robot.max_range)
 
     def movers_of(state) -> jax.Array | None:
         movers = state.info.get("movers")

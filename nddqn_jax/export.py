@@ -226,7 +226,11 @@ class Policy:
           ranges: `[S]` measured ranges in metres, one per sensor angle of
             `metadata["observation"]["sensor_angles_rad"]`, in that order (radians
             from the heading, counter-clockwise positive); a beam with no return
-            reads `max_range` (inf and NaN are treated so).
+            reads `max_range` (inf and NaN are treated so). A policy trained with
+            `k = metadata["observation"]["range_frames"] > 1` frames takes `[k, S]`
+            (or `k S` values): the current scan first, then those of the `k - 1`
+            previous steps, newest first (at an episode's start, the first scan
+            repeated).
           target_distance: metres from the robot's centre to the current target.
           target_bearing: radians, the target's direction minus the heading
             (positive when the target is to the left).
@@ -235,10 +239,12 @@ class Policy:
         spec = self.metadata["observation"]
         max_range = float(spec["max_range"])
         r = np.asarray(ranges, dtype=np.float64).reshape(-1)
-        if r.size != len(spec["sensor_angles_rad"]):
+        frames = int(spec.get("range_frames", 1))
+        count = frames * len(spec["sensor_angles_rad"])
+        if r.size != count:
+            per = f"{frames} frames " if frames > 1 else ""
             raise PolicyError(
-                f"expected {len(spec['sensor_angles_rad'])} ranges (at "
-                f"{spec['sensor_angles_rad']} rad), got {r.size}"
+                f"expected {count} ranges ({per}at {spec['sensor_angles_rad']} rad), got {r.size}"
             )
         r = np.where(np.isfinite(r), r, max_range)
         obs = np.concatenate(

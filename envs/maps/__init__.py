@@ -151,8 +151,26 @@ def motion_robot(robot):
     default: time-outs, sensors, noise and scaling do not change a layout's certificate
     (the search runs to the default 800-step horizon).
     """
-    keep = ("radius", "speed", "omegas", "action_duration", "num_substeps", "goal_radius")
+    keep = (
+        "radius",
+        "speed",
+        "omegas",
+        "speeds",
+        "action_duration",
+        "num_substeps",
+        "goal_radius",
+    )
     return rb.RobotConfig(**{name: getattr(robot, name) for name in keep})
+
+
+# RobotConfig fields newer than the pool fingerprint: left out of it at these values,
+# so the cached pools of robots that do not set them keep their names.
+_NEWER_FIELDS = {"speeds": None, "range_frames": 1, "max_episode_time": None}
+
+
+def _fingerprint_fields(robot) -> dict:
+    fields = dataclasses.asdict(robot)
+    return {k: v for k, v in fields.items() if k not in _NEWER_FIELDS or v != _NEWER_FIELDS[k]}
 
 
 def certify(
@@ -205,7 +223,7 @@ def random_pool(*, size: int, num_maps: int, seed: int, density: float, robot) -
     """
     robot = motion_robot(robot)
     fingerprint = json.dumps(
-        [GENERATOR_VERSION, size, num_maps, seed, density, dataclasses.asdict(robot)],
+        [GENERATOR_VERSION, size, num_maps, seed, density, _fingerprint_fields(robot)],
         sort_keys=True,
     )
     digest = hashlib.sha256(fingerprint.encode()).hexdigest()[:16]

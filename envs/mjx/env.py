@@ -498,7 +498,7 @@ class MjxSceneEnv(episode.RobotEnv):
         advance = out.reached & ~is_last
         terminated = out.collided | success
         metrics = out.state.metrics
-        truncated = (metrics.num_steps >= config.robot.max_episode_steps) & ~terminated
+        truncated = (metrics.num_steps >= config.robot.episode_step_limit) & ~terminated
         outcome = jnp.select(
             [success, out.collided, truncated],
             [rb.OUTCOME_SUCCESS, rb.OUTCOME_COLLISION, rb.OUTCOME_TIMEOUT],
@@ -512,6 +512,7 @@ class MjxSceneEnv(episode.RobotEnv):
             config.reward, out, rb.target_distance(pose, target), advance
         )
         robot_state = out.state._replace(metrics=metrics)
+        # out.ranges holds every range frame, so the rebuilt observation keeps the stack.
         obs = jnp.where(
             advance,
             rb.observation(config.robot, pose, target, out.ranges, robot_state.velocity),

@@ -153,7 +153,8 @@ def _dynamic_call(config, xml, num_envs, num_steps, threads, rng):
         omegas, theta0 = _headings(config, actions, starts[:, 2])
         k = np.arange(substeps)
         mid = theta0[..., None] + omegas[..., None] * (k + 0.5) * dt  # [N, T, K]
-        chord = config.robot.speed * np.sinc(omegas * dt / (2 * np.pi))[..., None]
+        v = np.asarray(config.robot.action_speeds)[actions]  # [N, T]
+        chord = (v * np.sinc(omegas * dt / (2 * np.pi)))[..., None]
         ctrl = np.stack(
             [
                 chord * np.cos(mid),
@@ -203,7 +204,7 @@ def _kinematic_call(config, xml, num_envs, num_steps, rng):
 
     def call():
         omegas, theta0 = _headings(config, actions, starts[:, 2])
-        v, duration = config.robot.speed, config.robot.action_duration
+        v, duration = np.asarray(config.robot.action_speeds)[actions], config.robot.action_duration
         # Exact arcs for every action's end and sub-steps, all envs at once.
         turn = omegas * duration
         chord = v * duration * np.sinc(turn / (2 * np.pi))
@@ -213,7 +214,7 @@ def _kinematic_call(config, xml, num_envs, num_steps, rng):
         start_xy = starts[:, None, :2] + np.cumsum(step_xy, axis=1) - step_xy
         t = np.arange(1, substeps + 1) * (duration / substeps)  # [K]
         sub_turn = omegas[..., None] * t
-        sub_chord = v * t * np.sinc(sub_turn / (2 * np.pi))
+        sub_chord = v[..., None] * t * np.sinc(sub_turn / (2 * np.pi))
         sub_heading = theta0[..., None] + sub_turn
         sub_xy = start_xy[..., None, :] + sub_chord[..., None] * np.stack(
             [np.cos(theta0[..., None] + sub_turn / 2), np.sin(theta0[..., None] + sub_turn / 2)],
