@@ -72,15 +72,9 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
+from envs import validation
 from envs.reward import RewardConfig, RewardParts, potential, reward_parts
-from envs.validation import (
-    check,
-    check_action_speeds,
-    check_episode_time,
-    check_field_types,
-    episode_time_steps,
-    int_at_least,
-)
+from envs.validation import check, check_field_types
 
 # Outcome codes of PathMetrics.outcome.
 OUTCOME_RUNNING = 0
@@ -183,14 +177,9 @@ class RobotConfig:
             f"max_episode_steps must be an int >= 1, got {self.max_episode_steps!r}",
         )
         check(self.distance_scale > 0, f"distance_scale must be > 0, got {self.distance_scale}")
-        check_action_speeds(self.speeds, len(self.omegas))
-        int_at_least(self, "range_frames", 1)
-        check_episode_time(
-            self.max_episode_time,
-            self.action_duration,
-            self.max_episode_steps,
-            DEFAULT_MAX_EPISODE_STEPS,
-        )
+        validation.check_action_speeds(self)
+        validation.int_at_least(self, "range_frames", 1)
+        validation.check_episode_time(self, DEFAULT_MAX_EPISODE_STEPS)
 
     @property
     def num_actions(self) -> int:
@@ -225,7 +214,7 @@ class RobotConfig:
         ``max_episode_steps``."""
         if self.max_episode_time is None:
             return self.max_episode_steps
-        return episode_time_steps(self.max_episode_time, self.action_duration)
+        return validation.episode_time_steps(self.max_episode_time, self.action_duration)
 
     @property
     def max_abs_omega(self) -> float:

@@ -105,8 +105,10 @@ def hidden_sizes_tuple(config: Any, name: str = "hidden_sizes") -> None:
     object.__setattr__(config, name, tuple(value))
 
 
-def check_action_speeds(speeds, num_actions: int) -> None:
-    """``RobotConfig.speeds``: None, or one speed per action, each >= 0, one > 0 at least."""
+def check_action_speeds(config: Any) -> None:
+    """``RobotConfig.speeds``: None, or one speed per entry of ``omegas``, each >= 0 and
+    one > 0 at least."""
+    speeds, num_actions = config.speeds, len(config.omegas)
     if speeds is None:
         return
     check(
@@ -124,11 +126,11 @@ def episode_time_steps(max_episode_time: float, action_duration: float) -> int:
     return round(max_episode_time / action_duration)
 
 
-def check_episode_time(
-    max_episode_time, action_duration: float, max_episode_steps: int, default_steps: int
-) -> None:
+def check_episode_time(config: Any, default_steps: int) -> None:
     """``RobotConfig.max_episode_time``: None, or seconds > 0 giving at least one step;
     ``max_episode_steps`` must then be left at ``default_steps`` or agree with it."""
+    max_episode_time, action_duration = config.max_episode_time, config.action_duration
+    max_episode_steps = config.max_episode_steps
     if max_episode_time is None:
         return
     check(max_episode_time > 0, f"max_episode_time must be None or > 0, got {max_episode_time!r}")
