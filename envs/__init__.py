@@ -41,13 +41,18 @@ _register_grids()
 
 def _register_scenes() -> None:
     # Lazy "module:attr" references: MJX compiles nothing until a scene is made.
-    for name in ("e1", "e2"):
+    what = {
+        "e1": "E1 MuJoCo MJX scene",
+        "e2": "E2 MuJoCo MJX scene (E1 + two bouncing cylinders)",
+        "e2-static": "E2 with its two cylinders standing still at random places",
+        "e2-patrol": "E2 with its two cylinders patrolling fixed segments at 0.2 m/s",
+    }
+    for name, description in what.items():
         register(
             name,
             "envs.mjx.env:make_env",
-            f"envs.mjx.config:default_{name}_config",
-            description=f"{name.upper()} MuJoCo MJX scene (mode=kinematic|dynamic, "
-            "task=tour|random-goals)",
+            f"envs.mjx.config:default_{name.replace('-', '_')}_config",
+            description=f"{description} (mode=kinematic|dynamic, task=tour|random-goals)",
         )
 
 

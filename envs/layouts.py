@@ -14,7 +14,10 @@ of them. Boxes either stand free or touch a wall (a wall-side cabinet), never le
 slot narrower than that. Waypoints keep 1 m from every obstacle.
 
 E2 is E1 plus ``num_movers`` vertical capsules (radius 0.25 m) that start at random
-free positions each episode and bounce off walls and boxes at ``mover_speed``.
+free positions each episode and bounce off walls and boxes at ``mover_speed``. Its
+variants: ``e2-static`` (the same capsules standing still, ``mover_speed = 0``) and
+``e2-patrol`` (``mover_motion = "patrol"``: each capsule goes back and forth along a
+fixed segment through its ``mover_starts`` point at 0.2 m/s, ``E2_PATROLS``).
 """
 
 from __future__ import annotations
@@ -27,6 +30,9 @@ import numpy as np
 
 Box = tuple[float, float, float, float]  # (centre x, centre y, size x, size y), metres
 Point = tuple[float, float]
+Segment = tuple[Point, Point]
+
+MOVER_MOTIONS = ("bounce", "patrol")
 
 ARENA_SIZE = 12.0
 
@@ -73,6 +79,10 @@ class SceneLayout:
       mover_starts: their positions in the MJCF and for ``ranges_at`` (episodes draw
         fresh ones); one per mover.
       mover_radius: their radius in metres; mover_speed: their speed in m/s.
+      mover_motion: ``"bounce"`` (random start and direction each episode, bouncing
+        off walls and boxes) or ``"patrol"`` (back and forth along ``mover_patrols``).
+      mover_patrols: ``"patrol"`` only: one segment ``((x0, y0), (x1, y1))`` per mover,
+        passing through its ``mover_starts`` point; empty for ``"bounce"``.
       wall_thickness, obstacle_height: for the MJCF only, metres.
     """
 
@@ -86,6 +96,8 @@ class SceneLayout:
     mover_starts: tuple[Point, ...] = ()
     mover_radius: float = 0.25
     mover_speed: float = 0.4
+    mover_motion: str = "bounce"
+    mover_patrols: tuple[Segment, ...] = ()
     wall_thickness: float = 0.2
     obstacle_height: float = 0.5
 
@@ -112,10 +124,37 @@ class SceneLayout:
             )
         if self.mover_radius <= 0:
             raise ValueError(f"mover_radius must be > 0, got {self.mover_radius}")
+        if not (isinstance(self.mover_speed, int | float) and math.isfinite(self.mover_speed)):
+            raise ValueError(f"mover_speed must be a finite number, got {self.mover_speed!r}")
         if self.mover_speed < 0:
             raise ValueError(f"mover_speed must be >= 0, got {self.mover_speed}")
+        self._check_patrols()
         if self.wall_thickness <= 0 or self.obstacle_height <= 0:
             raise ValueError("wall_thickness and obstacle_height must be > 0")
+
+    def _check_patrols(self) -> None:
+        if self.mover_motion not in MOVER_MOTIONS:
+            raise ValueError(
+                f"mover_motion must be one of {MOVER_MOTIONS}, got {self.mover_motion!r}"
+            )
+        patrols = tuple(tuple(tuple(map(float, p)) for p in seg) for seg in self.mover_patrols)
+        object.__setattr__(self, "mover_patrols", patrols)
+        if self.mover_motion == "bounce":
+            if patrols:
+                raise ValueError('mover_patrols are for mover_motion="patrol" only')
+            return
+        if len(patrols) != self.num_movers:
+            raise ValueError(
+                f"mover_patrols must give one segment per mover ({self.num_movers}), "
+                f"got {len(patrols)}"
+            )
+        for k, (seg, point) in enumerate(zip(patrols, self.mover_starts, strict=True)):
+            if len(seg) != 2 or math.dist(*seg) <= 0:
+                raise ValueError(f"mover_patrols[{k}] must be two distinct points, got {seg}")
+            if segment_distance(np.asarray(point), seg) > 1e-6:
+                raise ValueError(
+                    f"mover_patrols[{k}] {seg} must pass through mover {k}'s point {point}"
+                )
 
     @property
     def tour(self) -> tuple[Point, ...]:
@@ -157,6 +196,20 @@ class SceneLayout:
         return grid[keep].astype(np.float32)
 
 
+def segment_distance(points: np.ndarray, segment: Segment) -> np.ndarray:
+    """``[..., 2] -> [...]``: distance from each point to the segment ``(a, b)``."""
+    points = np.asarray(points, dtype=np.float64)
+    a, b = (np.asarray(p, dtype=np.float64) for p in segment)
+    along = np.clip(np.sum((points - a) * (b - a), axis=-1) / np.sum((b - a) ** 2), 0.0, 1.0)
+    return np.linalg.norm(points - (a + along[..., None] * (b - a)), axis=-1)
+
+
+def patrol_points(segment: Segment, spacing: float = 0.01) -> np.ndarray:
+    """``[K, 2]``: points along a patrol segment, at most ``spacing`` apart, ends included."""
+    count = max(2, math.ceil(math.dist(*segment) / spacing) + 1)
+    return np.linspace(segment[0], segment[1], count)
+
+
 def _rect_gap(a: Box, b: Box) -> float:
     dx = max(0.0, abs(a[0] - b[0]) - (a[2] + b[2]) / 2)
     dy = max(0.0, abs(a[1] - b[1]) - (a[3] + b[3]) / 2)
@@ -171,12 +224,16 @@ def check_layout(
     max_side: float = 2.5,
     min_passage: float = 1.8,
     min_point_clearance: float = 1.0,
+    min_patrol_clearance: float = 0.6,
     tolerance: float = 1e-6,
 ) -> list[str]:
     """The scene constraints above on a layout; returns the violations (empty when it passes).
 
     A passage is the gap between two boxes or between a box and a wall; a gap of 0
     (touching) closes it and is allowed, anything in ``(0, min_passage)`` is not.
+    A patrol segment keeps ``min_patrol_clearance`` (centre) from every obstacle along
+    its whole length, and ``min_point_clearance + mover_radius`` from ``S`` and every
+    waypoint.
     """
     problems = []
     size = layout.arena_size
@@ -201,6 +258,16 @@ def check_layout(
         clear = float(layout.clearance(np.asarray(point)))
         if clear < min_point_clearance - tolerance:
             problems.append(f"{label} {point} is {clear:.3f} m from an obstacle")
+    for k, seg in enumerate(layout.mover_patrols):
+        clear = float(layout.clearance(patrol_points(seg)).min())
+        if clear < min_patrol_clearance - tolerance:
+            problems.append(f"patrol {k} {seg} comes {clear:.3f} m from an obstacle")
+        for label, point in points.items():
+            gap = float(segment_distance(np.asarray(point), seg))
+            if not label.startswith("mover") and gap < (
+                min_point_clearance + layout.mover_radius - tolerance
+            ):
+                problems.append(f"patrol {k} {seg} passes {gap:.3f} m from {label}")
     corner = min(
         math.hypot(layout.start[0] - cx, layout.start[1] - cy)
         for cx in (0, size)
@@ -213,7 +280,24 @@ def check_layout(
 
 E1 = SceneLayout(name="e1")
 E2 = dataclasses.replace(E1, name="e2", num_movers=2, mover_starts=((7.6, 4.5), (4.5, 7.6)))
-LAYOUTS: dict[str, SceneLayout] = {"e1": E1, "e2": E2}
+# e2-static: E2's capsules at their random places, standing still.
+E2_STATIC = dataclasses.replace(E2, name="e2-static", mover_speed=0.0)
+# e2-patrol: each capsule back and forth along a 3 m segment centred on its point, one
+# vertical in the corridor x = 7.6 between the boxes, one horizontal at y = 7.6 (the
+# two mirror each other about the diagonal); >= 0.75 m from every box, >= 1.6 m from
+# every waypoint (check_layout).
+E2_PATROLS: tuple[Segment, ...] = (((7.6, 3.0), (7.6, 6.0)), ((3.0, 7.6), (6.0, 7.6)))
+E2_PATROL = dataclasses.replace(
+    E2, name="e2-patrol", mover_motion="patrol", mover_speed=0.2, mover_patrols=E2_PATROLS
+)
+LAYOUTS: dict[str, SceneLayout] = {
+    "e1": E1,
+    "e2": E2,
+    "e2-static": E2_STATIC,
+    "e2-patrol": E2_PATROL,
+}
+# The scenes with E2's moving obstacles (the option --mover-speed applies to them).
+E2_FAMILY = ("e2", "e2-static", "e2-patrol")
 
 
 def get_layout(name: str) -> SceneLayout:

@@ -139,6 +139,8 @@ def render_topdown(
     start: Sequence[float] | None = None,
     targets: Mapping[str, Sequence[float]] | Sequence[Sequence[float]] = (),
     trajectories: Mapping[str, np.ndarray] = {},  # noqa: B006 (read-only)
+    movers: np.ndarray | None = None,
+    mover_radius: float | None = None,
     colours: Mapping[str, str] | None = None,
     goal_radius: float | None = None,
     extent: tuple[float, float, float, float] | None = None,
@@ -157,6 +159,10 @@ def render_topdown(
       trajectories: label -> ``[T, 2+]`` array of positions (extra columns such as θ
         are ignored); drawn as lines (styles: ``trajectory_styles``) ending in a dot,
         named in a legend outside the map.
+      movers: ``[T, M, 2]`` centres of M moving obstacles over time (NaN rows, e.g.
+        after an episode's end, are dropped): each drawn as a thin line (``gid``
+        ``"mover"``), its start an open circle (``"mover-start"``); with
+        ``mover_radius``, the obstacle itself at its last position.
       colours: label -> matplotlib colour; default the paper's (NDDQN blue, DQN
         yellow, PPO red), then a cycle; never a start/goal marker colour.
       goal_radius: if given, a circle of this radius around each target.
@@ -193,6 +199,8 @@ def render_topdown(
                 zorder=4,
                 gid="end",
             )
+    if movers is not None:
+        _draw_movers(ax, np.asarray(movers, dtype=float), mover_radius)
     if start is not None:
         ax.plot(
             [start[0]],
@@ -240,6 +248,29 @@ def render_topdown(
     out.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(out, dpi=dpi, bbox_inches="tight")
     return out
+
+
+MOVER_COLOUR = "0.35"  # the movers' tracks: grey, like the obstacles they are
+
+
+def _draw_movers(ax, movers: np.ndarray, radius: float | None) -> None:
+    """Each mover's track of ``movers [T, M, 2]`` on ``ax`` (``render_topdown``)."""
+    from matplotlib.patches import Circle as CirclePatch
+
+    if movers.ndim != 3 or movers.shape[-1] != 2:
+        raise ValueError(f"movers must be [T, M, 2], got shape {movers.shape}")
+    for k in range(movers.shape[1]):
+        track = movers[:, k]
+        track = track[np.all(np.isfinite(track), axis=1)]
+        if not len(track):
+            continue
+        label = "moving obstacles" if k == 0 else None
+        ax.plot(*track.T, color=MOVER_COLOUR, lw=0.9, zorder=1.5, gid="mover", label=label)
+        ax.plot(*track[0], "o", mfc="none", mec=MOVER_COLOUR, ms=5, zorder=1.6, gid="mover-start")
+        if radius:
+            ax.add_patch(
+                CirclePatch(tuple(track[-1]), radius, color=MOVER_COLOUR, alpha=0.55, zorder=1.4)
+            )
 
 
 def trajectory_styles(
@@ -310,26 +341,20 @@ def render_scene(
       layout: the scene's ``SceneLayout``.
       trajectories: label -> ``[T, 2+]`` robot positions.
       mover_paths: ``[T, M, 2]`` capsule centres over time (E2): drawn as thin lines
-        with the capsule at its last position.
+        from an open circle, with the capsule at its last position.
       goal_radius, title, kwargs: passed on to ``render_topdown``.
     Returns:
       the ``Path`` written.
     """
     scene = scene_drawing(layout)
-    boxes, circles = scene.pop("boxes"), []
-    trajectories = dict(trajectories or {})
+    scene["goal_radius"] = goal_radius
+    movers = None
     if mover_paths is not None and np.asarray(mover_paths).size:
         movers = np.asarray(mover_paths, dtype=float)
-        for k in range(movers.shape[1]):
-            trajectories[f"D{k + 1}"] = movers[:, k]
-            x, y = movers[-1, k]
-            circles.append(Circle(float(x), float(y), layout.mover_radius))
-    scene["goal_radius"] = goal_radius
     return render_topdown(
         path,
-        boxes=boxes,
-        circles=circles,
-        trajectories=trajectories,
+        trajectories=dict(trajectories or {}),
+        movers=movers,
         title=title or layout.name.upper(),
         **scene,
         **kwargs,
@@ -349,6 +374,7 @@ def scene_drawing(layout: SceneLayout) -> dict:
     ]
     return {
         "boxes": boxes,
+        "mover_radius": layout.mover_radius if layout.num_movers else None,
         "start": layout.start,
         "targets": {f"P{k + 1}": p for k, p in enumerate(layout.waypoints)},
         "extent": (-wall - 0.2, size + wall + 0.2, -wall - 0.2, size + wall + 0.2),

@@ -162,7 +162,7 @@ class SceneConfig:
 
 
 def default_config(name: str = "e1") -> SceneConfig:
-    """The defaults of scene ``name`` ("e1" or "e2")."""
+    """The defaults of scene ``name`` ("e1", "e2", "e2-static" or "e2-patrol")."""
     return SceneConfig(layout=get_layout(name))
 
 
@@ -172,3 +172,11 @@ def default_e1_config() -> SceneConfig:
 
 def default_e2_config() -> SceneConfig:
     return default_config("e2")
+
+
+def default_e2_static_config() -> SceneConfig:
+    return default_config("e2-static")
+
+
+def default_e2_patrol_config() -> SceneConfig:
+    return default_config("e2-patrol")

@@ -66,7 +66,14 @@ from mujoco import mjx
 from envs import episode, render
 from envs import robot as rb
 from envs.mjx.config import SceneConfig
-from envs.mjx.geometry import MoverState, move_movers, robot_clearance, scene_geometry
+from envs.mjx.geometry import (
+    MoverState,
+    move_movers,
+    patrol_movers,
+    patrol_start,
+    robot_clearance,
+    scene_geometry,
+)
 from envs.mjx.mjcf import (
     MOVER_GEOMGROUP,
     RAY_GEOMGROUP,
@@ -147,6 +154,13 @@ class MjxSceneEnv(episode.RobotEnv):
         self._tour = jnp.asarray(self.tour_points)
         self._goal_table = jnp.asarray(layout.free_points(config.goal_clearance))
         self._mover_table = jnp.asarray(layout.free_points(config.mover_clearance))
+        self.patrol = layout.mover_motion == "patrol"
+        if self.patrol:
+            segments = np.asarray(layout.mover_patrols, np.float32).reshape(-1, 2, 2)
+            self._patrol_a, self._patrol_b = (
+                jnp.asarray(segments[:, 0]),
+                jnp.asarray(segments[:, 1]),
+            )
         self.nominal_movers = nominal_mover_positions(layout)
         self._nominal_movers = jnp.asarray(self.nominal_movers)
         self._sensor_offsets = jnp.asarray(config.robot.sensor_angles, jnp.float32)
@@ -278,6 +292,8 @@ class MjxSceneEnv(episode.RobotEnv):
         if self.num_movers == 0:
             empty = jnp.zeros((0, 2), jnp.float32)
             return MoverState(empty, empty)
+        if self.patrol:
+            return self._new_patrol(key, robot_xy)
         pos_key, dir_key = jax.random.split(key)
         keys = jax.random.split(pos_key, self.num_movers)
         pos = jax.vmap(
@@ -289,6 +305,34 @@ class MjxSceneEnv(episode.RobotEnv):
         speed = self.layout.mover_speed
         vel = speed * jnp.stack([jnp.cos(heading), jnp.sin(heading)], axis=-1)
         return MoverState(pos.astype(jnp.float32), vel.astype(jnp.float32))
+
+    def _new_patrol(self, key: jax.Array, robot_xy: jax.Array) -> MoverState:
+        """Patrolling movers at a random phase of their loops: of 16 candidate phases
+        (each mover its own), the first that puts every mover at least
+        ``mover_start_distance`` from the robot, else the one farthest from it."""
+        phases = jax.random.uniform(key, (16, self.num_movers), jnp.float32)
+        speed = self.layout.mover_speed
+        cand = jax.vmap(lambda p: patrol_start(p, self._patrol_a, self._patrol_b, speed))(phases)
+        dist = jnp.min(jnp.linalg.norm(cand.pos - robot_xy, axis=-1), axis=-1)  # [16]
+        ok = dist >= self.config.mover_start_distance
+        pick = jnp.where(jnp.any(ok), jnp.argmax(ok), jnp.argmax(dist))
+        return jax.tree_util.tree_map(lambda a: a[pick], cand)
+
+    def move_movers(self, movers: MoverState, dt: float, num_steps: int):
+        """The movers' motion over ``num_steps`` sub-steps of ``dt``: ``(trajectory
+        [num_steps + 1, M, 2], new MoverState)`` (bounce or patrol, the layout's)."""
+        if self.patrol:
+            return patrol_movers(movers, self._patrol_a, self._patrol_b, dt, num_steps)
+        layout = self.layout
+        return move_movers(
+            movers,
+            self._box_lo,
+            self._box_hi,
+            layout.arena_size,
+            layout.mover_radius,
+            dt,
+            num_steps,
+        )
 
     def _first_target(self, key: jax.Array, pose: jax.Array) -> jax.Array:
         if self.config.task == "tour":
@@ -543,14 +587,8 @@ class MjxSceneEnv(episode.RobotEnv):
         dynamic = config.mode == "dynamic"
         num_sub = config.physics_substeps if dynamic else config.robot.num_substeps
         if self.num_movers:
-            mover_path, movers = move_movers(
-                movers,
-                self._box_lo,
-                self._box_hi,
-                self.layout.arena_size,
-                self.layout.mover_radius,
-                config.robot.action_duration / num_sub,
-                num_sub,
+            mover_path, movers = self.move_movers(
+                movers, config.robot.action_duration / num_sub, num_sub
             )
         else:
             mover_path = jnp.zeros((num_sub + 1, 0, 2), jnp.float32)

@@ -145,3 +145,50 @@ def move_movers(
 
     final, path = jax.lax.scan(substep, movers, None, length=num_steps)
     return jnp.concatenate([movers.pos[None], path], axis=0), final
+
+
+def _fold(unfolded: jax.Array, length: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """A coordinate that runs on past a segment's ends, folded back onto ``[0, length]``:
+    ``(s, sign)`` with ``sign = +1`` where ``s`` grows with the unfolded coordinate and
+    ``-1`` where it shrinks (a triangle wave of period ``2 length``)."""
+    m = jnp.mod(unfolded, 2 * length)
+    forward = m <= length
+    return jnp.where(forward, m, 2 * length - m), jnp.where(forward, 1.0, -1.0)
+
+
+def patrol_start(phase: jax.Array, seg_a: jax.Array, seg_b: jax.Array, speed: float) -> MoverState:
+    """Movers on their patrol segments at ``phase [M]`` in ``[0, 1)`` of the loop.
+
+    Phase 0 is ``seg_a`` heading to ``seg_b``, 0.5 is ``seg_b`` heading back; the loop
+    (``a -> b -> a``) is ``2 |b - a|`` long. ``seg_a``, ``seg_b``: ``[M, 2]`` f32.
+    """
+    length = jnp.linalg.norm(seg_b - seg_a, axis=-1)
+    direction = (seg_b - seg_a) / length[:, None]
+    s, sign = _fold(phase * 2 * length, length)
+    pos = seg_a + s[:, None] * direction
+    return MoverState(pos.astype(jnp.float32), (sign * speed)[:, None] * direction)
+
+
+def patrol_movers(
+    movers: MoverState, seg_a: jax.Array, seg_b: jax.Array, dt: float, num_steps: int
+) -> tuple[jax.Array, MoverState]:
+    """Advance patrolling capsules ``num_steps`` times by ``dt``: back and forth along
+    their segments ``seg_a -> seg_b`` (``[M, 2]``), turning round at the ends.
+
+    Exact at every sub-step (a fold of the distance along the segment, so a turn that
+    falls inside a sub-step still leaves the capsule on the segment); the position and
+    velocity (the speed along the segment and its sign) are the whole state. Same
+    returns as ``move_movers``.
+    """
+    length = jnp.linalg.norm(seg_b - seg_a, axis=-1)
+    direction = (seg_b - seg_a) / length[:, None]
+    s0 = jnp.sum((movers.pos - seg_a) * direction, axis=-1)
+    rate = jnp.sum(movers.vel * direction, axis=-1)  # signed speed along the segment
+    times = dt * jnp.arange(1, num_steps + 1, dtype=jnp.float32)
+    s, sign = _fold(s0[None] + rate[None] * times[:, None], length[None])  # [K, M]
+    path = (seg_a[None] + s[..., None] * direction[None]).astype(jnp.float32)
+    vel = (sign[-1] * rate)[:, None] * direction
+    return (
+        jnp.concatenate([movers.pos[None], path], axis=0),
+        MoverState(path[-1], vel.astype(jnp.float32)),
+    )
