@@ -19,8 +19,14 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from experiments import cli
-from experiments.defaults import COMPARED_ALGOS, PPO_GAMMA, QUICK, ExperimentDefaults
+from experiments import cli, robot_options
+from experiments.defaults import (
+    COMPARED_ALGOS,
+    PPO_GAMMA,
+    QUICK,
+    ExperimentDefaults,
+    same_experiment_env,
+)
 
 # Re-exported for older imports (`experiments.common.ExperimentDefaults` etc.).
 __all__ = ["COMPARED_ALGOS", "QUICK", "ExperimentDefaults", "agent_config", "main"]
@@ -29,7 +35,7 @@ training_exit = cli.training_exit
 # The options that shape a run: what `--resume` reads back from the run's config.json.
 RUN_OPTIONS = (
     "algo", "env", "seeds", "seed", "num_envs", "total_steps", "threshold",
-    "eval_episodes", "map", "mode", "quick", "reward",
+    "eval_episodes", "map", "mode", "quick", "reward", *robot_options.OPTIONS,
 )  # fmt: skip
 
 
@@ -160,6 +166,7 @@ def build_parser(
         help="reward preset (docs/reward.md): potential-based shaping without per-step "
         "bonus; the paper's eq. (19)-(20); or the previous default (paper + progress term)",
     )
+    robot_options.add_options(p)
     p.add_argument(
         "--out", default=None, help=f"run directory (default runs/{defaults.name}/<time>)"
     )
@@ -230,7 +237,8 @@ def saved_options(saved: dict[str, Any]) -> dict[str, Any]:
     from nddqn_jax.presets import canonical
 
     if "cli" in saved:
-        return dict(saved["cli"])
+        # Runs written before the robot options trained with the env's own robot.
+        return {**dict.fromkeys(robot_options.OPTIONS), **saved["cli"]}
     run, agent = saved.get("run", {}), saved.get("agent", {})
     overrides = saved.get("env_overrides", {})
     return {
@@ -247,6 +255,7 @@ def saved_options(saved: dict[str, Any]) -> dict[str, Any]:
         "quick": bool(saved.get("quick", False)),
         # Runs written before --reward trained with what is now the "progress" preset.
         "reward": saved.get("reward", "progress"),
+        **dict.fromkeys(robot_options.OPTIONS),
     }
 
 
@@ -359,7 +368,9 @@ def _run(session: cli.Session, defaults: ExperimentDefaults, args) -> int:
         if not args.env.startswith("grid"):
             raise ValueError(f"--map needs a grid env, got --env {args.env}")
         env_overrides["map_path"] = args.map
-    same_env = args.env == defaults.env  # the scene-specific task overrides apply
+    env_overrides.update(robot_options.env_overrides(args, args.env))
+    # The scene-specific task overrides apply (E2's variants count as E2).
+    same_env = same_experiment_env(args.env, defaults.env)
     spec = pipeline.RunSpec(
         experiment=defaults.name,
         env=args.env,

@@ -121,8 +121,10 @@ def experiment_defaults(env_name: str) -> ExperimentDefaults:
     """
     if env_name == "e1":
         return E1
-    if env_name == "e2":
-        return E2
+    from envs.layouts import E2_FAMILY  # here: importing envs starts JAX
+
+    if env_name in E2_FAMILY:
+        return dataclasses.replace(E2, env=env_name)
     size = grid_size(env_name)
     if size in GRID_BUDGETS and env_name == f"grid{size}":
         return grid_defaults(size)
@@ -130,6 +132,15 @@ def experiment_defaults(env_name: str) -> ExperimentDefaults:
         budget = GRID_BUDGETS.get(size, GRID_BUDGETS[10])
         return ExperimentDefaults(name="grid", env=env_name, total_steps=budget)
     return ExperimentDefaults(name="ablation", env=env_name, total_steps=200_000)
+
+
+def same_experiment_env(env_name: str, experiment_env: str) -> bool:
+    """Whether `env_name` trains and evaluates on the tasks of the experiment whose env
+    is `experiment_env`: the same env, or E2 and one of its variants (`e2-static`,
+    `e2-patrol`: the same scene and tour, other movers)."""
+    from envs.layouts import E2_FAMILY
+
+    return env_name == experiment_env or {env_name, experiment_env} <= set(E2_FAMILY)
 
 
 def default_return_threshold(env_name: str, reward: str = "shaped") -> float:

@@ -25,7 +25,9 @@ def _parser() -> argparse.ArgumentParser:
         description=__doc__.split("\n\n")[0],
         formatter_class=cli.HelpFormatter,
     )
-    p.add_argument("--env", default="e2", choices=("e1", "e2"), help="scene")
+    p.add_argument(
+        "--env", default="e2", choices=("e1", "e2", "e2-static", "e2-patrol"), help="scene"
+    )
     p.add_argument("--episodes", type=int, default=100, help="tours to run")
     p.add_argument("--horizon", type=int, default=3, help="actions looked ahead (5^H sequences)")
     p.add_argument("--mode", default=None, choices=("kinematic", "dynamic"), help="MJX fidelity")

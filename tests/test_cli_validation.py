@@ -55,7 +55,7 @@ def tripwires(monkeypatch, paths):
     real_make = envs.make
 
     def cheap_make(name, *args, **kwargs):
-        if name in ("e1", "e2"):
+        if name.startswith(("e1", "e2")):
             raise Tripwire(f"built the MJX scene {name} before rejecting the command line")
         return real_make(name, *args, **kwargs)
 
@@ -100,6 +100,17 @@ def bad_options(cli: str, paths: dict):
         st.tuples(st.just("--map"), st.sampled_from([paths["missing_map"], paths["empty"]])),
         st.just(("--map", paths["missing_map"], "--env", "e1")),
     ]
+    if cli != "ablation":  # the robot options (experiments/robot_options.py)
+        options += [
+            st.tuples(st.just("--rays"), st.one_of(NON_POSITIVE, NOT_AN_INT)),
+            st.tuples(st.just("--range-frames"), st.one_of(NON_POSITIVE, NOT_AN_INT)),
+            st.tuples(
+                st.just("--action-duration"), st.sampled_from(["0", "-1", "nan", "inf", "x"])
+            ),
+            st.tuples(st.just("--fan"), st.sampled_from(["180", "back", ""])),
+            st.tuples(st.just("--action-set"), st.sampled_from(["stop", "Paper", ""])),
+            st.tuples(st.just("--mover-speed"), st.sampled_from(["0.2", "-1", "nan", "x"])),
+        ]
     if cli != "ablation":  # the ablation's --threshold is a return, any number
         options.append(st.tuples(st.just("--threshold"), BAD_THRESHOLD))
     if cli == "grid":
@@ -165,6 +176,17 @@ def test_invalid_command_lines_are_rejected(data, paths, tripwires, capsys):
         (["--resume"], "--resume needs --out"),
         (["--map", "no_such_map.txt"], "no_such_map.txt: not found"),
         (["--map", "no_such_map.txt", "--env", "e1"], "--map needs a grid env"),
+        (["--rays", "0"], "--rays must be >= 1, got 0"),
+        (["--range-frames", "0"], "--range-frames must be >= 1, got 0"),
+        (["--action-duration", "-0.5"], "--action-duration must be a number of seconds > 0"),
+        (["--action-duration", "nan"], "--action-duration must be a number of seconds > 0"),
+        (["--action-duration", "1000"], "is longer than the episode's 800 s"),
+        (["--fan", "180"], "argument --fan: invalid choice: '180'"),
+        (["--action-set", "stop"], "argument --action-set: invalid choice: 'stop'"),
+        (["--mover-speed", "0.2"], "--mover-speed needs a scene with moving obstacles"),
+        (["--mover-speed", "0.2", "--env", "e1"], "got --env e1"),
+        (["--mover-speed", "0.2", "--env", "e2-static"], "e2-static's stand still"),
+        (["--mover-speed", "-1", "--env", "e2"], "--mover-speed must be a speed >= 0"),
     ],
 )
 def test_examples_name_the_reason(argv, reason, paths, tripwires, capsys):

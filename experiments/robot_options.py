@@ -1,0 +1,139 @@
+"""The experiments' robot and mover options: their CLI flags and the env overrides they give.
+
+`add_options(parser)` adds `--range-frames`, `--action-duration`, `--rays`, `--fan`,
+`--action-set` and `--mover-speed` to an experiment's parser (`experiments.common`);
+`env_overrides(args, env_name)` checks them and returns the `envs.make` overrides
+they stand for (fields of the env's `RobotConfig`, and of an E2 scene's layout for
+`--mover-speed`). The overrides apply to the training env and every evaluation env,
+and are recorded in config.json's `env_overrides` (what the export and the replay
+read back); the options themselves are in its `cli` entry (what `--resume` reads).
+An option left out keeps the env's own default. docs/robot.md describes the robot.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+from typing import Any
+
+# The options of this module, as `argparse` dests (all default to None: the env's own).
+OPTIONS = ("range_frames", "action_duration", "rays", "fan", "action_set", "mover_speed")
+FANS = ("front", "360")
+ACTION_SETS = ("paper", "paper-stop")
+
+
+def add_options(parser: argparse.ArgumentParser) -> None:
+    """The robot and mover options (module docstring) on `parser`."""
+    parser.add_argument(
+        "--range-frames",
+        type=int,
+        default=None,
+        metavar="K",
+        help="range frames in the observation: the current ranges and the K - 1 before "
+        "them (default 1; docs/observation.md)",
+    )
+    parser.add_argument(
+        "--action-duration",
+        type=float,
+        default=None,
+        metavar="SECONDS",
+        help="seconds each action is held (default 1); the episode's time-out stays the "
+        "scene's in seconds (800 s: 1600 steps at 0.5 s)",
+    )
+    parser.add_argument(
+        "--rays",
+        type=int,
+        default=None,
+        metavar="N",
+        help="range sensors (default 5): a front fan evenly from -90 to +90 degrees, "
+        "or with --fan 360 evenly round the circle",
+    )
+    parser.add_argument(
+        "--fan",
+        default=None,
+        choices=FANS,
+        help="where the --rays point: 'front' (-90 to +90 degrees, the paper's) or "
+        "'360' (360/N degrees apart, one straight ahead)",
+    )
+    parser.add_argument(
+        "--action-set",
+        default=None,
+        choices=ACTION_SETS,
+        help="the discrete actions: the paper's five, or those and a stop (paper-stop)",
+    )
+    parser.add_argument(
+        "--mover-speed",
+        type=float,
+        default=None,
+        metavar="M_PER_S",
+        help="speed of E2's moving cylinders (e2: 0.4 bouncing, e2-patrol: 0.2 along "
+        "its segments; E2 scenes only)",
+    )
+
+
+def sensor_angles(rays: int, fan: str = "front") -> tuple[float, ...]:
+    """The directions of `rays` range sensors relative to the heading, radians, right
+    to left (ascending). `front`: evenly from -π/2 to +π/2 (one ray: straight ahead);
+    `360`: 2π/N apart, one straight ahead, each wrapped into [-π, π)."""
+    if fan == "front":
+        if rays == 1:
+            return (0.0,)
+        return tuple(-math.pi / 2 + math.pi * k / (rays - 1) for k in range(rays))
+    wrapped = ((2 * math.pi * k / rays + math.pi) % (2 * math.pi) - math.pi for k in range(rays))
+    return tuple(sorted(wrapped))
+
+
+def env_overrides(args: argparse.Namespace, env_name: str) -> dict[str, Any]:
+    """The `envs.make` overrides of the options in `args` for env `env_name`.
+
+    Raises ValueError, naming the option, for a value out of range or `--mover-speed`
+    on a scene without E2's bouncing or patrolling movers.
+    """
+    import envs
+    from envs import robot as rb
+    from envs.layouts import E2_FAMILY
+
+    given = {name: getattr(args, name, None) for name in OPTIONS}
+    overrides: dict[str, Any] = {}
+    if all(value is None for value in given.values()):
+        return overrides
+    robot = getattr(envs.default_config(env_name), "robot", None)
+    if robot is None:
+        raise ValueError(f"env {env_name!r} has no robot config for the robot options")
+    frames = given["range_frames"]
+    if frames is not None:
+        if frames < 1:
+            raise ValueError(f"--range-frames must be >= 1, got {frames}")
+        overrides["range_frames"] = frames
+    duration = given["action_duration"]
+    if duration is not None:
+        if not (math.isfinite(duration) and duration > 0):
+            raise ValueError(f"--action-duration must be a number of seconds > 0, got {duration}")
+        limit_s = robot.episode_step_limit * robot.action_duration
+        if duration > limit_s:
+            raise ValueError(
+                f"--action-duration {duration} s is longer than the episode's {limit_s:g} s"
+            )
+        overrides.update(action_duration=duration, max_episode_time=limit_s)
+    rays, fan = given["rays"], given["fan"]
+    if rays is not None and rays < 1:
+        raise ValueError(f"--rays must be >= 1, got {rays}")
+    if rays is not None or fan is not None:
+        count = robot.num_sensors if rays is None else rays
+        overrides["sensor_angles"] = list(sensor_angles(count, fan or "front"))
+    if given["action_set"] is not None:
+        chosen = rb.action_set(given["action_set"], robot.speed)
+        overrides["omegas"] = list(chosen["omegas"])
+        overrides["speeds"] = None if chosen["speeds"] is None else list(chosen["speeds"])
+    speed = given["mover_speed"]
+    if speed is not None:
+        if env_name not in E2_FAMILY or env_name == "e2-static":
+            moving = ", ".join(name for name in E2_FAMILY if name != "e2-static")
+            raise ValueError(
+                f"--mover-speed needs a scene with moving obstacles ({moving}), got --env "
+                f"{env_name}" + ("; e2-static's stand still" if env_name == "e2-static" else "")
+            )
+        if not (math.isfinite(speed) and speed >= 0):
+            raise ValueError(f"--mover-speed must be a speed >= 0 in m/s, got {speed}")
+        overrides["mover_speed"] = speed
+    return overrides
