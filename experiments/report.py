@@ -400,7 +400,8 @@ def write_figures(out: Path, env, result, evaluation, label: str) -> None:
     line per seed. Read them together: a return that falls while success rises is a
     policy that stops collecting per-step reward by circling and starts finishing
     episodes. paths.png: seed k in the same colour as its curves, the outcome of the
-    episode in its label.
+    episode in its label; an env with moving obstacles also shows their tracks in the
+    first seed's episode (thin grey lines from an open circle).
     """
     from envs import render
     from nddqn_jax.presets import label as display_label
@@ -438,6 +439,8 @@ def write_figures(out: Path, env, result, evaluation, label: str) -> None:
 
     with np.load(out / "eval_paths.npz") as data:
         poses, outcome = data["poses"], data["outcome"]  # [S, T+1, N, 3], [S, N]
+        # [S, T+1, N, M, 2]: the movers of the first seed's first episode (drawn).
+        movers = data["movers"][0, :, 0] if "movers" in data else None
     trajectories, colours = {}, {}
     for k, seed in enumerate(seeds[:5]):
         track = poses[k, :, 0, :2]
@@ -449,7 +452,9 @@ def write_figures(out: Path, env, result, evaluation, label: str) -> None:
         out / "paths.png",
         trajectories=trajectories,
         colours=colours,
-        title=f"{name}: first greedy evaluation episode per seed",
+        title=f"{name}: first greedy evaluation episode per seed"
+        + ("; moving obstacles of the first" if movers is not None and len(seeds) > 1 else ""),
+        movers=movers,
         **scene,
     )
 

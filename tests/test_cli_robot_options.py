@@ -1,0 +1,152 @@
+"""The experiments' robot options (experiments/robot_options.py) and the movers' tracks
+in eval_paths.npz and paths.png (experiments/report.py, envs/render.py).
+
+A `--quick` grid run with `--range-frames 2 --rays 9` is checked through what it
+wrote (config.json, the checkpoint's first layer, the export); the angles against
+values written out by hand; the mover tracks on a scripted E2 episode's figure.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from types import SimpleNamespace
+
+import jax
+import numpy as np
+import pytest
+
+import envs
+from envs import render
+from experiments import export as export_cli
+from experiments import grid, report, robot_options
+from nddqn_jax import checkpoint
+
+
+@pytest.fixture(scope="module")
+def quick_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("robot-options") / "run"
+    argv = ["--quick", "--no-progress", "--range-frames", "2", "--rays", "9",
+            "--out", str(out), "--devices", str(jax.local_device_count())]  # fmt: skip
+    assert grid.cli(argv) == 0
+    return out
+
+
+def test_quick_run_records_and_trains_with_the_robot_options(quick_run):
+    config = json.loads((quick_run / "config.json").read_text())
+    overrides = config["env_overrides"]
+    assert overrides["range_frames"] == 2
+    want = [math.radians(d) for d in (-90, -67.5, -45, -22.5, 0, 22.5, 45, 67.5, 90)]
+    np.testing.assert_allclose(overrides["sensor_angles"], want, atol=1e-12)
+    assert config["cli"]["range_frames"] == 2 and config["cli"]["rays"] == 9
+    assert config["cli"]["fan"] is None and config["cli"]["mover_speed"] is None
+    flat, _ = checkpoint.load(checkpoint.latest(quick_run / "checkpoints"))
+    assert flat[".params[0].w"].shape[1] == 2 * 9 + 5  # [seeds, inputs, outputs]
+    # The export reads the same robot back from config.json.
+    policy = export_cli.policy_from_run(quick_run)
+    assert policy.metadata["observation"]["size"] == 23
+    assert policy.q_values(np.zeros((1, 23), np.float32)).shape == (1, 5)
+
+
+def test_resume_refuses_a_changed_robot_option(quick_run, capsys):
+    argv = ["--resume", "--out", str(quick_run), "--rays", "5", "--no-progress",
+            "--devices", str(jax.local_device_count())]  # fmt: skip
+    assert grid.cli(argv) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("error: --rays 5 contradicts the run") and "\n" not in err
+
+
+def test_sensor_angles_by_hand():
+    q = math.pi / 4
+    assert robot_options.sensor_angles(5) == pytest.approx((-2 * q, -q, 0.0, q, 2 * q))
+    assert robot_options.sensor_angles(5) == pytest.approx(
+        envs.default_config("e1").robot.sensor_angles
+    )
+    assert robot_options.sensor_angles(1) == (0.0,)
+    assert robot_options.sensor_angles(4, "360") == pytest.approx((-math.pi, -2 * q, 0.0, 2 * q))
+    assert robot_options.sensor_angles(3, "360") == pytest.approx(
+        (-2 * math.pi / 3, 0.0, 2 * math.pi / 3)
+    )
+
+
+def _args(**given):
+    return SimpleNamespace(**{**dict.fromkeys(robot_options.OPTIONS), **given})
+
+
+def test_overrides_reach_the_env_config():
+    from envs.registry import apply_overrides
+
+    over = robot_options.env_overrides(
+        _args(action_duration=0.5, rays=8, fan="360", action_set="paper-stop"), "grid10"
+    )
+    robot = apply_overrides(envs.default_config("grid10"), over).robot
+    assert robot.action_duration == 0.5 and robot.episode_step_limit == 1600  # 800 s kept
+    assert robot.num_sensors == 8 and 0.0 in robot.sensor_angles
+    assert robot.num_actions == 6 and robot.action_speeds[-1] == 0.0
+    assert robot_options.env_overrides(_args(), "e1") == {}
+    scene = apply_overrides(
+        envs.default_config("e2-patrol"),
+        robot_options.env_overrides(_args(mover_speed=0.1), "e2-patrol"),
+    )
+    assert scene.layout.mover_speed == 0.1 and scene.layout.mover_motion == "patrol"
+
+
+class _ScriptedE2:
+    """An env with E2's drawing: enough for `write_figures`."""
+
+    def scene_drawing(self):
+        return render.scene_drawing(envs.default_config("e2").layout)
+
+
+def test_paths_figure_draws_the_mover_tracks(tmp_path, monkeypatch):
+    made = []
+    original = render._figure
+    monkeypatch.setattr(render, "_figure", lambda size: made.append(original(size)) or made[-1])
+    steps, n, m = 6, 2, 2
+    poses = np.full((1, steps + 1, n, 3), np.nan)
+    poses[0, :5, :, :2] = np.stack([np.linspace(1.2, 4.4, 5), np.full(5, 1.2)], -1)[:, None]
+    movers = np.full((1, steps + 1, n, m, 2), np.nan)
+    movers[0, :5, 0, 0] = np.stack([np.full(5, 7.6), np.linspace(3.0, 3.8, 5)], -1)
+    movers[0, :5, 0, 1] = np.stack([np.linspace(4.5, 4.1, 5), np.full(5, 7.6)], -1)
+    np.savez(tmp_path / "eval_paths.npz", poses=poses, outcome=np.ones((1, n)), movers=movers)
+    history = [{"seed": 0, "chunk": 1, "env_steps": 64, "mean_return": 0.0, "moving_success": 0.0}]
+    report.write_figures(tmp_path, _ScriptedE2(), SimpleNamespace(history=history),
+                         {"threshold": 0.6}, "nddqn")  # fmt: skip
+    (ax,) = made[-1].axes
+    tracks = [ln for ln in ax.lines if ln.get_gid() == "mover"]
+    starts = [ln for ln in ax.lines if ln.get_gid() == "mover-start"]
+    assert len(tracks) == m and len(starts) == m
+    np.testing.assert_allclose(np.column_stack(tracks[0].get_data()), movers[0, :5, 0, 0])
+    np.testing.assert_allclose(np.column_stack(starts[1].get_data()), [[4.5, 7.6]])
+    assert tracks[0].get_linewidth() < 2.0  # thinner than every robot path
+    robot = [ln for ln in ax.lines if str(ln.get_label()).startswith("seed 0")]
+    assert len(robot) == 1 and robot[0].get_linewidth() >= 2.0
+    # A scene without movers draws none.
+    np.savez(tmp_path / "eval_paths.npz", poses=poses, outcome=np.ones((1, n)))
+    report.write_figures(tmp_path, _ScriptedE2(), SimpleNamespace(history=history),
+                         {"threshold": 0.6}, "nddqn")  # fmt: skip
+    assert not [ln for ln in made[-1].axes[0].lines if ln.get_gid() == "mover"]
+
+
+def test_eval_paths_hold_the_movers_of_an_e2_evaluation(tmp_path):
+    """`evaluate_and_write` on E2 with a policy that always turns: movers [S, T+1, N, M, 2]."""
+    env = envs.make("e2-patrol", max_episode_steps=5)
+
+    class Turning:
+        def greedy_action(self, params, obs):
+            return jax.numpy.full(obs.shape[:-1], 3, jax.numpy.int32)
+
+    result = SimpleNamespace(
+        state=SimpleNamespace(params=np.zeros((1, 1), np.float32), env_steps=np.zeros(1)),
+        converged_at=[None],
+        wall_s=0.0,
+    )
+    run = SimpleNamespace(num_seeds=1, seed=0, success_threshold=0.6, success_window=100)
+    report.evaluate_and_write(tmp_path, Turning(), env, result, 3, run, robustness=False)
+    with np.load(tmp_path / "eval_paths.npz") as data:
+        movers, poses = data["movers"], data["poses"]
+    assert movers.shape == (1, 7, 3, 2, 2) and poses.shape == (1, 7, 3, 3)
+    first = movers[0, :6, 0]  # 5 steps then the time-out: on the segments throughout
+    np.testing.assert_allclose(first[:, 0, 0], 7.6, atol=1e-5)
+    np.testing.assert_allclose(first[:, 1, 1], 7.6, atol=1e-5)
+    assert np.all(np.isnan(movers[0, 6]))
