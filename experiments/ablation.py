@@ -47,7 +47,7 @@ from pathlib import Path
 from typing import Any
 
 from experiments import cli, stats
-from experiments.common import agent_config
+from experiments.common import GREEDY_OPTIONS, add_greedy_options, agent_config, greedy_run_config
 from experiments.defaults import (  # noqa: F401  (re-exported: older imports)
     DEFAULT_RETURN_THRESHOLDS,
     QUICK,
@@ -66,6 +66,7 @@ STUDY_OPTIONS = (
     "env", "seeds", "seed", "total_steps", "num_envs", "return_threshold",
     "eval_episodes", "configs", "mode", "quick", "reward",
 )  # fmt: skip
+STUDY_OPTIONS += GREEDY_OPTIONS  # --eval-every, --eval-batch, --stop-when
 
 
 @dataclasses.dataclass(frozen=True)
@@ -259,6 +260,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="also write each configuration's per-chunk metrics as TensorBoard event files "
         "in <out>/<configuration>/tensorboard/ (needs tensorboardX)",
     )
+    add_greedy_options(p)
     return p
 
 
@@ -338,6 +340,7 @@ def run_ablation(args, session: cli.Session | None = None, given: set[str] = fro
         seed=args.seed,
         success_threshold=defaults.threshold,
         stop_at_threshold=False,
+        **greedy_run_config(args),
     )
     configs = {name: agent_config(defaults, name, total, num_envs, quick) for name in args.configs}
     use_tensorboard = bool(getattr(args, "tensorboard", False))

@@ -79,6 +79,75 @@ def agent_config(
     return dqn.preset(algo, **fields)
 
 
+# -- greedy evaluation during training, and its stop rule (nddqn_jax.greedy) ----------
+GREEDY_OPTIONS = ("eval_every", "eval_batch", "stop_when")
+RUN_OPTIONS += GREEDY_OPTIONS  # read back by --resume like the others
+STOP_KEYS = {"success": "min_success", "per_leg": "min_per_leg", "consecutive": "consecutive"}
+
+
+def add_greedy_options(p: argparse.ArgumentParser) -> None:
+    """--eval-every, --eval-batch, --stop-when (off by default: training as before)."""
+    p.add_argument(
+        "--eval-every",
+        type=int,
+        default=0,
+        help="greedy evaluation of the current policy every N chunks (and after the last), "
+        "written to greedy.csv; 0: none",
+    )
+    p.add_argument(
+        "--eval-batch",
+        type=int,
+        default=None,
+        help="episodes of each of those evaluations (one fixed batch; default 16)",
+    )
+    p.add_argument(
+        "--stop-when",
+        default=None,
+        metavar="success=S,per_leg=L,consecutive=K",
+        help="stop training once every seed's greedy evaluation had success >= S and/or "
+        "per-leg success >= L in K evaluations in a row (K default 2; needs --eval-every); "
+        "the budget becomes a cap",
+    )
+
+
+def greedy_run_config(args) -> dict[str, Any]:
+    """The RunConfig fields of the options above; ValueError (one line) on bad values."""
+    from nddqn_jax.greedy import GreedyStop
+
+    every = getattr(args, "eval_every", 0) or 0
+    batch = getattr(args, "eval_batch", None)
+    text = getattr(args, "stop_when", None)
+    if every < 0:
+        raise ValueError(f"--eval-every must be >= 0 (chunks; 0: off), got {every}")
+    if batch is not None and batch < 1:
+        raise ValueError(f"--eval-batch must be >= 1, got {batch}")
+    fields: dict[str, Any] = {"eval_every": every}
+    if batch is not None:
+        fields["eval_batch"] = batch
+    if text is None:
+        return fields
+    if every == 0:
+        raise ValueError("--stop-when needs --eval-every N >= 1 (greedy evaluations to stop on)")
+    criteria: dict[str, Any] = {}
+    for part in filter(None, (piece.strip() for piece in text.split(","))):
+        key, sep, value = part.partition("=")
+        key = key.strip()
+        if not sep or key not in STOP_KEYS:
+            raise ValueError(
+                f"--stop-when: {part!r} is not one of success=S, per_leg=L, consecutive=K"
+            )
+        try:
+            criteria[STOP_KEYS[key]] = int(value) if key == "consecutive" else float(value)
+        except ValueError:
+            kind = "an int" if key == "consecutive" else "a number"
+            raise ValueError(f"--stop-when: {key} must be {kind}, got {value!r}") from None
+    try:
+        fields["greedy_stop"] = GreedyStop(**criteria)
+    except ValueError as err:
+        raise ValueError(f"--stop-when {text}: {err}") from None
+    return fields
+
+
 def build_parser(
     defaults: ExperimentDefaults,
     description: str,
@@ -199,6 +268,7 @@ def build_parser(
         help="also write the per-chunk metrics as TensorBoard event files in "
         "<run dir>/tensorboard/ (needs tensorboardX; metrics.csv is written either way)",
     )
+    add_greedy_options(p)
     return p
 
 
@@ -374,6 +444,7 @@ def _run(session: cli.Session, defaults: ExperimentDefaults, args) -> int:
             seed=args.seed,
             success_threshold=args.threshold,
             stop_at_threshold=defaults.stop_at_threshold,
+            **greedy_run_config(args),
         ),
         eval_episodes=sizes["eval_episodes"],
         quick=args.quick,

@@ -212,6 +212,12 @@ class Run:
         return read_csv(self.path / "episodes.csv")
 
     @cached_property
+    def greedy(self) -> dict[str, np.ndarray] | None:
+        """greedy.csv (greedy evaluations during training), or None when the run has none."""
+        path = self.path / "greedy.csv"
+        return read_csv(path) if path.is_file() else None
+
+    @cached_property
     def evaluation(self) -> dict[str, Any]:
         """eval.json, nulls read back as NaN (converged_at entries stay None)."""
         path = self.path / "eval.json"
@@ -524,6 +530,26 @@ def seed_curves(
             xs.append(metrics[x][rows][order].astype(float))
             ys.append(metrics[y][rows][order].astype(float))
     return align(xs, ys)
+
+
+def greedy_curves(
+    runs: Run | Sequence[Run], y: str = "success_rate", x: str = "env_steps"
+) -> tuple[np.ndarray, np.ndarray] | None:
+    """Per-seed curves of the greedy evaluations during training (greedy.csv), aligned
+    by evaluation: `x [K]` and `values [S, K]` as `seed_curves`; None when none of
+    `runs` has a greedy.csv (runs without one add no rows)."""
+    runs = [runs] if isinstance(runs, Run) else list(runs)
+    xs, ys = [], []
+    for run in runs:
+        greedy = run.greedy
+        if greedy is None:
+            continue
+        for seed in sorted({int(s) for s in greedy["seed"]}):
+            rows = greedy["seed"] == seed
+            order = np.argsort(greedy["chunk"][rows], kind="stable")
+            xs.append(greedy[x][rows][order].astype(float))
+            ys.append(greedy[y][rows][order].astype(float))
+    return align(xs, ys) if ys else None
 
 
 def episode_curves(

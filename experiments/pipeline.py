@@ -148,6 +148,15 @@ def train_and_evaluate(
     try:
         with tb.chunk_logger(out, tensorboard and main_process) as on_chunk:
             hooks = {} if on_chunk is None else {"on_chunk": on_chunk}
+            if spec.run.eval_every:  # greedy evaluations during training (greedy.csv)
+                from nddqn_jax import greedy
+
+                max_steps = reports.episode_limit(eval_env) + 1  # as the final evaluation
+                hooks["greedy_eval"] = greedy.make_greedy_eval(
+                    agent, eval_env, spec.run.eval_batch, max_steps
+                )
+                if on_chunk is not None:
+                    hooks["on_greedy"] = on_chunk.greedy
             result = train.run(
                 agent,
                 spec.run,
@@ -159,7 +168,9 @@ def train_and_evaluate(
             )
     except train.TrainingInterrupted as err:
         where = f"{spec.algo} {err.where}"
-        raise train.TrainingInterrupted(where, where) from None
+        stopped = train.TrainingInterrupted(where, where)
+        stopped.stopped = getattr(err, "stopped", None)
+        raise stopped from None
     session.check(f"after training {spec.algo}, before its evaluation (checkpoint kept)")
     if not main_process:
         return result, None

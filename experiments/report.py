@@ -12,6 +12,7 @@ and returns over all episodes. Across seeds: mean and sample standard deviation.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 from pathlib import Path
@@ -113,12 +114,15 @@ def aggregate(per_seed: list[dict[str, float]]) -> dict[str, dict[str, float]]:
     return out
 
 
-def _episode_limit(env) -> int:
+def episode_limit(env) -> int:
     """The env's time-out in steps (its robot config's `episode_step_limit`), 800 if it
     does not say."""
     robot = getattr(getattr(env, "config", None), "robot", None)
     limit = getattr(robot, "episode_step_limit", None)
     return int(getattr(robot, "max_episode_steps", 800) if limit is None else limit)
+
+
+_episode_limit = episode_limit  # the older name
 
 
 # Evaluations beyond the main one (docs/metrics.md). Their episodes come from one
@@ -139,7 +143,7 @@ def _evaluator(agent, env, num_episodes: int, **options):
     """`run(params [S, ...], keys [S, 2], noise_std=0.0)`: the evaluation of every seed,
     jitted once (the noise level is traced, so every level reuses the compilation)."""
     evaluate = make_evaluate(
-        env, agent.greedy_action, num_episodes, _episode_limit(env) + 1, **options
+        env, agent.greedy_action, num_episodes, episode_limit(env) + 1, **options
     )
     batched = jax.jit(jax.vmap(evaluate, in_axes=(0, 0, None)))
 
@@ -357,6 +361,7 @@ def evaluate_and_write(
         ),
         "train_wall_s": result.wall_s,
         "train_env_steps": int(np.max(np.asarray(result.state.env_steps))),
+        **stop_section(result, run_config),
         "shortest_length_m": shortest,
     }
     if random_goals_env is not None:
@@ -390,6 +395,22 @@ def evaluate_and_write(
         out / "eval_paths.npz", poses=np.asarray(results.poses), outcome=results.outcome, **movers
     )
     return evaluation
+
+
+def stop_section(result, run_config) -> dict[str, Any]:
+    """eval.json's `stopped_by` ("budget", "greedy_stop", "threshold"), `stopped_at`
+    (chunk, env steps, wall-clock) and the greedy-evaluation settings it ran with."""
+    stopped = getattr(result, "stopped", None) or {}
+    rule = getattr(run_config, "greedy_stop", None)
+    section = {
+        "stopped_by": stopped.get("by", "budget"),
+        "stopped_at": {k: stopped[k] for k in ("chunk", "env_steps", "wall_s") if k in stopped},
+        "eval_every": getattr(run_config, "eval_every", 0),
+    }
+    if section["eval_every"]:
+        section["eval_batch"] = run_config.eval_batch
+        section["greedy_stop"] = None if rule is None else dataclasses.asdict(rule)
+    return section
 
 
 def write_figures(out: Path, env, result, evaluation, label: str) -> None:
@@ -540,6 +561,14 @@ def write_summary(out: Path, algo: str, env_name: str, result, evaluation, run_c
         if key in agg:
             lines.append(f"| {key} | {cell(key)} |")
     lines.append("")
+    stopped_at = evaluation.get("stopped_at") or {}
+    if "chunk" in stopped_at:
+        lines.append(
+            f"Training stopped by {evaluation['stopped_by'].replace('_', ' ')} after chunk "
+            f"{stopped_at['chunk']} ({stopped_at['env_steps']} env steps, "
+            f"{stopped_at['wall_s']:.1f} s)."
+        )
+        lines.append("")
     lines.append(f"Convergence: {evaluation['convergence_definition']}.")
     for seed, conv in zip(evaluation["seeds"], evaluation["converged_at"], strict=True):
         if conv is None:

@@ -4,8 +4,9 @@
 `nddqn_jax.train.run`: after each chunk it writes every row's numeric fields (the
 `metrics.csv` columns of `nddqn_jax.train.METRIC_FIELDS` but `chunk`, `seed` and
 `env_steps`) as scalars, one event-file directory per seed,
-`<run_dir>/tensorboard/seed_<k>/`, with the env steps as the step. TensorBoard shows
-the seeds as runs overlaid on one chart per metric::
+`<run_dir>/tensorboard/seed_<k>/`, with the env steps as the step; its `greedy`
+method is the `on_greedy` callback, writing the greedy.csv rates as `greedy/<name>`.
+TensorBoard shows the seeds as runs overlaid on one chart per metric::
 
     tensorboard --logdir <run_dir>/tensorboard
 
@@ -104,6 +105,19 @@ class ChunkScalars:
                 if value is None:
                     continue
                 writer.add_scalar(field, float(value), global_step=step)
+        for writer in self._writers.values():
+            writer.flush()
+
+    def greedy(self, chunk: int, rows: Sequence[Mapping[str, Any]]) -> None:
+        """`on_greedy(chunk, rows)` of `train.run`: each greedy.csv row's rates as
+        `greedy/<name>` scalars, in the seed's directory, env steps as the step."""
+        from nddqn_jax.greedy import RATE_FIELDS
+
+        for row in rows:
+            step = int(row["env_steps"])
+            writer = self._writer(int(row["seed"]), step)
+            for field in RATE_FIELDS:
+                writer.add_scalar(f"greedy/{field}", float(row[field]), global_step=step)
         for writer in self._writers.values():
             writer.flush()
 

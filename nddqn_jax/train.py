@@ -50,6 +50,7 @@ from envs.outcomes import NAMES as OUTCOMES
 from envs.outcomes import Outcome
 from nddqn_jax import checkpoint
 from nddqn_jax.agents.dqn import Agent
+from nddqn_jax.greedy import GREEDY_FIELDS, GreedyStop, Streaks, greedy_rows, stop_record
 from nddqn_jax.logs import CsvLog
 
 METRIC_FIELDS = (
@@ -88,6 +89,14 @@ class RunConfig:
       stop_at_threshold: stop once every seed's moving rate is at the threshold.
       checkpoint_every: chunks between checkpoints (and one at the end).
       keep_checkpoints: how many recent checkpoints to keep.
+      eval_every: chunks between greedy evaluations during training (and one after
+        the last chunk), written to greedy.csv; 0 (the default) evaluates nothing and
+        leaves the run as it was without them. Needs `run(..., greedy_eval=hook)`.
+      eval_batch: episodes of each of those evaluations (what the hook is built with,
+        `nddqn_jax.greedy.make_greedy_eval`; recorded here for config.json).
+      greedy_stop: None, or a `nddqn_jax.greedy.GreedyStop`: stop once every seed's
+        greedy evaluation met its criteria that many times in a row (needs
+        `eval_every` >= 1); the budget is then a cap.
     """
 
     total_env_steps: int = 200_000
@@ -98,6 +107,9 @@ class RunConfig:
     stop_at_threshold: bool = True
     checkpoint_every: int = 20
     keep_checkpoints: int = 3
+    eval_every: int = 0
+    eval_batch: int = 16
+    greedy_stop: GreedyStop | None = None
 
     def __post_init__(self):
         threshold = self.success_threshold
@@ -115,6 +127,19 @@ class RunConfig:
             raise ValueError(f"success_threshold must be in (0, 1], got {self.success_threshold}")
         if not isinstance(self.keep_checkpoints, int) or self.keep_checkpoints < 1:
             raise ValueError(f"keep_checkpoints must be an int >= 1, got {self.keep_checkpoints}")
+        every = self.eval_every
+        if not isinstance(every, int) or isinstance(every, bool) or every < 0:
+            raise ValueError(f"eval_every must be an int >= 0 (chunks; 0: off), got {every!r}")
+        batch = self.eval_batch
+        if not isinstance(batch, int) or isinstance(batch, bool) or batch < 1:
+            raise ValueError(f"eval_batch must be an int >= 1, got {batch!r}")
+        if isinstance(self.greedy_stop, dict):  # as config.json stores it
+            object.__setattr__(self, "greedy_stop", GreedyStop.from_dict(self.greedy_stop))
+        if self.greedy_stop is not None:
+            if not isinstance(self.greedy_stop, GreedyStop):
+                raise ValueError(f"greedy_stop must be a GreedyStop, got {self.greedy_stop!r}")
+            if every == 0:
+                raise ValueError("greedy_stop needs eval_every >= 1 (greedy evaluations)")
 
 
 class TrainingInterrupted(RuntimeError):
@@ -140,6 +165,10 @@ class RunResult(NamedTuple):
     wall_s: float
     chunks: int
     out_dir: Path
+    # Where and why training ended: {"by": "budget" | "greedy_stop" | "threshold",
+    # "chunk", "env_steps" (the most of any seed), "wall_s"} (`stop_record`).
+    stopped: dict[str, Any] | None = None
+    greedy: list[dict[str, Any]] | None = None  # greedy.csv rows (None: eval_every = 0)
 
 
 def seed_keys(seed: int, num_seeds: int) -> jax.Array:
@@ -330,8 +359,11 @@ class HostBook:
       windows: per seed, the outcomes (1 success, 0 not) of the last `success_window`
         episodes: the moving success rate.
       history: the metrics.csv rows so far.
-      rows: rows of metrics.csv / episodes.csv at the last save (a resumed run cuts its
-        logs back to them); None for a fresh run.
+      rows: rows of metrics.csv / episodes.csv (/ greedy.csv) at the last save (a
+        resumed run cuts its logs back to them); None for a fresh run.
+      greedy: the greedy.csv rows so far.
+      streaks: per seed, greedy evaluations in a row that met `RunConfig.greedy_stop`.
+      stopped_by: "greedy_stop" once that rule ended the run (a resume trains no more).
     """
 
     chunk: int
@@ -340,6 +372,9 @@ class HostBook:
     windows: list[collections.deque]
     history: list[dict[str, Any]]
     rows: dict[str, int] | None = None
+    greedy: list[dict[str, Any]] = dataclasses.field(default_factory=list)
+    streaks: list[int] | None = None
+    stopped_by: str | None = None
 
     @classmethod
     def fresh(cls, num_seeds: int, window: int) -> HostBook:
@@ -357,11 +392,14 @@ class HostBook:
             windows=windows,
             history=host["history"],
             rows=host["rows"],
+            greedy=list(host.get("greedy", [])),
+            streaks=host.get("streaks"),
+            stopped_by=host.get("stopped_by"),
         )
 
     def to_meta(self, rows: dict[str, int]) -> dict[str, Any]:
         """JSON-able metadata for a checkpoint; `rows`: the logs' row counts now."""
-        return {
+        meta = {
             "chunk": self.chunk,
             "wall_s": self.wall_s,
             "totals": self.totals,
@@ -369,6 +407,9 @@ class HostBook:
             "rows": rows,
             "history": self.history,
         }
+        if self.greedy or self.streaks is not None:  # only runs with greedy evaluations
+            meta.update(greedy=self.greedy, streaks=self.streaks, stopped_by=self.stopped_by)
+        return meta
 
     def converged(self, threshold: float) -> bool:
         """Every seed's window is full and its moving success rate >= threshold."""
@@ -465,11 +506,19 @@ def run(
     progress: bool = True,
     metadata: dict[str, Any] | None = None,
     on_chunk: Callable[[int, list[dict[str, Any]]], None] | None = None,
+    greedy_eval: Callable[[Any], Any] | None = None,
+    on_greedy: Callable[[int, list[dict[str, Any]]], None] | None = None,
 ) -> RunResult:
     """Train; see the module docstring. Writes under `out_dir`.
 
     `on_chunk(chunk, rows)` is called on the host after each chunk's rows are logged
     (for custom logging or monitoring); it must not modify the rows.
+
+    `greedy_eval(params [S, ...]) -> {count: [S]}` (`nddqn_jax.greedy.make_greedy_eval`)
+    is called every `run_config.eval_every` chunks and after the last chunk, before
+    that chunk's checkpoint; its rows go to `greedy.csv` and to `on_greedy(chunk,
+    rows)`, and `run_config.greedy_stop` is tested on them. Required when
+    `eval_every` >= 1, ignored when it is 0.
     """
     out_dir = Path(out_dir)
     ckpt_dir = out_dir / "checkpoints"
@@ -497,6 +546,10 @@ def run(
         donate_argnums=0,
     )
 
+    eval_every = run_config.eval_every
+    rule = run_config.greedy_stop
+    if eval_every and greedy_eval is None:
+        raise ValueError("eval_every >= 1 needs a greedy_eval hook (nddqn_jax.greedy)")
     window = run_config.success_window
     book = HostBook.fresh(num_seeds, window)
     if resume:
@@ -519,6 +572,13 @@ def run(
     episodes_log = open_log(
         out_dir / "episodes.csv", EPISODE_FIELDS, keep_rows and keep_rows["episodes"]
     )
+    greedy_log = None
+    if eval_every:
+        greedy_log = open_log(
+            out_dir / "greedy.csv", GREEDY_FIELDS, keep_rows and keep_rows.get("greedy")
+        )
+        book.greedy = book.greedy[: greedy_log.rows]  # what the log kept
+    streaks = Streaks(num_seeds, book.streaks)
 
     def save(state):
         """Checkpoint (process 0 writes it; with several processes all gather)."""
@@ -527,7 +587,11 @@ def run(
             state = _to_host(state, replicate_fn)
         if not writer:
             return path
-        host = book.to_meta({"metrics": metrics_log.rows, "episodes": episodes_log.rows})
+        rows = {"metrics": metrics_log.rows, "episodes": episodes_log.rows}
+        if greedy_log is not None:
+            rows["greedy"] = greedy_log.rows
+            book.streaks = list(streaks.counts)
+        host = book.to_meta(rows)
         path = checkpoint.save(path, state, {"run_meta": run_meta, "host": host})
         checkpoint.prune(ckpt_dir, run_config.keep_checkpoints)
         return path
@@ -548,9 +612,10 @@ def run(
     if resume and writer:
         print(f"resumed from chunk {book.chunk} of {total_chunks} ({latest})", flush=True)
     outer = StopSignals.active()
+    stopped_by = book.stopped_by or "budget"
     try:
         with contextlib.nullcontext(outer) if outer is not None else StopSignals() as stopper:
-            while book.chunk < total_chunks:
+            while book.chunk < total_chunks and book.stopped_by is None:
                 tick = time.perf_counter()
                 state, metrics, records = chunk_fn(state)
                 metrics, records = _to_host((metrics, records), replicate_fn)
@@ -580,8 +645,24 @@ def run(
                         refresh=False,
                     )
                 done = chunk >= total_chunks
+                stopped_by = "budget"
                 if run_config.stop_at_threshold and book.converged(run_config.success_threshold):
-                    done = True
+                    done, stopped_by = True, "threshold"
+                if eval_every and (done or chunk % eval_every == 0):
+                    eval_tick = time.perf_counter()
+                    counts = _to_host(greedy_eval(state.params), replicate_fn)
+                    eval_s = time.perf_counter() - eval_tick
+                    greedy = greedy_rows(
+                        counts, chunk, run_config.seed, metrics.env_steps,
+                        time.perf_counter() - start, eval_s,
+                    )  # fmt: skip
+                    book.greedy.extend(greedy)
+                    greedy_log.write(greedy)
+                    if on_greedy is not None:
+                        on_greedy(chunk, greedy)
+                    if rule is not None and streaks.update(rule, greedy):
+                        done, stopped_by = True, "greedy_stop"
+                        book.stopped_by = stopped_by
                 signal_name = _agreed_signal(stopper.signal_name)
                 if done or chunk % run_config.checkpoint_every == 0 or signal_name:
                     last_ckpt = save(state)
@@ -593,9 +674,11 @@ def run(
                         f"stopped by {signal_name} after chunk {chunk} of {total_chunks}; "
                         f"checkpoint {last_ckpt}"
                     )
-                    raise TrainingInterrupted(
+                    err = TrainingInterrupted(
                         f"{where}; continue with --resume --out {out_dir}", where
                     )
+                    err.stopped = stop_record("signal", chunk, metrics.env_steps, book.wall_s)
+                    raise err
                 if done:
                     break
     finally:
@@ -603,6 +686,8 @@ def run(
             bar.close()
         metrics_log.close()
         episodes_log.close()
+        if greedy_log is not None:
+            greedy_log.close()
     wall_s = time.perf_counter() - start
     if several:
         state = _to_host(state, replicate_fn)
@@ -610,7 +695,13 @@ def run(
         converged_at(book.history, run_config.seed + k, run_config.success_threshold)
         for k in range(num_seeds)
     ]
-    return RunResult(state, book.history, conv, wall_s, book.chunk, out_dir)
+    if book.chunk > 0 and book.history:
+        steps = [r["env_steps"] for r in book.history if r["chunk"] == book.chunk]
+    else:
+        steps = [0]
+    stopped = stop_record(stopped_by, book.chunk, steps, wall_s)
+    greedy = list(book.greedy) if eval_every else None
+    return RunResult(state, book.history, conv, wall_s, book.chunk, out_dir, stopped, greedy)
 
 
 def _load_for_resume(ckpt_dir: Path, state_shape, run_meta, to_numpy: bool):
