@@ -99,6 +99,30 @@ def bad_options(cli: str, paths: dict):
         ),
         st.tuples(st.just("--map"), st.sampled_from([paths["missing_map"], paths["empty"]])),
         st.just(("--map", paths["missing_map"], "--env", "e1")),
+        # Greedy evaluations during training and their stop rule.
+        st.tuples(
+            st.just("--eval-every"), st.one_of(st.integers(max_value=-1).map(str), NOT_AN_INT)
+        ),
+        st.tuples(st.just("--eval-every"), st.just("2"), st.just("--eval-batch"), NON_POSITIVE),
+        st.tuples(st.just("--stop-when"), st.just("success=0.9")),  # without --eval-every
+        st.tuples(
+            st.just("--eval-every"),
+            st.just("1"),
+            st.just("--stop-when"),
+            st.sampled_from(
+                [
+                    "success=1.5",
+                    "success=nan",
+                    "per_leg=0",
+                    "consecutive=2",
+                    "speed=1",
+                    "success",
+                    "success=0.9,consecutive=0",
+                    "success=0.9,consecutive=x",
+                    "",
+                ]
+            ),
+        ),  # fmt: skip
     ]
     if cli != "ablation":  # the ablation's --threshold is a return, any number
         options.append(st.tuples(st.just("--threshold"), BAD_THRESHOLD))

@@ -203,7 +203,7 @@ def test_stop_rule_per_leg_and_both_criteria():
     seq = [(1.0, 0.0), (1.0, 1.0), (0.0, 1.0), (1.0, 1.0), (1.0, 1.0)]
     stops = []
     for a, b in seq:
-        rows = [{"success_rate": 0, "per_leg_success": a}, {"success_rate": 0, "per_leg_success": b}]
+        rows = [{"success_rate": 0, "per_leg_success": leg} for leg in (a, b)]
         stops.append(streaks.update(legs, rows))
     assert stops == [False, False, False, False, True] and streaks.counts == [2, 4]
     with pytest.raises(ValueError, match="min_success or min_per_leg"):
@@ -364,3 +364,54 @@ def test_every_experiment_has_the_options():
         assert (args.eval_every, args.eval_batch, args.stop_when) == (3, 4, "x")
     assert set(common.GREEDY_OPTIONS) <= set(common.RUN_OPTIONS)
     assert set(common.GREEDY_OPTIONS) <= set(ablation.STUDY_OPTIONS)
+
+
+# -- where the rows and the stop go: TensorBoard, eval.json, the notebook helpers -----
+
+
+def test_greedy_rows_go_to_tensorboard_as_greedy_scalars(grid, tmp_path):
+    pytest.importorskip("tensorboardX")
+    from nddqn_jax import tensorboard
+
+    _, agent = grid
+    hook, _ = scripted_hook([(1.0, 0.5), (0.5, 1.0)])
+    with tensorboard.ChunkScalars(tmp_path) as logger:
+        train.run(
+            agent, _config(2, eval_every=1), tmp_path, progress=False,
+            greedy_eval=hook, on_chunk=logger, on_greedy=logger.greedy,
+        )  # fmt: skip
+    rows = read_csv(tmp_path / "greedy.csv")
+    for seed in (0, 1):
+        scalars = tensorboard.read_scalars(tensorboard.seed_dir(tmp_path, seed))
+        for field in greedy.RATE_FIELDS:
+            expected = [
+                (int(r["env_steps"]), float(np.float32(r[field])))
+                for r in rows
+                if int(r["seed"]) == seed
+            ]
+            assert scalars[f"greedy/{field}"] == expected, (seed, field)
+        assert "loss" in scalars  # the per-chunk scalars are still there
+
+
+def test_eval_json_section_and_greedy_curves(grid, tmp_path):
+    from experiments import outputs
+
+    _, agent = grid
+    hook, _ = scripted_hook(SCRIPT)
+    rule = greedy.GreedyStop(min_success=0.9)
+    config = _config(20, eval_every=1, greedy_stop=rule)
+    result = train.run(agent, config, tmp_path, progress=False, greedy_eval=hook)
+    section = json.loads(json.dumps(report.stop_section(result, config)))
+    assert section["stopped_by"] == "greedy_stop"
+    assert section["stopped_at"]["chunk"] == 5
+    assert section["stopped_at"]["env_steps"] == 5 * CHUNK_STEPS
+    assert section["greedy_stop"] == {"min_success": 0.9, "min_per_leg": None, "consecutive": 2}
+    plain = report.stop_section(result._replace(stopped=None), train.RunConfig())
+    assert plain == {"stopped_by": "budget", "stopped_at": {}, "eval_every": 0}
+    (tmp_path / "config.json").write_text(json.dumps({"algo": "nddqn", "env": "grid10"}))
+    run = outputs.Run(tmp_path)
+    x, success = outputs.greedy_curves(run, "success_rate")
+    np.testing.assert_array_equal(x, CHUNK_STEPS * np.arange(1, 6))
+    np.testing.assert_array_equal(success, np.array(SCRIPT[:5]).T)
+    (tmp_path / "greedy.csv").unlink()
+    assert outputs.greedy_curves(outputs.Run(tmp_path)) is None

@@ -276,7 +276,7 @@ def quick_runs(tmp_path_factory):
     root = tmp_path_factory.mktemp("nb") / "runs"
     env = {**os.environ, "PYTHONPATH": str(REPO)}
     jobs = {
-        "nddqn": ["--seeds", "2"],
+        "nddqn": ["--seeds", "2", "--eval-every", "2", "--eval-batch", "2"],  # greedy.csv
         "dqn": ["--algo", "dqn"],
     }
     procs = {
@@ -314,6 +314,7 @@ EXPECTED = {
     "reward_curves": [
         "reward_curves_grid10.png", "episode_curves_grid10.png",
         "reward_curves_grid20.png", "episode_curves_grid20.png",
+        "greedy_curves_grid10.png",  # the quick NDDQN run's greedy.csv (none on grid20)
     ],
     "paths": [
         "paths_grid10.png", "paths_nddqn_grid10_nddqn.png", "paths_dqn_grid10_dqn.png",
@@ -363,6 +364,17 @@ def test_notebook_executes_on_quick_runs(name, quick_runs, tmp_path, monkeypatch
     else:
         for row in GROUP_ROWS:
             assert row in shown, f"{name} did not show the group {row}"
+
+
+def test_quick_run_with_eval_every_writes_greedy_csv_and_stopped_by(quick_runs):
+    run = quick_runs / "grid" / "nddqn"
+    greedy = outputs.read_csv(run / "greedy.csv")
+    assert sorted(set(greedy["chunk"])) == [2.0, 4.0, 6.0, 8.0]  # 8 quick chunks, every 2
+    assert sorted(set(greedy["seed"])) == [0.0, 1.0] and set(greedy["episodes"]) == {2.0}
+    evaluation = json.loads((run / "eval.json").read_text())
+    assert evaluation["stopped_by"] == "budget" and evaluation["stopped_at"]["chunk"] == 8
+    assert evaluation["eval_every"] == 2 and evaluation["greedy_stop"] is None
+    assert not (quick_runs / "grid" / "dqn" / "greedy.csv").exists()
 
 
 def test_notebook_on_empty_directory_fails_clearly(tmp_path, monkeypatch):
