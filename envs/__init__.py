@@ -57,3 +57,21 @@ def _register_scenes() -> None:
 
 
 _register_scenes()
+
+
+def _register_random_scenes() -> None:
+    what = {
+        "scene-random": ("default_config", "E1-like scene, a new certified layout per episode"),
+        "scene-random-movers": ("default_movers_config", "scene-random plus E2's two movers"),
+    }
+    for name, (config_fn, description) in what.items():
+        register(
+            name,
+            "envs.scene_random:make_env",
+            f"envs.scene_random:{config_fn}",
+            description=f"{description} (mode=kinematic|dynamic, task=random-goals|random-pairs, "
+            "held_out=True: the held-out layouts)",
+        )
+
+
+_register_random_scenes()

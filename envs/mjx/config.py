@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from typing import ClassVar
 
 from envs import robot as rb
 from envs import validation
@@ -85,6 +86,8 @@ class SceneConfig:
     mover_clearance: float = 0.6
     mover_start_distance: float = 2.0
     auto_reset: bool = True
+    # The tasks this config accepts (a subclass, e.g. envs.scene_random's, has others).
+    tasks: ClassVar[tuple[str, ...]] = TASKS
 
     def __post_init__(self):
         _check(
@@ -92,7 +95,7 @@ class SceneConfig:
             f"layout must be a SceneLayout, got {self.layout!r}",
         )
         _check(self.mode in MODES, f"mode must be one of {MODES}, got {self.mode!r}")
-        _check(self.task in TASKS, f"task must be one of {TASKS}, got {self.task!r}")
+        _check(self.task in self.tasks, f"task must be one of {self.tasks}, got {self.task!r}")
         _check(
             isinstance(self.robot, rb.RobotConfig),
             f"robot must be a RobotConfig, got {type(self.robot).__name__}",
