@@ -508,6 +508,7 @@ def run(
     on_chunk: Callable[[int, list[dict[str, Any]]], None] | None = None,
     greedy_eval: Callable[[Any], Any] | None = None,
     on_greedy: Callable[[int, list[dict[str, Any]]], None] | None = None,
+    init_inputs: Any = None,
 ) -> RunResult:
     """Train; see the module docstring. Writes under `out_dir`.
 
@@ -519,6 +520,10 @@ def run(
     that chunk's checkpoint; its rows go to `greedy.csv` and to `on_greedy(chunk,
     rows)`, and `run_config.greedy_stop` is tested on them. Required when
     `eval_every` >= 1, ignored when it is 0.
+
+    `init_inputs`: what `agent.init` is mapped over, every leaf with a leading
+    `num_seeds` axis; default the seed keys (`seed_keys`). A sweep
+    (`nddqn_jax.sweep`) passes its keys with the traced hyper-parameters of each row.
     """
     out_dir = Path(out_dir)
     ckpt_dir = out_dir / "checkpoints"
@@ -533,7 +538,7 @@ def run(
     }
 
     init_fn = over_seeds(agent.init, num_seeds)
-    keys = np.asarray(seed_keys(run_config.seed, num_seeds))
+    keys = np.asarray(seed_keys(run_config.seed, num_seeds)) if init_inputs is None else init_inputs
     state_shape = jax.eval_shape(init_fn, keys)
     shardings = _shardings(state_shape, num_seeds)
     several = jax.process_count() > 1

@@ -39,6 +39,7 @@ from typing import Any, Literal, NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 import optax
 
 from envs import validation as v
@@ -155,6 +156,9 @@ class TrainState(NamedTuple):
     num_updates: jax.Array  # [] i32
     episode_return: jax.Array  # [E] f32, task return (no shaping) of the running episode
     episode_length: jax.Array  # [E] i32
+    # The traced hyper-parameters of a sweep ({name: [] f32}, `traced_values`); empty
+    # (no leaves, so no change to the program or the checkpoints) otherwise.
+    hparams: Any = ()
 
 
 class ChunkMetrics(NamedTuple):
@@ -208,10 +212,73 @@ def beta_schedule(config: DQNConfig) -> optax.Schedule:
 
 def make_optimizer(config: DQNConfig) -> optax.GradientTransformation:
     """Adam (paper Table 1), optionally after global-norm gradient clipping."""
-    adam = optax.adam(config.learning_rate)
-    if config.max_grad_norm is None:
+    return _optimizer(config.learning_rate, config.max_grad_norm)
+
+
+def _optimizer(learning_rate, max_grad_norm) -> optax.GradientTransformation:
+    """`make_optimizer`'s chain for values that may be traced ([] f32 arrays)."""
+    adam = optax.adam(learning_rate)
+    if max_grad_norm is None:
         return adam
-    return optax.chain(optax.clip_by_global_norm(config.max_grad_norm), adam)
+    return optax.chain(optax.clip_by_global_norm(max_grad_norm), adam)
+
+
+# The fields `make_train(config, env, traced=...)` reads from the training state instead
+# of compiling them in as constants, so that one compiled call trains several values of
+# them (`nddqn_jax.sweep`). Every other field is a switch, a shape or a step count.
+TRACEABLE_FIELDS = (
+    "learning_rate",
+    "gamma",
+    "tau",
+    "epsilon_start",
+    "epsilon_end",
+    "alpha",
+    "beta0",
+    "beta_final",
+    "max_grad_norm",
+)
+
+
+def traced_values(config: DQNConfig, fields) -> dict[str, np.float32]:
+    """{name: f32} of `config` that `make_train(..., traced=fields)` reads from the state.
+
+    Derived constants (1 - tau, the schedules' spans) are computed here in float64 and
+    rounded to float32 once, as Python constants are in the untraced program, so that a
+    traced value computes the same numbers as the constant would.
+    """
+    fields = set(fields)
+    unknown = sorted(fields - set(TRACEABLE_FIELDS))
+    if unknown:
+        raise ValueError(f"cannot trace {unknown}; traceable fields: {', '.join(TRACEABLE_FIELDS)}")
+    values: dict[str, float] = {}
+    for name in ("learning_rate", "gamma", "alpha"):
+        if name in fields:
+            values[name] = getattr(config, name)
+    if "tau" in fields:
+        values.update(tau=config.tau, one_minus_tau=1.0 - config.tau)
+    if fields & {"epsilon_start", "epsilon_end"}:
+        values.update(
+            epsilon_span=config.epsilon_start - config.epsilon_end, epsilon_end=config.epsilon_end
+        )
+    if fields & {"beta0", "beta_final"}:
+        values.update(beta_span=config.beta0 - config.beta_final, beta_final=config.beta_final)
+    if "max_grad_norm" in fields:
+        if config.max_grad_norm is None:
+            raise ValueError("a traced max_grad_norm needs a number, not None")
+        values["max_grad_norm"] = config.max_grad_norm
+    return {name: np.float32(value) for name, value in values.items()}
+
+
+def _linear(span, end, steps: int) -> optax.Schedule:
+    """optax.linear_schedule(end + span, end, steps), the same operations, for traced
+    `span` (init - end) and `end`."""
+
+    def schedule(count):
+        count = jnp.clip(count - 0, 0, steps)
+        frac = 1 - count / steps
+        return span * (frac**1) + end
+
+    return schedule
 
 
 def td_targets(
@@ -241,14 +308,23 @@ def replay_config(config: DQNConfig) -> replay.ReplayConfig:
     )
 
 
-def make_train(config: DQNConfig, env) -> Agent:
+def make_train(config: DQNConfig, env, traced=()) -> Agent:
     """Static set-up for `config` on `env`; returns the agent's pure functions.
 
     Args:
       config: a validated `DQNConfig`.
       env: a brax-style `Env` for one environment (see the module docstring).
+      traced: names in `TRACEABLE_FIELDS` read from `state.hparams` (given to
+        `init(key, hparams)`, `traced_values`) instead of `config`; vmapping `init`
+        over different hparams trains several values in one call (`nddqn_jax.sweep`).
+        Empty (the default): the program is exactly the untraced one.
     """
     getattr(env, "check_gamma", lambda gamma: None)(config.gamma)  # shaped reward's γ
+    traced = frozenset(traced)
+    traced_values(config, traced)  # validates the names
+    trace_eps = bool(traced & {"epsilon_start", "epsilon_end"})
+    trace_beta = bool(traced & {"beta0", "beta_final"})
+    trace_opt = bool(traced & {"learning_rate", "max_grad_norm"})
     num_envs = config.num_envs
     obs_size = int(env.observation_size)
     num_actions = int(env.action_size)
@@ -268,16 +344,45 @@ def make_train(config: DQNConfig, env) -> Agent:
         zero = jnp.zeros((), jnp.float32)
         return returns.Transition(obs, jnp.zeros((), jnp.int32), zero, zero, obs)
 
-    def init(key: jax.Array) -> TrainState:
-        """A fresh training state for one seed. `key`: a raw [2] u32 PRNG key."""
+    def optimizer_for(hparams) -> optax.GradientTransformation:
+        """The optimiser with the traced learning rate / clip norm, if any are traced."""
+        if not trace_opt:
+            return optimizer
+        return _optimizer(
+            hparams.get("learning_rate", config.learning_rate),
+            hparams["max_grad_norm"] if "max_grad_norm" in traced else config.max_grad_norm,
+        )
+
+    def epsilon_at(hparams, count):
+        if not trace_eps:
+            return epsilon_fn(count)
+        steps = max(config.epsilon_decay_steps, 1)
+        return _linear(hparams["epsilon_span"], hparams["epsilon_end"], steps)(count)
+
+    def beta_at(hparams, count):
+        if not trace_beta:
+            return beta_fn(count)
+        return _linear(hparams["beta_span"], hparams["beta_final"], max(config.beta_steps, 1))(
+            count
+        )
+
+    def init(key: jax.Array, hparams=None) -> TrainState:
+        """A fresh training state for one seed. `key`: a raw [2] u32 PRNG key;
+        `hparams`: `traced_values(...)` of the traced fields (only with `traced`)."""
+        if traced and hparams is None:
+            raise ValueError(f"make_train(..., traced={sorted(traced)}) needs init(key, hparams)")
+        hparams = {k: jnp.asarray(v, jnp.float32) for k, v in (hparams or {}).items()}
         net_key, env_key, run_key = jax.random.split(key, 3)
         params = q_net.init_fn(net_key)
         env_state = env_reset(jax.random.split(env_key, num_envs))
+        buffer = replay.init(buffer_config, example_transition())
+        if "alpha" in traced:
+            buffer = buffer._replace(alpha=hparams["alpha"])
         return TrainState(
             params=params,
             target_params=params,
-            opt_state=optimizer.init(params),
-            replay=replay.init(buffer_config, example_transition()),
+            opt_state=optimizer_for(hparams).init(params),
+            replay=buffer,
             nstep=returns.nstep_init(config.n_step, num_envs, obs_size),
             env_state=env_state,
             key=run_key,
@@ -285,6 +390,7 @@ def make_train(config: DQNConfig, env) -> Agent:
             num_updates=jnp.zeros((), jnp.int32),
             episode_return=jnp.zeros((num_envs,), jnp.float32),
             episode_length=jnp.zeros((num_envs,), jnp.int32),
+            hparams=hparams if traced else (),
         )
 
     def q_values(params, obs):
@@ -312,7 +418,7 @@ def make_train(config: DQNConfig, env) -> Agent:
         target = td_targets(config, q_next_target, q_next_online, batch.reward, batch.discount)
         return target, jnp.all(jnp.isfinite(q_next_target))
 
-    def gradient_update(carry, key, beta):
+    def gradient_update(carry, key, beta, hparams):
         """One sampled batch: TD loss, Adam step, new priorities, soft target update."""
         params, target_params, opt_state, buffer = carry
         batch, indices, weights = replay.sample(buffer, key, batch_size, beta)
@@ -324,12 +430,18 @@ def make_train(config: DQNConfig, env) -> Agent:
         # optax's Adam raises a float to an i32 step count, which strict dtype
         # promotion rejects; standard promotion is what it is written for.
         with jax.numpy_dtype_promotion("standard"):
-            updates, opt_state = optimizer.update(grads, opt_state, params)
+            updates, opt_state = optimizer_for(hparams).update(grads, opt_state, params)
             params = optax.apply_updates(params, updates)
         if config.prioritized:
             buffer = replay.update_priorities(buffer, indices, abs_td)
         # Soft target update every gradient step (tau, paper Table 1).
-        target_params = optax.incremental_update(params, target_params, config.tau)
+        if "tau" in traced:  # optax.incremental_update's operations, 1 - tau from the host
+            tau, keep = hparams["tau"], hparams["one_minus_tau"]
+            target_params = jax.tree.map(
+                lambda new, old: tau * new + keep * old, params, target_params
+            )
+        else:
+            target_params = optax.incremental_update(params, target_params, config.tau)
         finite = finite & jnp.isfinite(loss) & jnp.all(jnp.isfinite(abs_td))
         return (params, target_params, opt_state, buffer), (loss, jnp.mean(abs_td), finite)
 
@@ -338,7 +450,7 @@ def make_train(config: DQNConfig, env) -> Agent:
     def act(state: TrainState, explore_key: jax.Array, action_key: jax.Array):
         """Epsilon-greedy actions in all envs and one env step -> (env_state, action, eps)."""
         obs = state.env_state.obs  # [E, O]
-        epsilon = epsilon_fn(state.env_steps)
+        epsilon = epsilon_at(state.hparams, state.env_steps)
         greedy = greedy_action(state.params, obs)
         random_action = jax.random.randint(action_key, (num_envs,), 0, num_actions, jnp.int32)
         explore = jax.random.uniform(explore_key, (num_envs,)) < epsilon
@@ -360,7 +472,7 @@ def make_train(config: DQNConfig, env) -> Agent:
             done & ~truncated,
             truncated,
             env_state.info["last_obs"],
-            config.gamma,
+            state.hparams["gamma"] if "gamma" in traced else config.gamma,
         )
         # `valid` is all-or-nothing: only the first n - 1 pushes are incomplete.
         buffer = jax.lax.cond(
@@ -381,7 +493,7 @@ def make_train(config: DQNConfig, env) -> Agent:
 
         def run(carry):
             keys = jax.random.split(key, num_updates)
-            update = lambda c, k: gradient_update(c, k, beta)  # noqa: E731
+            update = lambda c, k: gradient_update(c, k, beta, state.hparams)  # noqa: E731
             carry, (loss, abs_td, finite) = jax.lax.scan(update, carry, keys)
             return carry, jnp.sum(loss), jnp.sum(abs_td), jnp.all(finite), num_updates
 
@@ -410,7 +522,7 @@ def make_train(config: DQNConfig, env) -> Agent:
         env_state, action, epsilon = act(state, explore_key, action_key)
         nstep, buffer = store(state, env_state, action)
         env_steps = state.env_steps + num_envs
-        beta = beta_fn(env_steps)
+        beta = beta_at(state.hparams, env_steps)
         (params, target_params, opt_state, buffer), loss_sum, abs_td_sum, finite, count = learn(
             state, buffer, beta, learn_key
         )
@@ -427,6 +539,7 @@ def make_train(config: DQNConfig, env) -> Agent:
             num_updates=state.num_updates + count,
             episode_return=episode_return,
             episode_length=episode_length,
+            hparams=state.hparams,
         )
         return new_state, (records, (loss_sum, abs_td_sum, count, finite, epsilon, beta))
 
