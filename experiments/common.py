@@ -276,6 +276,16 @@ def build_parser(
         "<run dir>/tensorboard/ (needs tensorboardX; metrics.csv is written either way)",
     )
     add_greedy_options(p)
+    p.add_argument(
+        "--sweep",
+        action="append",
+        default=None,
+        metavar="FIELD=V1,V2",
+        help="train every combination of these values x every seed in one compiled call "
+        "(repeat for more fields; DQN family; fields: learning_rate, gamma, tau, "
+        "epsilon_start, epsilon_end, alpha, beta0, beta_final, max_grad_norm; gamma not "
+        "under --reward shaped); one sub-directory per combination, sweep.md and sweep.csv",
+    )
     return p
 
 
@@ -342,7 +352,14 @@ def _main(session: cli.Session, defaults, args, given: set[str], resolve) -> int
     if args.resume:
         if not args.out:
             raise ValueError("--resume needs --out <run directory>")
-        where, saved = cli.read_saved_options(Path(args.out), ("study.json", "config.json"))
+        where, saved = cli.read_saved_options(
+            Path(args.out), ("sweep.json", "study.json", "config.json")
+        )
+        if where.name == "config.json" and "sweep" in saved:
+            raise ValueError(
+                f"--resume: {args.out} is one combination of a sweep; resume the sweep with "
+                f"--resume --out {Path(args.out).parent}"
+            )
         experiment = saved.get("experiment")
         if experiment not in (None, defaults.name):
             raise ValueError(
@@ -362,6 +379,10 @@ def _main(session: cli.Session, defaults, args, given: set[str], resolve) -> int
             setattr(args, name, getattr(defaults, name))
     if args.env not in envs.list_envs():
         raise ValueError(f"unknown env {args.env!r}; registered: {', '.join(envs.list_envs())}")
+    if getattr(args, "sweep", None):
+        from experiments import sweeps
+
+        return sweeps.run(session, defaults, args)
     if args.algo == "all":
         return _run_all(session, defaults, args)
     return _run(session, defaults, args)
@@ -412,6 +433,23 @@ def _run_all(session: cli.Session, defaults: ExperimentDefaults, args) -> int:
 
 def _run(session: cli.Session, defaults: ExperimentDefaults, args) -> int:
     """One algorithm's run of the experiment: `args` to a `RunSpec`, then the pipeline."""
+    from experiments import pipeline
+
+    spec = run_spec(defaults, args)
+    out = Path(args.out) if args.out else _default_out(defaults)
+    pipeline.train_and_evaluate(
+        session,
+        spec,
+        out,
+        resume=bool(args.resume),
+        progress=not args.no_progress,
+        tensorboard=bool(getattr(args, "tensorboard", False)),
+    )
+    return 0
+
+
+def run_spec(defaults: ExperimentDefaults, args):
+    """The `pipeline.RunSpec` of one algorithm's run; ValueError (one line) on bad options."""
     from experiments import pipeline
     from nddqn_jax import train
 
@@ -464,13 +502,4 @@ def _run(session: cli.Session, defaults: ExperimentDefaults, args) -> int:
         reward=args.reward,
         extra_evaluations=not args.quick,
     )
-    out = Path(args.out) if args.out else _default_out(defaults)
-    pipeline.train_and_evaluate(
-        session,
-        spec,
-        out,
-        resume=bool(args.resume),
-        progress=not args.no_progress,
-        tensorboard=bool(getattr(args, "tensorboard", False)),
-    )
-    return 0
+    return spec

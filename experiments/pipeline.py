@@ -174,6 +174,18 @@ def train_and_evaluate(
     session.check(f"after training {spec.algo}, before its evaluation (checkpoint kept)")
     if not main_process:
         return result, None
+    return result, evaluate_and_report(session, spec, out, agent, env, eval_env, result, report)
+
+
+def evaluate_and_report(
+    session: cli.Session, spec: RunSpec, out: Path, agent, env, eval_env, result, report=True
+):
+    """After training: the greedy evaluations (eval.json, eval_paths.npz) and, unless
+    `report=False`, the figures and summary.md of `spec`'s run in `out`; returns the
+    evaluation dict. `env`/`eval_env`: the training and evaluation envs of the run."""
+    from experiments import report as reports
+
+    gamma = {"reward": spec.reward, "shaping_gamma": spec.agent.gamma}
     # A tour evaluated on its own, and on random goals like those it trained on.
     tour_from_random_goals = (
         spec.train_env_overrides.get("task") == "random-goals"
@@ -209,4 +221,4 @@ def train_and_evaluate(
         session.check(f"while writing the figures of {spec.algo} (its training is complete)")
         print(summary)
         print(f"outputs: {out}")
-    return result, evaluation
+    return evaluation
