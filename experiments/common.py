@@ -357,8 +357,8 @@ def _main(session: cli.Session, defaults, args, given: set[str], resolve) -> int
         )
         if where.name == "config.json" and "sweep" in saved:
             raise ValueError(
-                f"--resume: {args.out} is one combination of a sweep; resume the sweep with "
-                f"--resume --out {Path(args.out).parent}"
+                f"--resume: {args.out} is part of the sweep in {Path(args.out).parent}; "
+                f"resume the whole sweep with --resume --out {Path(args.out).parent}"
             )
         experiment = saved.get("experiment")
         if experiment not in (None, defaults.name):

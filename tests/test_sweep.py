@@ -37,6 +37,11 @@ TINY = dict(
 RUN = dict(total_env_steps=240, stop_at_threshold=False)  # 3 chunks
 
 
+def _cli(argv):
+    """The grid CLI in-process, on the devices JAX already started with."""
+    return grid.cli(["--devices", str(jax.local_device_count()), *argv])
+
+
 def _leaves(tree):
     return {
         jax.tree_util.keystr(p): np.asarray(x)
@@ -120,7 +125,7 @@ def test_every_traced_field_at_its_own_value_trains_the_untraced_run(tmp_path):
     ],
 )
 def test_refused_sweeps_are_one_line_errors(spec, words, capsys):
-    code = grid.cli(["--size", "10", "--quick", "--no-progress", "--sweep", spec])
+    code = _cli(["--size", "10", "--quick", "--no-progress", "--sweep", spec])
     err = capsys.readouterr().err.strip()
     assert code == 2
     assert len(err.splitlines()) == 1 and err.startswith("error: ")
@@ -140,7 +145,7 @@ def test_refused_sweeps_are_one_line_errors(spec, words, capsys):
 )
 def test_refused_combinations_with_other_options(extra, words, capsys):
     argv = ["--size", "10", "--quick", "--no-progress", "--sweep", "learning_rate=1e-3", *extra]
-    code = grid.cli(argv)
+    code = _cli(argv)
     err = capsys.readouterr().err.strip()
     assert code == 2 and err.startswith("error: ") and words in err, err
 
@@ -159,7 +164,7 @@ def test_cli_sweep_writes_a_directory_per_combination_and_the_table(tmp_path, ca
         "--size", "10", "--quick", "--no-progress", "--seeds", "2", "--out", str(out),
         "--sweep", "learning_rate=1e-3,3e-3", "--reward", "paper", "--sweep", "gamma=0.9",
     ]  # fmt: skip
-    assert grid.cli(argv) == 0
+    assert _cli(argv) == 0
     capsys.readouterr()
     names = ["learning_rate=0.001,gamma=0.9", "learning_rate=0.003,gamma=0.9"]
     with open(out / "sweep.csv") as f:
@@ -186,3 +191,23 @@ def test_cli_sweep_writes_a_directory_per_combination_and_the_table(tmp_path, ca
         )
         assert name in text
         assert (sub / "summary.md").is_file() and (sub / "episodes.csv").is_file()
+
+    # --resume continues the joint run from its last checkpoint (nothing left to train)
+    # and rewrites the same table; a combination's directory alone is refused, and so
+    # is a contradicting --sweep.
+    before = (out / "sweep.csv").read_text()
+    assert _cli(["--resume", "--out", str(out), "--no-progress"]) == 0
+    assert "resumed from chunk" in capsys.readouterr().out
+    assert (out / "sweep.csv").read_text() == before
+    assert _cli(["--resume", "--out", str(out / names[0])]) == 2
+    assert "part of the sweep in" in capsys.readouterr().err
+    assert _cli(["--resume", "--out", str(out), "--sweep", "learning_rate=1e-2"]) == 2
+    assert "--sweep" in capsys.readouterr().err
+
+
+def test_the_help_lists_every_sweepable_field(capsys):
+    with pytest.raises(SystemExit):
+        grid.cli(["--help"])
+    text = " ".join(capsys.readouterr().out.split())
+    for name in sweep.SWEEPABLE:
+        assert name in text
