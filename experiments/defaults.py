@@ -81,12 +81,12 @@ E2 = dataclasses.replace(E1, name="e2", env="e2")
 # map's start. Measured (NDDQN, grid30, shaped reward, 600k steps, 3 seeds): 0/3 greedy
 # policies reach the target when training always starts at the map's start, 2/3 from
 # random starts. Under the policy-invariant shaping nothing pulls an agent that has never
-# reached the target towards it; random starts put it near the target often. A quarter of
-# the episodes still start at the map's own start (`map_start_fraction`), the pose the
-# evaluation starts from: measured with PPO on grid20 (gamma 0.99, 300k steps, 6 seeds),
-# the greedy policy reached the target from the map's start on 1 of 6 seeds without
-# them (crashing within 5 steps of a start pose it had rarely met) and on 4 of 6 with them.
-GRID_TRAIN_TASK = (("task", "random-starts"), ("map_start_fraction", 0.25))
+# reached the target towards it; random starts put it near the target often. Mixing in the
+# map's own start (`GridConfig.map_start_fraction`) was measured and is off: with a quarter
+# of the episodes there, PPO on grid20 (gamma 0.99, 300k steps, 6 seeds) reached the target
+# from the map's start on 4 of 6 seeds instead of 1, but NDDQN on grid30 (1.2M steps)
+# on 5 of 6 with SPL 0.45, against 6 of 6 with SPL 0.75 without (docs/reward.md).
+GRID_TRAIN_TASK = (("task", "random-starts"),)
 GRID_EVAL_TASK = (("task", "fixed"),)
 
 

@@ -239,7 +239,7 @@ def test_a_grid_run_writes_every_evaluation_section(tmp_path):
             "--no-progress", "--devices", "1", "--out", str(out)]  # fmt: skip
     assert grid.cli(argv) == 0
     config = json.loads((out / "config.json").read_text())
-    assert config["train_env_overrides"] == {"task": "random-starts", "map_start_fraction": 0.25}
+    assert config["train_env_overrides"] == {"task": "random-starts"}
     evaluation = json.loads((out / "eval.json").read_text())
     assert evaluation["random_pairs"]["pooled"]["episodes"] == report.RANDOM_PAIR_EPISODES
     assert "noise_0.05" in evaluation["robustness"]
