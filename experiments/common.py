@@ -501,5 +501,11 @@ def run_spec(defaults: ExperimentDefaults, args):
         label=args.env + (f" ({Path(args.map).name})" if args.map is not None else ""),
         reward=args.reward,
         extra_evaluations=not args.quick,
+        eval_env=defaults.eval_env,
+        # --quick evaluates each section on the quick main evaluation's episode count.
+        sections=tuple(
+            dataclasses.replace(s, episodes=QUICK["eval_episodes"]) if args.quick else s
+            for s in defaults.sections
+        ),
     )
     return spec

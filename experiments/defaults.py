@@ -57,6 +57,22 @@ class ExperimentDefaults:
     agent_overrides: tuple[tuple[str, Any], ...] = ()
     train_env_overrides: tuple[tuple[str, Any], ...] = ()
     eval_env_overrides: tuple[tuple[str, Any], ...] = ()
+    # The main evaluation's env when it is not the training env (None: the same).
+    eval_env: str | None = None
+    # Further named evaluations (`Section`s): eval.json gets one section each.
+    sections: tuple[Section, ...] = ()
+
+
+@dataclasses.dataclass(frozen=True)
+class Section:
+    """A named evaluation of eval.json beyond the main one: `episodes` per seed of env
+    `env` (None: the training env) with `overrides` on top of the run's own (mode,
+    robot), from the fixed evaluation key (`experiments.report.evaluate_sections`)."""
+
+    name: str
+    env: str | None
+    overrides: tuple[tuple[str, Any], ...]
+    episodes: int
 
 
 E1 = ExperimentDefaults(
@@ -74,6 +90,26 @@ E1 = ExperimentDefaults(
     eval_env_overrides=(("task", "tour"),),
 )
 E2 = dataclasses.replace(E1, name="e2", env="e2")
+
+# `python -m experiments.generalise`: train on generated layouts (`scene-random`, E1's
+# training task), evaluate zero-shot. The main evaluation is E1's tour, so that its
+# eval.json compares key for key with experiments.e1's; the sections add E2's tour and
+# random start/goal pairs on the held-out pool (SPL).
+GENERALISE_SECTIONS = (
+    Section("e1_tour", "e1", (("task", "tour"),), 100),
+    Section("e2_tour", "e2", (("task", "tour"),), 100),
+    Section("held_out", None, (("held_out", True), ("task", "random-pairs")), 200),
+)
+GENERALISE = dataclasses.replace(
+    E1,
+    name="generalise",
+    env="scene-random",
+    # E1's budget (400k env steps, 16 envs): not yet chosen by measurement on the
+    # generated layouts, which may need more.
+    eval_env="e1",
+    sections=GENERALISE_SECTIONS,
+)
+GENERALISE_ENVS = ("scene-random", "scene-random-movers")
 
 
 # The grid maps train from random starts (exploring starts: a random free cell and

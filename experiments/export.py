@@ -280,7 +280,7 @@ def run_robot(config: dict[str, Any]):
     import envs
     from envs.registry import apply_overrides
 
-    name = config["env"]
+    name = config.get("eval_env") or config["env"]
     if name not in envs.list_envs():
         raise ValueError(f"the run's env {name!r} is not registered here")
     overrides = {**config.get("env_overrides", {}), **config.get("eval_env_overrides", {})}

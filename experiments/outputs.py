@@ -729,7 +729,7 @@ def make_eval_env(run: Run):
 
     config = run.config
     overrides = {**config.get("env_overrides", {}), **config.get("eval_env_overrides", {})}
-    return envs.make(config["env"], **overrides)
+    return envs.make(config.get("eval_env") or config["env"], **overrides)
 
 
 def scene_drawing(run: Run) -> dict[str, Any]:

@@ -41,6 +41,9 @@ class RunSpec:
       extra_evaluations: also evaluate on random goals and under noise and start
         jitter (`experiments.report.evaluate_and_write`); off for `--quick` runs, whose
         untrained policies these would only time.
+      eval_env: the main evaluation's env name when it is not `env` (None: `env`).
+      sections: named evaluations beyond the main one (`experiments.defaults.Section`),
+        one eval.json section each, run even by `--quick` runs.
     """
 
     experiment: str
@@ -57,6 +60,12 @@ class RunSpec:
     label: str | None = None
     reward: str = "shaped"
     extra_evaluations: bool = True
+    eval_env: str | None = None
+    sections: tuple[Any, ...] = ()
+
+    @property
+    def eval_env_name(self) -> str:
+        return self.eval_env or self.env
 
     def config_json(self) -> dict[str, Any]:
         """config.json of the run (what `experiments.outputs` and `--resume` read)."""
@@ -73,6 +82,10 @@ class RunSpec:
             "eval_episodes": self.eval_episodes,
             "quick": self.quick,
         }
+        if self.eval_env is not None:
+            config["eval_env"] = self.eval_env
+        if self.sections:
+            config["sections"] = [dataclasses.asdict(section) for section in self.sections]
         if self.cli is not None:
             config["cli"] = self.cli
         return config
@@ -125,7 +138,9 @@ def train_and_evaluate(
     # The shaped reward's discount is the learner's own (make_train checks it).
     gamma = {"reward": spec.reward, "shaping_gamma": spec.agent.gamma}
     env = make_env(session, spec.env, **gamma, **spec.env_overrides, **spec.train_env_overrides)
-    eval_env = make_env(session, spec.env, **gamma, **spec.env_overrides, **spec.eval_env_overrides)
+    eval_env = make_env(
+        session, spec.eval_env_name, **gamma, **spec.env_overrides, **spec.eval_env_overrides
+    )
     agent = make_agent(spec, env)
     main_process = is_main_process()  # only process 0 of a multi-process run writes
     if main_process:
@@ -202,7 +217,7 @@ def evaluate_and_report(
         pairs_task = {"task": "random-goals", "num_goals": 1}
     if spec.extra_evaluations and pairs_task is not None:
         pairs_overrides = {**spec.env_overrides, **spec.eval_env_overrides, **pairs_task}
-        random_pairs_env = make_env(session, spec.env, **gamma, **pairs_overrides)
+        random_pairs_env = make_env(session, spec.eval_env_name, **gamma, **pairs_overrides)
     evaluation = reports.evaluate_and_write(
         out,
         agent,
@@ -213,6 +228,7 @@ def evaluate_and_report(
         random_goals_env=env if tour_from_random_goals and spec.extra_evaluations else None,
         random_pairs_env=random_pairs_env,
         robustness=spec.extra_evaluations,
+        sections=section_envs(session, spec.sections, spec.env, {**gamma, **spec.env_overrides}),
     )
     session.check(f"during the evaluation of {spec.algo} (its training is complete)")
     if report:
@@ -222,3 +238,16 @@ def evaluate_and_report(
         print(summary)
         print(f"outputs: {out}")
     return evaluation
+
+
+def section_envs(session: cli.Session, sections, train_env: str, overrides: dict[str, Any]):
+    """`{name: (env, episodes)}` of `sections` (`experiments.defaults.Section`s), each
+    env built with the run's `overrides` (reward, mode, robot) under the section's own;
+    a section without an env uses `train_env`."""
+    return {
+        s.name: (
+            make_env(session, s.env or train_env, **overrides, **dict(s.overrides)),
+            s.episodes,
+        )
+        for s in sections
+    }

@@ -319,6 +319,7 @@ def evaluate_and_write(
     random_goals_env=None,
     random_pairs_env=None,
     robustness: bool = True,
+    sections: dict[str, tuple[Any, int]] | None = None,
 ):
     """Greedy evaluation of every seed; writes eval.json and eval_paths.npz.
 
@@ -332,7 +333,8 @@ def evaluate_and_write(
       one random goal; SPL against each pair's own shortest path), when given;
     - `robustness`: the main task under range noise of each of `NOISE_STDS`, and from
       a jittered start (`JITTER`, MJX scenes only), `num_episodes` each;
-      `robustness=False` skips it.
+      `robustness=False` skips it;
+    - `sections`: `{name: (env, episodes)}`, one section each (`evaluate_sections`).
     Per-leg success counts the targets reached over the targets attempted (a failed
     episode attempted one more); `pooled` adds 95 % Wilson intervals over episodes.
     """
@@ -389,12 +391,39 @@ def evaluate_and_write(
             "jitter": {"radius_m": JITTER[0], "max_angle_rad": JITTER[1]},
             **rows,
         }
+    if sections:
+        evaluation.update(evaluate_sections(agent, params, sections, num_seeds))
     (out / "eval.json").write_text(json.dumps(_nan_to_none(evaluation), indent=2))
     movers = {} if results.movers is None else {"movers": np.asarray(results.movers)}
     np.savez_compressed(
         out / "eval_paths.npz", poses=np.asarray(results.poses), outcome=results.outcome, **movers
     )
     return evaluation
+
+
+def evaluate_sections(agent, params, sections: dict[str, tuple[Any, int]], num_seeds: int):
+    """`{name: section}` for each `name: (env, episodes)` of `sections`, plus `sections`
+    (their names in order): `episodes` per seed on `env` from the fixed `EVAL_KEY`,
+    each with `per_seed`, `aggregate`, `pooled` (`_section`), SPL where the episodes
+    carry their shortest path, `collision_classes` with movers, and, on a layout pool,
+    `pool` (which pool) and `layouts` (each episode's layout index; the fixed key gives
+    every seed the same episodes)."""
+    fixed_keys = np.stack([np.asarray(jax.random.PRNGKey(EVAL_KEY))] * num_seeds)
+    out: dict[str, Any] = {"sections": list(sections)}
+    for name, (env, episodes) in sections.items():
+        results = _evaluator(agent, env, episodes)(params, fixed_keys)
+        section = {
+            **_section(results, num_seeds, None, episodes, _action_duration(env)),
+            **_collision_section(env, results),
+        }
+        if results.layout is not None:
+            config = env.config
+            section["pool"] = {"held_out": bool(getattr(config, "held_out", False)),
+                               "layout_seed": getattr(config, "layout_seed", None),
+                               "num_layouts": int(env.num_layouts)}  # fmt: skip
+            section["layouts"] = np.asarray(results.layout)[0].tolist()
+        out[name] = section
+    return out
 
 
 def stop_section(result, run_config) -> dict[str, Any]:
@@ -490,7 +519,7 @@ def _wilson_text(low_high) -> str:
     return f"[{low:.3f}, {high:.3f}]"
 
 
-def _section_row(name: str, section: dict[str, Any]) -> str:
+def _section_row(name: str, section: dict[str, Any], timeouts: bool = False) -> str:
     agg, pool = section["aggregate"], section["pooled"]
     success = f"{pool['successes'] / max(pool['episodes'], 1):.3f}"
     legs = "n/a"
@@ -500,10 +529,26 @@ def _section_row(name: str, section: dict[str, Any]) -> str:
     collision = agg.get("collision_rate", {}).get("mean", math.nan)
     spl = agg.get("spl", {}).get("mean")
     spl = "n/a" if spl is None or not math.isfinite(spl) else f"{spl:.3f}"
+    timeout = f" {agg.get('timeout_rate', {}).get('mean', math.nan):.3f} |" if timeouts else ""
     return (
         f"| {name} | {pool['episodes']} | {success} {_wilson_text(pool['success_wilson95'])} "
-        f"| {legs} | {collision:.3f} | {spl} |"
+        f"| {legs} | {collision:.3f} |{timeout} {spl} |"
     )
+
+
+def sections_table(evaluation: dict[str, Any]) -> list[str]:
+    """summary.md's table of the named sections (`evaluate_sections`), if any."""
+    names = evaluation.get("sections") or []
+    if not names:
+        return []
+    return [
+        "",
+        "Zero-shot evaluations (every episode of every seed; 95 % Wilson score intervals):",
+        "",
+        "| section | episodes | success | per-leg success | collision rate | time-out rate | SPL |",
+        "|---|---|---|---|---|---|---|",
+        *(_section_row(name, evaluation[name], timeouts=True) for name in names),
+    ]
 
 
 def _sections_markdown(evaluation: dict[str, Any]) -> list[str]:
@@ -584,6 +629,7 @@ def write_summary(out: Path, algo: str, env_name: str, result, evaluation, run_c
                 f"episodes, {conv['wall_s']:.1f} s"
             )
     lines += _sections_markdown(evaluation)
+    lines += sections_table(evaluation)
     text = "\n".join(lines) + "\n"
     (out / "summary.md").write_text(text)
     return text

@@ -99,7 +99,7 @@ def run(session: cli.Session, defaults, args) -> int:
         session, spec.env, **gamma, **spec.env_overrides, **spec.train_env_overrides
     )
     eval_env = pipeline.make_env(
-        session, spec.env, **gamma, **spec.env_overrides, **spec.eval_env_overrides
+        session, spec.eval_env_name, **gamma, **spec.env_overrides, **spec.eval_env_overrides
     )
     agent, inputs = sweep.make_sweep(spec.agent, env, combos, num_seeds, seed)
     joint = dataclasses.replace(spec.run, num_seeds=len(combos) * num_seeds)

@@ -43,6 +43,9 @@ class EvalResult(NamedTuple):
     shortest: Any = None
     # [N, 2] f32 first target of each episode (the grid's random pairs, a scene's task).
     target: Any = None
+    # [N] i32 layout index of each episode in the env's pool (``info["layout"]`` of the
+    # generated scenes, ``scene-random``); None for envs without a pool index.
+    layout: Any = None
 
 
 def noisy_observation(
@@ -131,6 +134,7 @@ def make_evaluate(
         movers0 = movers_of(state)
         shortest = state.info.get("shortest")
         target = state.info.get("target")
+        layout = state.info.get("layout")
         if target is None and "task" in state.info:
             target = state.info["task"].target
 
@@ -164,6 +168,6 @@ def make_evaluate(
             recorded, movers = recorded
             movers = jnp.concatenate([movers0[None], movers], axis=0)
         poses = jnp.concatenate([first, recorded], axis=0)
-        return EvalResult(ret, length, outcome, path, poses, legs, movers, shortest, target)
+        return EvalResult(ret, length, outcome, path, poses, legs, movers, shortest, target, layout)
 
     return evaluate
