@@ -31,6 +31,7 @@ EXPERIMENT = ("--quick", "--no-progress")
 SMOKE_OPTIONS = {
     "experiments.e1": EXPERIMENT,
     "experiments.e2": EXPERIMENT,
+    "experiments.generalise": EXPERIMENT,
     "experiments.grid": EXPERIMENT,
     "experiments.ablation": EXPERIMENT,
     "experiments.oracle": ("--quick",),

@@ -28,7 +28,7 @@ COMMANDS = [
 
 
 def _parser(module: str, words: list[str]):
-    from experiments import ablation, common, defaults, figures, grid
+    from experiments import ablation, common, defaults, figures, generalise, grid
 
     if module == "experiments.ablation":
         return ablation.build_parser()
@@ -36,6 +36,8 @@ def _parser(module: str, words: list[str]):
         return common.build_parser(defaults.grid_defaults(10), "", grid._add_options)
     if module in ("experiments.e1", "experiments.e2"):
         return common.build_parser(getattr(defaults, module[-2:].upper()), "")
+    if module == "experiments.generalise":
+        return common.build_parser(defaults.GENERALISE, "", generalise._add_options)
     if module == "experiments.figures":
         return figures.build_parser()
     return None
@@ -44,6 +46,7 @@ def _parser(module: str, words: list[str]):
 def test_the_readme_documents_the_main_commands():
     modules = {shlex.split(c)[2] for c in COMMANDS}
     assert {"experiments.e1", "experiments.grid", "experiments.ablation"} <= modules
+    assert "experiments.generalise" in modules
     # ... and CI runs them all: none is skipped by a name that merely contains a skip key
     assert {"experiments.export", "experiments.replay", "experiments.figures"} <= modules
 
