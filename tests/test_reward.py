@@ -240,7 +240,24 @@ def path_and_circles(env, tour_plan):
     return out
 
 
-@pytest.mark.parametrize("name", envs.list_envs())
+# Scenes that draw a new layout every episode have no one start, target and plan to
+# replay; they step through the same scene code and reward as E1 (checked below).
+PER_EPISODE_LAYOUTS = ("scene-random", "scene-random-movers")
+
+
+def test_per_episode_layout_scenes_share_e1s_reward():
+    from envs.mjx.env import MjxSceneEnv as SceneEnv
+
+    for name in PER_EPISODE_LAYOUTS:
+        env = envs.make(name, auto_reset=False)
+        # Its step swaps in the episode's layout and calls MjxSceneEnv.step.
+        assert isinstance(env, SceneEnv), name
+        assert env.config.reward == envs.default_config("e1").reward, name
+
+
+@pytest.mark.parametrize(
+    "name", [n for n in envs.list_envs() if n not in PER_EPISODE_LAYOUTS]
+)
 def test_planned_path_beats_circling_and_every_never_reaching_policy(name, tour_plan):
     env = build(name)
     reward = env.config.reward
