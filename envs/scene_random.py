@@ -44,11 +44,11 @@ import numpy as np
 from brax.envs.base import State
 from mujoco import mjx
 
-from envs import episode, render, scene_pool
+from envs import render, scene_pool
 from envs import robot as rb
 from envs.layouts import SceneLayout
 from envs.mjx.config import SceneConfig
-from envs.mjx.env import METRIC_NAMES, MjxSceneEnv, TaskState, _leg_metrics, _mjx_promotion
+from envs.mjx.env import MjxSceneEnv, TaskState, _mjx_promotion
 from envs.mjx.geometry import MoverState, robot_clearance
 from envs.mjx.mjcf import GROUP_OBSTACLE
 
@@ -359,31 +359,8 @@ class RandomSceneEnv(MjxSceneEnv):
         and/or a ``MoverState``; later auto-resets draw as usual. (With ``pose`` in the
         random-pairs task, ``info["shortest"]`` is still the pair's start's.)"""
         episode_key, carry_key = jax.random.split(rng)
-        (robot_state, obs, task, movers, data), choice = self._episode(
-            episode_key, pose, movers, layout
-        )
-        zero = jnp.zeros((), jnp.float32)
-        info = episode.episode_info(
-            {},
-            robot=robot_state,
-            key=carry_key,
-            truncated=zero,
-            last_obs=obs,
-            last_pose=robot_state.pose,
-            path=robot_state.metrics,
-            task=task,
-            movers=movers,
-            legs=_leg_metrics(task),
-            **choice,
-        )
-        return State(
-            pipeline_state=data,
-            obs=obs,
-            reward=zero,
-            done=zero,
-            metrics=episode.zero_metrics(METRIC_NAMES),
-            info=info,
-        )
+        fresh, choice = self._episode(episode_key, pose, movers, layout)
+        return self._first_state(fresh, carry_key, **choice)
 
     def step(self, state: State, action: jax.Array) -> State:
         """The parent's step on the episode's layout; an auto-reset draws a new one."""

@@ -429,7 +429,12 @@ class MjxSceneEnv(episode.RobotEnv):
         one otherwise); later auto-resets draw fresh episodes as usual.
         """
         episode_key, carry_key = jax.random.split(rng)
-        robot_state, obs, task, movers, data = self._new_episode(episode_key, pose, movers)
+        return self._first_state(self._new_episode(episode_key, pose, movers), carry_key)
+
+    def _first_state(self, fresh, carry_key: jax.Array, **extra) -> State:
+        """The ``State`` that starts an episode from ``_new_episode``'s ``fresh`` (robot
+        state, obs, task, movers, physics data); ``extra`` adds info entries."""
+        robot_state, obs, task, movers, data = fresh
         zero = jnp.zeros((), jnp.float32)
         info = episode.episode_info(
             {},
@@ -442,6 +447,7 @@ class MjxSceneEnv(episode.RobotEnv):
             task=task,
             movers=movers,
             legs=_leg_metrics(task),
+            **extra,
         )
         return State(
             pipeline_state=data,
