@@ -48,7 +48,7 @@ from envs import render, scene_pool
 from envs import robot as rb
 from envs.layouts import SceneLayout
 from envs.mjx.config import SceneConfig
-from envs.mjx.env import MjxSceneEnv, TaskState, _mjx_promotion
+from envs.mjx.env import MjxSceneEnv, _mjx_promotion, fresh_task
 from envs.mjx.geometry import MoverState, robot_clearance
 from envs.mjx.mjcf import GROUP_OBSTACLE
 
@@ -339,13 +339,7 @@ class RandomSceneEnv(MjxSceneEnv):
             robot_state, obs = rb.robot_reset(
                 config.robot, pose, target, noise_key, lambda _: ranges
             )
-            legs = config.num_legs
-            task = TaskState(
-                target=target,
-                leg=jnp.zeros((), jnp.int32),
-                leg_steps=jnp.zeros((legs,), jnp.int32),
-                leg_length=jnp.zeros((legs,), jnp.float32),
-            )
+            task = fresh_task(target, config.num_legs)
             data = self._physics_data(pose, movers) if config.mode == "dynamic" else None
         return (robot_state, obs, task, movers, data), choice
 

@@ -31,17 +31,8 @@ from nddqn_jax.agents import dqn
 from nddqn_jax.evaluate import make_evaluate
 from nddqn_jax.logs import read_csv
 from tests.test_evaluate import FIRST, MAX_STEPS, ScriptedEvalEnv, action_for, policy
+from tests.test_train import CHUNK_STEPS, SMALL  # the tiny agent of the loop tests
 
-SMALL = dict(
-    num_envs=4,
-    iterations_per_chunk=16,
-    updates_per_iteration=1,
-    learning_starts=32,
-    batch_size=16,
-    capacity=512,
-    hidden_sizes=(16,),
-)
-CHUNK_STEPS = 4 * 16
 TIMING = {"wall_s", "eval_s", "env_steps_per_s"}
 RATES = ("success_rate", "per_leg_success", "collision_rate", "timeout_rate")
 

@@ -105,6 +105,16 @@ class TaskState(NamedTuple):
     leg_length: jax.Array
 
 
+def fresh_task(target: jax.Array, num_legs: int) -> TaskState:
+    """A task at its first leg toward ``target``, nothing travelled yet."""
+    return TaskState(
+        target=target,
+        leg=jnp.zeros((), jnp.int32),
+        leg_steps=jnp.zeros((num_legs,), jnp.int32),
+        leg_length=jnp.zeros((num_legs,), jnp.float32),
+    )
+
+
 class LegMetrics(NamedTuple):
     """Per-leg metrics of an episode: ``steps [L]`` i32, ``length [L]`` f32 metres,
     ``reached [L]`` bool (leg ``k`` ends at the k-th target of the task)."""
@@ -406,13 +416,7 @@ class MjxSceneEnv(episode.RobotEnv):
         else:
             ranges = self._ranges(pose, movers.pos)
         robot_state, obs = rb.robot_reset(config.robot, pose, target, noise_key, lambda _: ranges)
-        legs = config.num_legs
-        task = TaskState(
-            target=target,
-            leg=jnp.zeros((), jnp.int32),
-            leg_steps=jnp.zeros((legs,), jnp.int32),
-            leg_length=jnp.zeros((legs,), jnp.float32),
-        )
+        task = fresh_task(target, config.num_legs)
         data = self._physics_data(pose, movers) if config.mode == "dynamic" else None
         return robot_state, obs, task, movers, data
 
