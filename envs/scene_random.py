@@ -49,7 +49,7 @@ from envs import robot as rb
 from envs.layouts import SceneLayout
 from envs.mjx.config import SceneConfig
 from envs.mjx.env import MjxSceneEnv, _mjx_promotion, fresh_task
-from envs.mjx.geometry import MoverState, robot_clearance
+from envs.mjx.geometry import robot_clearance
 from envs.mjx.mjcf import GROUP_OBSTACLE
 
 TASKS = ("random-goals", "random-pairs")
@@ -328,13 +328,7 @@ class RandomSceneEnv(MjxSceneEnv):
                     target_key, self._goal_table, pose[:2], config.min_goal_distance
                 )
             pose = jnp.asarray(pose, jnp.float32)
-            if movers is None:
-                movers = self._new_movers(mover_key, pose[:2])
-            else:
-                movers = MoverState(
-                    jnp.asarray(movers.pos, jnp.float32).reshape(self.num_movers, 2),
-                    jnp.asarray(movers.vel, jnp.float32).reshape(self.num_movers, 2),
-                )
+            movers = self._episode_movers(mover_key, pose, movers)
             ranges = self._ranges(pose, movers.pos)
             robot_state, obs = rb.robot_reset(
                 config.robot, pose, target, noise_key, lambda _: ranges

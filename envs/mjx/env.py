@@ -316,6 +316,16 @@ class MjxSceneEnv(episode.RobotEnv):
         vel = speed * jnp.stack([jnp.cos(heading), jnp.sin(heading)], axis=-1)
         return MoverState(pos.astype(jnp.float32), vel.astype(jnp.float32))
 
+    def _episode_movers(self, key: jax.Array, pose: jax.Array, movers=None) -> MoverState:
+        """The movers an episode starts with: ``movers`` as f32 ``[M, 2]`` arrays when
+        given, else fresh ones drawn from ``key`` away from ``pose``."""
+        if movers is None:
+            return self._new_movers(key, pose[:2])
+        return MoverState(
+            jnp.asarray(movers.pos, jnp.float32).reshape(self.num_movers, 2),
+            jnp.asarray(movers.vel, jnp.float32).reshape(self.num_movers, 2),
+        )
+
     def _new_patrol(self, key: jax.Array, robot_xy: jax.Array) -> MoverState:
         """Patrolling movers at a random phase of their loops: of 16 candidate phases
         (each mover its own), the first that puts every mover at least
@@ -401,13 +411,7 @@ class MjxSceneEnv(episode.RobotEnv):
             heading = jax.random.uniform(heading_key, (), jnp.float32, -jnp.pi, jnp.pi)
             pose = jnp.concatenate([xy, heading[None]])
         target = self._first_target(target_key, pose)
-        if movers is None:
-            movers = self._new_movers(mover_key, pose[:2])
-        else:
-            movers = MoverState(
-                jnp.asarray(movers.pos, jnp.float32).reshape(self.num_movers, 2),
-                jnp.asarray(movers.vel, jnp.float32).reshape(self.num_movers, 2),
-            )
+        movers = self._episode_movers(mover_key, pose, movers)
         if at_start:
             ranges = self._start_static_ranges
             if self.num_movers:
