@@ -10,4 +10,5 @@ SUBCOMMANDS = {
     "train": "experiments.bench.train",
     "soak": "experiments.bench.soak",
     "scale": "experiments.bench.scale",
+    "gpu": "experiments.bench.gpu",
 }

@@ -63,37 +63,44 @@ def _sizes(text: str) -> list[int]:
     return sizes
 
 
-def _env_rows(args) -> list[dict]:
+def env_row(env, num_envs: int, steps: int, repeats: int) -> dict:
+    """One env row: `vmap(env.step)` over `num_envs` envs for `steps` random-action steps
+    in one jitted scan (sharded over every device when N divides by their count),
+    timed `repeats` times after one warm-up call; `first_call_s` includes compilation."""
     import jax
 
-    import envs
     from experiments.bench.env import _rollout_fn
 
+    devices = jax.devices() if num_envs % jax.device_count() == 0 else jax.devices()[:1]
+    rollout, shard = _rollout_fn(env, num_envs, steps, devices)
+    keys = jax.random.split(jax.random.key(0), num_envs)
+    box = [shard(jax.jit(jax.vmap(env.reset))(keys))]
+    key = jax.random.key(1)
+
+    def call(rollout=rollout, box=box, key=key):
+        box[0], total = rollout(box[0], key)
+        jax.block_until_ready(total)
+
+    start = time.perf_counter()
+    call()
+    first_call_s = time.perf_counter() - start
+    timing = time_call(call, warmup=0, repeats=repeats)
+    return {
+        "kind": "env",
+        "num_envs": num_envs,
+        "host_devices": jax.device_count(),
+        "devices": len(devices),  # used: N not divisible by the count runs on one
+        "first_call_s": first_call_s,
+        "env_steps_per_s": num_envs * steps / timing["median_s"],
+        **timing,
+    }
+
+
+def _env_rows(args) -> list[dict]:
+    import envs
+
     env = envs.make(args.env)
-    rows = []
-    for num_envs in _sizes(args.num_envs):
-        devices = jax.devices() if num_envs % jax.device_count() == 0 else jax.devices()[:1]
-        rollout, shard = _rollout_fn(env, num_envs, args.steps, devices)
-        keys = jax.random.split(jax.random.key(0), num_envs)
-        box = [shard(jax.jit(jax.vmap(env.reset))(keys))]
-        key = jax.random.key(1)
-
-        def call(rollout=rollout, box=box, key=key):
-            box[0], total = rollout(box[0], key)
-            jax.block_until_ready(total)
-
-        timing = time_call(call, warmup=1, repeats=args.repeats)
-        rows.append(
-            {
-                "kind": "env",
-                "num_envs": num_envs,
-                "host_devices": jax.device_count(),
-                "devices": len(devices),  # used: N not divisible by the count runs on one
-                "env_steps_per_s": num_envs * args.steps / timing["median_s"],
-                **timing,
-            }
-        )
-    return rows
+    return [env_row(env, n, args.steps, args.repeats) for n in _sizes(args.num_envs)]
 
 
 def _train_agent(env_name: str, num_envs: int, iterations: int, updates: int):
@@ -113,44 +120,52 @@ def _train_agent(env_name: str, num_envs: int, iterations: int, updates: int):
     return dqn.make_train(config, envs.make(env_name))
 
 
-def _train_rows(args) -> list[dict]:
+def train_row(env_name: str, num_envs: int, iterations: int, updates: int, repeats: int) -> dict:
+    """One train row: NDDQN's jitted `train_chunk` (one seed, `num_envs` envs,
+    `iterations` iterations of `updates` gradient updates), timed `repeats` times from
+    a state whose replay buffer is already past `learning_starts`."""
     import jax
 
     from nddqn_jax import train
 
-    rows = []
-    for num_envs in _sizes(args.train_num_envs):
-        agent = _train_agent(args.env, num_envs, args.iterations, args.updates)
-        chunk = jax.jit(agent.train_chunk, donate_argnums=0)
-        state = jax.jit(agent.init)(train.seed_keys(0, 1)[0])
-        # Warm-up: compile, then enough chunks to fill the buffer past learning_starts
-        # (so that every timed chunk does its full share of gradient updates).
-        steps_per_chunk = num_envs * args.iterations
-        for _ in range(2 + -(-agent.config.learning_starts // steps_per_chunk)):
-            state, metrics, _ = chunk(state)
+    agent = _train_agent(env_name, num_envs, iterations, updates)
+    chunk = jax.jit(agent.train_chunk, donate_argnums=0)
+    state = jax.jit(agent.init)(train.seed_keys(0, 1)[0])
+    # Warm-up: compile, then enough chunks to fill the buffer past learning_starts
+    # (so that every timed chunk does its full share of gradient updates).
+    steps_per_chunk = num_envs * iterations
+    start = time.perf_counter()
+    for _ in range(2 + -(-agent.config.learning_starts // steps_per_chunk)):
+        state, metrics, _ = chunk(state)
+    jax.block_until_ready(metrics)
+    warmup_s = time.perf_counter() - start
+    samples, updates_done = [], []
+    for _ in range(repeats):
+        done_before = int(metrics.num_updates)
+        start = time.perf_counter()
+        state, metrics, _ = chunk(state)
         jax.block_until_ready(metrics)
-        samples, updates = [], []
-        for _ in range(args.repeats):
-            done_before = int(metrics.num_updates)
-            start = time.perf_counter()
-            state, metrics, _ = chunk(state)
-            jax.block_until_ready(metrics)
-            samples.append(time.perf_counter() - start)
-            updates.append(int(metrics.num_updates) - done_before)
-        timing = summarize(samples)
-        rows.append(
-            {
-                "kind": "train",
-                "num_envs": num_envs,
-                "devices": 1,
-                "updates_per_iteration": args.updates,
-                "env_steps_per_s": steps_per_chunk / timing["median_s"],
-                # Counted from the chunk metrics, not assumed from the config.
-                "updates_per_s": statistics.median(updates) / timing["median_s"],
-                **timing,
-            }
-        )
-    return rows
+        samples.append(time.perf_counter() - start)
+        updates_done.append(int(metrics.num_updates) - done_before)
+    timing = summarize(samples)
+    return {
+        "kind": "train",
+        "num_envs": num_envs,
+        "devices": 1,
+        "updates_per_iteration": updates,
+        "warmup_s": warmup_s,
+        "env_steps_per_s": steps_per_chunk / timing["median_s"],
+        # Counted from the chunk metrics, not assumed from the config.
+        "updates_per_s": statistics.median(updates_done) / timing["median_s"],
+        **timing,
+    }
+
+
+def _train_rows(args) -> list[dict]:
+    return [
+        train_row(args.env, n, args.iterations, args.updates, args.repeats)
+        for n in _sizes(args.train_num_envs)
+    ]
 
 
 def _compile_row(args) -> list[dict]:
