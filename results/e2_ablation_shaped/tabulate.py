@@ -1,0 +1,68 @@
+"""RESULTS.md's E2 ablation under the shaped reward, from the files beside this script.
+
+    python results/e2_ablation_shaped/tabulate.py
+
+Each row reads `<name>_eval.json`, the eval.json of one `python -m experiments.e2`
+run (NDDQN, 400 000 env steps per seed, its robot options in ROWS). Tour success is
+the mean over seeds with a 95 % Student-t interval over seeds, then the pooled rate
+with its 95 % Wilson interval over every tour; per-leg success is pooled over tours.
+Rows whose file is missing are printed as "not run".
+"""
+
+import json
+import sys
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
+from experiments.stats import format_ci, mean_ci  # noqa: E402
+
+HERE = Path(__file__).resolve().parent
+# name, frames, control interval (s), sensors, the command's robot options
+ROWS = (
+    ("paper", 1, 1.0, "5 front (paper)", ""),
+    ("frames2", 2, 1.0, "5 front", "--range-frames 2"),
+    ("frames4", 4, 1.0, "5 front", "--range-frames 4"),
+    ("dt05", 1, 0.5, "5 front", "--action-duration 0.5"),
+    ("rays17", 1, 1.0, "17 front", "--rays 17"),
+    ("fan360", 1, 1.0, "16 over 360°", "--rays 16 --fan 360"),
+    ("combo", 4, 0.5, "17 front", "--range-frames 4 --action-duration 0.5 --rays 17"),
+)
+
+
+def row(name, frames, interval, sensors, options) -> str:
+    path = HERE / f"{name}_eval.json"
+    if not path.is_file():
+        return f"| {frames} | {interval:g} | {sensors} | not run | | | | | `{options}` |"
+    e = json.loads(path.read_text())
+    tours = [m["success_rate"] for m in e["per_seed"]]
+    mean, half, n = mean_ci(tours)
+    pooled = e["pooled"]
+    low, high = pooled["success_wilson95"]
+    legs = pooled["legs_reached"] / pooled["legs_attempted"]
+    goals = e["random_goals"]["pooled"]
+    shares = e["collision_classes"]["shares"]
+    kinds = ("static", "mover_seen", "mover_unseen")
+    classes = " / ".join(f"{100 * shares[k]:.0f} %" for k in kinds)
+    cells = [
+        str(frames),
+        f"{interval:g}",
+        sensors,
+        f"{format_ci(mean, half, n, decimals=2)} (n={n})",
+        f"{pooled['successes'] / pooled['episodes']:.3f} [{low:.3f}, {high:.3f}]",
+        f"{legs:.3f}",
+        f"{goals['successes'] / goals['episodes']:.3f}",
+        classes,
+        f"`{options}`" if options else "(defaults)",
+    ]
+    return "| " + " | ".join(cells) + " |"
+
+
+if __name__ == "__main__":
+    print(
+        "| frames | interval s | sensors | tour success, mean over seeds [95 %] "
+        "| pooled tours [95 % Wilson] | per leg | 7 random goals "
+        "| collisions static / mover seen / unseen | `python -m experiments.e2 --seeds 4` plus |"
+    )
+    print("|" + "---|" * 9)
+    for spec in ROWS:
+        print(row(*spec))
