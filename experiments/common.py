@@ -507,5 +507,6 @@ def run_spec(defaults: ExperimentDefaults, args):
             dataclasses.replace(s, episodes=QUICK["eval_episodes"]) if args.quick else s
             for s in defaults.sections
         ),
+        train_only_overrides=robot_options.train_overrides(args, args.env),
     )
     return spec

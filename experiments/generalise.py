@@ -37,7 +37,8 @@ from experiments.defaults import GENERALISE_ENVS, QUICK
 # (--quick), the devices, and the evaluation robot's mode and options (the
 # observation must keep the policy's size). Everything else is the run's own.
 POLICY_OPTIONS = {"policy_from", "out", "quick", "devices", "no_progress", "mode",
-                  *(o for o in robot_options.OPTIONS if o != "mover_speed")}  # fmt: skip
+                  *(o for o in robot_options.OPTIONS
+                    if o not in ("mover_speed", "train_movers"))}  # fmt: skip
 
 
 def _add_options(p: argparse.ArgumentParser) -> None:

@@ -29,7 +29,9 @@ class RunSpec:
     Attributes:
       experiment: the experiment that wrote it (`e1`, `grid`, `ablation`, ...).
       env: registered env name; `env_overrides` apply to training and evaluation,
-        `train_env_overrides` / `eval_env_overrides` to one of them (e.g. the task).
+        `train_env_overrides` / `eval_env_overrides` to one of them (e.g. the task);
+        `train_only_overrides` change the training env alone, never an evaluation's
+        (`--train-movers`: the random-goal evaluation then gets the scene's own).
       algo: `nddqn`, an ablation preset, `dqn` or `ppo`; `agent` its validated config.
       run: the `nddqn_jax.train.RunConfig`.
       eval_episodes: greedy evaluation episodes per seed.
@@ -62,6 +64,7 @@ class RunSpec:
     extra_evaluations: bool = True
     eval_env: str | None = None
     sections: tuple[Any, ...] = ()
+    train_only_overrides: dict[str, Any] = dataclasses.field(default_factory=dict)
 
     @property
     def eval_env_name(self) -> str:
@@ -74,6 +77,7 @@ class RunSpec:
             "env": self.env,
             "env_overrides": self.env_overrides,
             "train_env_overrides": self.train_env_overrides,
+            "train_only_overrides": self.train_only_overrides,
             "eval_env_overrides": self.eval_env_overrides,
             "algo": self.algo,
             "reward": self.reward,
@@ -137,7 +141,14 @@ def train_and_evaluate(
     session.check("before training (nothing trained yet)")
     # The shaped reward's discount is the learner's own (make_train checks it).
     gamma = {"reward": spec.reward, "shaping_gamma": spec.agent.gamma}
-    env = make_env(session, spec.env, **gamma, **spec.env_overrides, **spec.train_env_overrides)
+    env = make_env(
+        session,
+        spec.env,
+        **gamma,
+        **spec.env_overrides,
+        **spec.train_env_overrides,
+        **spec.train_only_overrides,
+    )
     eval_env = make_env(
         session, spec.eval_env_name, **gamma, **spec.env_overrides, **spec.eval_env_overrides
     )
@@ -218,6 +229,12 @@ def evaluate_and_report(
     if spec.extra_evaluations and pairs_task is not None:
         pairs_overrides = {**spec.env_overrides, **spec.eval_env_overrides, **pairs_task}
         random_pairs_env = make_env(session, spec.eval_env_name, **gamma, **pairs_overrides)
+    random_goals_env = None
+    if tour_from_random_goals and spec.extra_evaluations:
+        random_goals_env = env  # the training task, with the scene's own movers
+        if spec.train_only_overrides:
+            goals = {**spec.env_overrides, **spec.train_env_overrides}
+            random_goals_env = make_env(session, spec.env, **gamma, **goals)
     evaluation = reports.evaluate_and_write(
         out,
         agent,
@@ -225,7 +242,7 @@ def evaluate_and_report(
         result,
         spec.eval_episodes,
         spec.run,
-        random_goals_env=env if tour_from_random_goals and spec.extra_evaluations else None,
+        random_goals_env=random_goals_env,
         random_pairs_env=random_pairs_env,
         robustness=spec.extra_evaluations,
         sections=section_envs(session, spec.sections, spec.env, {**gamma, **spec.env_overrides}),

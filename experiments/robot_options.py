@@ -1,12 +1,15 @@
 """The experiments' robot and mover options: their CLI flags and the env overrides they give.
 
 `add_options(parser)` adds `--range-frames`, `--action-duration`, `--rays`, `--fan`,
-`--action-set` and `--mover-speed` to an experiment's parser (`experiments.common`);
-`env_overrides(args, env_name)` checks them and returns the `envs.make` overrides
-they stand for (fields of the env's `RobotConfig`, and of an E2 scene's layout for
-`--mover-speed`). The overrides apply to the training env and every evaluation env,
-and are recorded in config.json's `env_overrides` (what the export and the replay
-read back); the options themselves are in its `cli` entry (what `--resume` reads).
+`--action-set`, `--mover-speed` and `--train-movers` to an experiment's parser
+(`experiments.common`); `env_overrides(args, env_name)` checks them and returns the
+`envs.make` overrides they stand for (fields of the env's `RobotConfig`, and of an E2
+scene's layout for `--mover-speed`). Those overrides apply to the training env and
+every evaluation env, and are recorded in config.json's `env_overrides` (what the
+export and the replay read back); the options themselves are in its `cli` entry (what
+`--resume` reads). `train_overrides(args, env_name)` gives the one option that changes
+the training env only, `--train-movers` (more bouncing movers while training, the
+scene's own in every evaluation), recorded as config.json's `train_only_overrides`.
 An option left out keeps the env's own default. docs/robot.md describes the robot.
 """
 
@@ -17,7 +20,10 @@ import math
 from typing import Any
 
 # The options of this module, as `argparse` dests (all default to None: the env's own).
-OPTIONS = ("range_frames", "action_duration", "rays", "fan", "action_set", "mover_speed")
+OPTIONS = (
+    "range_frames", "action_duration", "rays", "fan", "action_set", "mover_speed",
+    "train_movers",
+)  # fmt: skip
 FANS = ("front", "360")
 ACTION_SETS = ("paper", "paper-stop")
 
@@ -69,6 +75,14 @@ def add_options(parser: argparse.ArgumentParser) -> None:
         help="speed of E2's moving cylinders (e2: 0.4 bouncing, e2-patrol: 0.2 along "
         "its segments; E2 scenes only)",
     )
+    parser.add_argument(
+        "--train-movers",
+        type=int,
+        default=None,
+        metavar="M",
+        help="train among M bouncing cylinders instead of the scene's own (e2, e2-static); "
+        "every evaluation keeps the scene's (E2: 2)",
+    )
 
 
 def sensor_angles(rays: int, fan: str = "front") -> tuple[float, ...]:
@@ -93,7 +107,7 @@ def env_overrides(args: argparse.Namespace, env_name: str) -> dict[str, Any]:
     from envs import robot as rb
     from envs.layouts import E2_FAMILY
 
-    given = {name: getattr(args, name, None) for name in OPTIONS}
+    given = {name: getattr(args, name, None) for name in OPTIONS if name != "train_movers"}
     overrides: dict[str, Any] = {}
     if all(value is None for value in given.values()):
         return overrides
@@ -137,3 +151,28 @@ def env_overrides(args: argparse.Namespace, env_name: str) -> dict[str, Any]:
             raise ValueError(f"--mover-speed must be a speed >= 0 in m/s, got {speed}")
         overrides["mover_speed"] = speed
     return overrides
+
+
+def train_overrides(args: argparse.Namespace, env_name: str) -> dict[str, Any]:
+    """The training env's own overrides: `--train-movers M` gives the scene's layout M
+    movers (`num_movers`, and M start points spread over its free space: every episode
+    draws fresh positions, these only place the MJCF's capsules). Empty without it.
+
+    Raises ValueError for M < 1 or a scene without bouncing or standing movers."""
+    count = getattr(args, "train_movers", None)
+    if count is None:
+        return {}
+    from envs.layouts import E2_FAMILY, get_layout
+
+    if env_name not in E2_FAMILY or env_name == "e2-patrol":
+        raise ValueError(
+            f"--train-movers needs e2 or e2-static (movers drawn at random places), got --env "
+            f"{env_name}"
+            + ("; e2-patrol's movers follow fixed segments" if env_name == "e2-patrol" else "")
+        )
+    if count < 1:
+        raise ValueError(f"--train-movers must be >= 1, got {count}")
+    layout = get_layout(env_name)
+    points = layout.free_points(1.0)
+    picks = [points[(k * len(points)) // count] for k in range(count)]
+    return {"num_movers": count, "mover_starts": tuple(tuple(map(float, p)) for p in picks)}

@@ -91,6 +91,23 @@ def test_overrides_reach_the_env_config():
     assert scene.layout.mover_speed == 0.1 and scene.layout.mover_motion == "patrol"
 
 
+def test_train_movers_change_the_training_scene_only():
+    from envs.registry import apply_overrides
+
+    args = _args(train_movers=6)
+    assert robot_options.env_overrides(args, "e2") == {}  # evaluations keep E2's two
+    over = robot_options.train_overrides(args, "e2")
+    layout = apply_overrides(envs.default_config("e2"), over).layout
+    starts = np.asarray(layout.mover_starts)
+    assert layout.num_movers == 6 and starts.shape == (6, 2)
+    assert len({tuple(p) for p in starts.tolist()}) == 6  # six distinct places
+    assert np.all(layout.clearance(starts) >= 1.0 - 1e-9)  # in free space, 1 m from boxes
+    assert robot_options.train_overrides(_args(), "e2") == {}
+    for env_name, value in (("e2-patrol", 4), ("e1", 4), ("e2", 0)):
+        with pytest.raises(ValueError, match="--train-movers"):
+            robot_options.train_overrides(_args(train_movers=value), env_name)
+
+
 class _ScriptedE2:
     """An env with E2's drawing: enough for `write_figures`."""
 
