@@ -10,11 +10,13 @@ use (default sizes: 512 training layouts, 128 held-out ones). ``scene-random-mov
 adds E2's two bouncing capsules.
 
 The env is ``envs.mjx.env.MjxSceneEnv`` on an MJCF with ``max_boxes`` box geoms
-(unused ones parked outside the arena), whose per-layout arrays are swapped in while
-a step or reset is traced: the exact clearance's boxes, the movers' bounce boxes, the
-goal and mover point tables, and the ``mjx.Model``'s ``geom_pos``, ``geom_size`` and
-``geom_rbound`` (the batched-model pattern: under ``vmap`` every env steps its own
-model, no Python loop). ``info["layout"]`` is the running episode's layout index.
+(unused ones parked outside the arena). Its ``_scene(k)`` gathers layout ``k`` of the
+pool into the parent's ``SceneArrays``: the exact clearance's boxes, the movers'
+bounce boxes, the goal and mover point tables, and an ``mjx.Model`` whose
+``geom_pos``, ``geom_size`` and ``geom_rbound`` are the layout's (the batched-model
+pattern: under ``vmap`` every env steps its own model, no Python loop). The parent's
+step and reset take that value as an argument, so they run unchanged on any layout.
+``info["layout"]`` is the running episode's layout index.
 
 - ``kinematic`` mode: exact arcs; ranges are an exact 2-D ray cast against the
   layout's boxes, the arena walls and the capsules (``cast_ranges``: the sensors
@@ -32,7 +34,6 @@ down the geodesic field; ``info["shortest"]`` is the pair's geodesic length for 
 
 from __future__ import annotations
 
-import contextlib
 import dataclasses
 from functools import cached_property
 from typing import ClassVar
@@ -48,7 +49,7 @@ from envs import render, scene_pool
 from envs import robot as rb
 from envs.layouts import SceneLayout
 from envs.mjx.config import SceneConfig
-from envs.mjx.env import MjxSceneEnv, _mjx_promotion, fresh_task
+from envs.mjx.env import MjxSceneEnv, PointTable, SceneArrays, _mjx_promotion, fresh_task
 from envs.mjx.geometry import robot_clearance
 from envs.mjx.mjcf import GROUP_OBSTACLE
 
@@ -231,7 +232,6 @@ class RandomSceneEnv(MjxSceneEnv):
                 pool, spec, config.pairs_per_layout, config.pair_seed, config.min_pair_distance
             )
             self._pairs = jax.tree_util.tree_map(jnp.asarray, self.pairs)
-        self._base_geometry, self._base_model = self.geometry, self.mjx_model
 
     # -- the pool ----------------------------------------------------------------
 
@@ -244,53 +244,46 @@ class RandomSceneEnv(MjxSceneEnv):
         boxes = self.pool.boxes[k, : self.pool.num_boxes[k]]
         return scene_pool.layout_of(boxes, self.config.spec, f"{self.config.layout.name}-{k}")
 
-    @contextlib.contextmanager
-    def _on_layout(self, k):
-        """While tracing: the parent's per-scene attributes are layout ``k``'s."""
-        names = ("geometry", "mjx_model", "_box_lo", "_box_hi", "_goal_table", "_mover_table")
-        saved = {name: getattr(self, name) for name in names}
+    # -- per-scene pieces the parent calls ---------------------------------------
+
+    def _scene(self, layout: jax.Array) -> SceneArrays:
+        """Layout ``layout`` (``[]`` i32) of the pool as the parent's ``SceneArrays``:
+        the base scene with its box slots overwritten by the layout's boxes, and the
+        layout's padded point tables."""
+        k, base = layout, self._base_scene
         pos, half, rows = self._pool_pos[k], self._pool_half[k], self._geometry_rows
-        geometry = self._base_geometry._replace(
-            box_pos=self._base_geometry.box_pos.at[rows].set(pos),
-            box_half=self._base_geometry.box_half.at[rows].set(half),
+        geometry = base.geometry._replace(
+            box_pos=base.geometry.box_pos.at[rows].set(pos),
+            box_half=base.geometry.box_half.at[rows].set(half),
         )
-        ids, model = self._box_geoms, self._base_model
+        ids, model = self._box_geoms, base.mjx_model
         model = model.replace(
             geom_pos=model.geom_pos.at[ids].set(pos),
             geom_size=model.geom_size.at[ids].set(half),
             geom_rbound=model.geom_rbound.at[ids].set(self._pool_rbound[k]),
         )
-        try:
-            self.geometry, self.mjx_model = geometry, model
-            self._box_lo, self._box_hi = self._pool_lo[k], self._pool_hi[k]
-            self._goal_table = (self._goal_points[k], self._goal_count[k])
-            self._mover_table = (self._mover_points[k], self._mover_count[k])
-            yield
-        finally:
-            for name, value in saved.items():
-                setattr(self, name, value)
+        return SceneArrays(
+            geometry=geometry,
+            mjx_model=model,
+            box_lo=self._pool_lo[k],
+            box_hi=self._pool_hi[k],
+            goal_table=PointTable(self._goal_points[k], self._goal_count[k]),
+            mover_table=PointTable(self._mover_points[k], self._mover_count[k]),
+        )
 
-    # -- per-scene pieces the parent calls ---------------------------------------
-
-    def _draw_point(self, key, table, away_from, min_dist):
-        """The parent's draw over a padded table ``(points [P, 2], count [])``."""
-        points, count = table
-        cand = points[jax.random.randint(key, (16,), 0, count)]
-        dist = jnp.linalg.norm(cand - away_from[None, :], axis=-1)
-        ok = dist >= min_dist
-        return cand[jnp.where(jnp.any(ok), jnp.argmax(ok), jnp.argmax(dist))]
-
-    def _ranges(self, pose: jax.Array, mover_xy: jax.Array) -> jax.Array:
+    def _ranges(self, scene: SceneArrays, pose: jax.Array, mover_xy: jax.Array) -> jax.Array:
+        """Kinematic-mode ranges: ``cast_ranges`` against ``scene``'s boxes (the parent's
+        ``mjx.ray`` cast reads a fixed geom frame, which has the base scene's boxes)."""
         robot = self.config.robot
         return cast_ranges(
-            pose, self._sensor_offsets, self._box_lo, self._box_hi, self.layout.arena_size,
+            pose, self._sensor_offsets, scene.box_lo, scene.box_hi, self.layout.arena_size,
             robot.max_range, mover_xy, self.layout.mover_radius,
         )  # fmt: skip
 
-    def _next_target(self, key, task, pose):
+    def _next_target(self, scene, key, task, pose):
         if self.config.task == "random-pairs":
             return task.target  # one leg: reaching it ends the episode
-        return self._draw_point(key, self._goal_table, pose[:2], self.config.min_goal_distance)
+        return super()._next_target(scene, key, task, pose)
 
     def _choice(self, key: jax.Array, layout=None) -> dict:
         """The episode's ``layout`` (and, random-pairs, ``pair`` and ``shortest``) drawn
@@ -310,34 +303,28 @@ class RandomSceneEnv(MjxSceneEnv):
         """``((robot state, obs, task, movers, physics data or None), choice)``."""
         choice = self._choice(key, layout)
         k = choice["layout"]
+        scene = self._scene(k)
         pose_key, heading_key, target_key, mover_key, noise_key = jax.random.split(key, 5)
         config = self.config
-        with self._on_layout(k):
-            if self.pairs is not None:
-                target = self._pairs.targets[k, choice["pair"]]
-                if pose is None:
-                    pose = self._pairs.starts[k, choice["pair"]]
-            else:
-                if pose is None:
-                    points, count = self._goal_table
-                    xy = points[jax.random.randint(pose_key, (), 0, count)]
-                    heading = jax.random.uniform(heading_key, (), jnp.float32, -jnp.pi, jnp.pi)
-                    pose = jnp.concatenate([xy, heading[None]])
-                pose = jnp.asarray(pose, jnp.float32)
-                target = self._draw_point(
-                    target_key, self._goal_table, pose[:2], config.min_goal_distance
-                )
+        if self.pairs is not None:
+            target = self._pairs.targets[k, choice["pair"]]
+            if pose is None:
+                pose = self._pairs.starts[k, choice["pair"]]
             pose = jnp.asarray(pose, jnp.float32)
-            movers = self._episode_movers(mover_key, pose, movers)
-            ranges = self._ranges(pose, movers.pos)
-            robot_state, obs = rb.robot_reset(
-                config.robot, pose, target, noise_key, lambda _: ranges
-            )
-            task = fresh_task(target, config.num_legs)
-            data = self._physics_data(pose, movers) if config.mode == "dynamic" else None
+        else:
+            if pose is None:
+                pose = self._random_pose(scene, pose_key, heading_key)
+            pose = jnp.asarray(pose, jnp.float32)
+            target = self._first_target(scene, target_key, pose)
+        movers = self._episode_movers(scene, mover_key, pose, movers)
+        ranges = self._ranges(scene, pose, movers.pos)
+        robot_state, obs = rb.robot_reset(config.robot, pose, target, noise_key, lambda _: ranges)
+        task = fresh_task(target, config.num_legs)
+        data = self._physics_data(scene, pose, movers) if config.mode == "dynamic" else None
         return (robot_state, obs, task, movers, data), choice
 
     def _new_episode(self, key, pose=None, movers=None):
+        """The parent's fresh episode (used by its auto-reset), on a drawn layout."""
         return self._episode(key, pose, movers)[0]
 
     # -- brax Env contract -----------------------------------------------------------
@@ -353,8 +340,7 @@ class RandomSceneEnv(MjxSceneEnv):
     def step(self, state: State, action: jax.Array) -> State:
         """The parent's step on the episode's layout; an auto-reset draws a new one."""
         info = state.info
-        with self._on_layout(info["layout"]):
-            new = super().step(state, action)
+        new = self._step_on(self._scene(info["layout"]), state, action)
         if not self.config.auto_reset:
             return new
         # The parent's auto-reset used the 4th split of the key (MjxSceneEnv.step).
@@ -368,23 +354,21 @@ class RandomSceneEnv(MjxSceneEnv):
     @cached_property
     def _batched(self):
         def ranges(k, pose, m):
-            with self._on_layout(k):
-                return self._ranges(pose, m)
+            return self._ranges(self._scene(k), pose, m)
 
         def mjx_ranges(k, pose, m):
-            with self._on_layout(k):
-                data = mjx.make_data(self.mjx_model)
-                if self.num_movers:
-                    z = jnp.broadcast_to(self.geometry.mover_z, (self.num_movers, 1))
-                    mocap = data.mocap_pos.at[self.mover_mocap].set(jnp.concatenate([m, z], -1))
-                    data = data.replace(mocap_pos=mocap)
-                with _mjx_promotion():
-                    data = mjx.kinematics(self.mjx_model, data)
-                return self._cast(data, pose)
+            scene = self._scene(k)
+            data = mjx.make_data(scene.mjx_model)
+            if self.num_movers:
+                z = jnp.broadcast_to(scene.geometry.mover_z, (self.num_movers, 1))
+                mocap = data.mocap_pos.at[self.mover_mocap].set(jnp.concatenate([m, z], -1))
+                data = data.replace(mocap_pos=mocap)
+            with _mjx_promotion():
+                data = mjx.kinematics(scene.mjx_model, data)
+            return self._cast(scene, data, pose)
 
         def clearance(k, xy, m):
-            with self._on_layout(k):
-                return robot_clearance(self.geometry, xy, m)
+            return robot_clearance(self._scene(k).geometry, xy, m)
 
         vm = lambda f: jax.jit(jax.vmap(f, in_axes=(None, 0, 0)))
         return {"ranges": vm(ranges), "mjx": vm(mjx_ranges), "clearance": vm(clearance)}

@@ -250,7 +250,7 @@ def test_per_episode_layout_scenes_share_e1s_reward():
 
     for name in PER_EPISODE_LAYOUTS:
         env = envs.make(name, auto_reset=False)
-        # Its step swaps in the episode's layout and calls MjxSceneEnv.step.
+        # Its step is MjxSceneEnv._step_on on the episode's layout (SceneArrays).
         assert isinstance(env, SceneEnv), name
         assert env.config.reward == envs.default_config("e1").reward, name
 

@@ -39,6 +39,13 @@ the first observation of the next episode, ``info["last_obs"]`` the true last on
 names; ``success`` is the whole task done. ``state.pipeline_state`` is the
 ``mjx.Data`` in dynamic mode and ``None`` in kinematic mode.
 
+The arrays that describe the scene an episode runs on (collision geometry, the
+``mjx.Model``, the movers' bounce boxes, the tables of free points) travel as one
+explicit ``SceneArrays`` value: ``MjxSceneEnv._scene`` returns it, and a step or a
+reset passes it down to every helper that reads the scene. E1 and E2 have one scene,
+so theirs is a constant; ``envs.scene_random`` gathers the episode's layout from a
+pool instead, and reuses this step and reset unchanged.
+
 Known MJX 3.17 pitfalls handled here: ``mjx.ray`` needs a ``<material>`` in the model,
 skips alpha-0 geoms and wants a static ``geomgroup`` tuple; after ``mjx.step`` the
 geom poses are those before the step, so ``mjx.kinematics`` runs before casting;
@@ -68,6 +75,7 @@ from envs import robot as rb
 from envs.mjx.config import SceneConfig
 from envs.mjx.geometry import (
     MoverState,
+    SceneGeometry,
     move_movers,
     patrol_movers,
     patrol_start,
@@ -124,6 +132,34 @@ class LegMetrics(NamedTuple):
     reached: jax.Array
 
 
+class PointTable(NamedTuple):
+    """Points of free space to draw from: the first ``count`` rows of ``points``
+    (``[P, 2]`` f32; ``count`` ``[]`` i32). A pooled scene pads every layout's table
+    to one length ``P``, so ``count`` may be less than ``P``; a fixed scene's table
+    is full."""
+
+    points: jax.Array
+    count: jax.Array
+
+
+class SceneArrays(NamedTuple):
+    """The arrays of the scene an episode runs on: everything a step or a reset reads
+    that may differ from one episode's scene to another's.
+
+    geometry: the exact clearance's ``SceneGeometry``; mjx_model: the ``mjx.Model``
+    that ``mjx.step`` and ``mjx.ray`` run on; box_lo, box_hi: ``[B, 2]`` corners of
+    the boxes the movers bounce off; goal_table: ``PointTable`` of random starts and
+    targets; mover_table: ``PointTable`` of the movers' starts.
+    """
+
+    geometry: SceneGeometry
+    mjx_model: mjx.Model
+    box_lo: jax.Array
+    box_hi: jax.Array
+    goal_table: PointTable
+    mover_table: PointTable
+
+
 # ---------------------------------------------------------------------------
 # The env
 # ---------------------------------------------------------------------------
@@ -134,8 +170,10 @@ class MjxSceneEnv(episode.RobotEnv):
 
     ``action_size`` is the number of discrete actions (an int action in
     ``[0, action_size)``); ``observation_size`` is ``O`` of ``envs/robot.py``.
-    Introspection: ``mj_model`` (the ``mujoco.MjModel``), ``mjx_model``, ``layout``,
-    ``ranges_at``, ``collides_at``, ``clearance_at``, ``tour_points``.
+    Introspection: ``mj_model`` (the ``mujoco.MjModel``), ``mjx_model``, ``geometry``
+    (the built model's; a subclass's episodes may run on other ``SceneArrays``, see
+    ``_scene``), ``layout``, ``ranges_at``, ``collides_at``, ``clearance_at``,
+    ``tour_points``.
     """
 
     def __init__(self, config: SceneConfig):
@@ -158,12 +196,18 @@ class MjxSceneEnv(episode.RobotEnv):
         )
         self.geometry = scene_geometry(self.mj_model, layout.num_movers)
         boxes = layout.box_array
-        self._box_lo = jnp.asarray(boxes[:, :2] - boxes[:, 2:] / 2)
-        self._box_hi = jnp.asarray(boxes[:, :2] + boxes[:, 2:] / 2)
+        # The scene of the model as built: E1/E2's only scene (``_scene``), and the
+        # template whose box slots a pooled scene overwrites with each layout's.
+        self._base_scene = SceneArrays(
+            geometry=self.geometry,
+            mjx_model=self.mjx_model,
+            box_lo=jnp.asarray(boxes[:, :2] - boxes[:, 2:] / 2),
+            box_hi=jnp.asarray(boxes[:, :2] + boxes[:, 2:] / 2),
+            goal_table=_full_table(layout.free_points(config.goal_clearance)),
+            mover_table=_full_table(layout.free_points(config.mover_clearance)),
+        )
         self.tour_points = np.asarray(layout.tour, np.float32)  # [L, 2]
         self._tour = jnp.asarray(self.tour_points)
-        self._goal_table = jnp.asarray(layout.free_points(config.goal_clearance))
-        self._mover_table = jnp.asarray(layout.free_points(config.mover_clearance))
         self.patrol = layout.mover_motion == "patrol"
         if self.patrol:
             segments = np.asarray(layout.mover_patrols, np.float32).reshape(-1, 2, 2)
@@ -188,32 +232,48 @@ class MjxSceneEnv(episode.RobotEnv):
         start = jnp.asarray([*layout.start, layout.start_heading], jnp.float32)
         self._start_pose = start
         self._start_static_ranges = jax.jit(
-            lambda p: self._cast(self._ray_data, p, STATIC_GEOMGROUP)
+            lambda p: self._cast(self._base_scene, self._ray_data, p, STATIC_GEOMGROUP)
         )(start)
 
     # -- geometry ------------------------------------------------------------
 
-    def _frame_with_movers(self, data: mjx.Data, mover_xy: jax.Array) -> mjx.Data:
+    def _scene(self, layout: jax.Array | None = None) -> SceneArrays:
+        """The ``SceneArrays`` of an episode on layout ``layout``.
+
+        E1/E2 have a single layout, so this is the constant base scene whatever
+        ``layout`` is. A pooled scene (``envs.scene_random``) overrides it to gather
+        layout ``layout`` (``[]`` i32, the episode's ``info["layout"]``) from its pool.
+        """
+        return self._base_scene
+
+    def _frame_with_movers(
+        self, scene: SceneArrays, data: mjx.Data, mover_xy: jax.Array
+    ) -> mjx.Data:
         """``data`` with the capsule geoms moved to ``mover_xy [M, 2]``."""
         if self.num_movers == 0:
             return data
-        z = jnp.broadcast_to(self.geometry.mover_z, (self.num_movers, 1))
+        z = jnp.broadcast_to(scene.geometry.mover_z, (self.num_movers, 1))
         xpos = data.geom_xpos.at[self.mover_geoms].set(jnp.concatenate([mover_xy, z], axis=-1))
         return data.replace(geom_xpos=xpos)
 
     def _cast(
-        self, data: mjx.Data, pose: jax.Array, geomgroup: tuple[bool, ...] = RAY_GEOMGROUP
+        self,
+        scene: SceneArrays,
+        data: mjx.Data,
+        pose: jax.Array,
+        geomgroup: tuple[bool, ...] = RAY_GEOMGROUP,
     ) -> jax.Array:
-        """Five ``mjx.ray`` casts from ``pose [3]`` in the geom frame of ``data`` -> ``[S]``."""
+        """Five ``mjx.ray`` casts on ``scene``'s model from ``pose [3]`` in the geom
+        frame of ``data`` -> ``[S]``."""
         max_range = self.config.robot.max_range
         angles = pose[2] + self._sensor_offsets
-        origin = jnp.stack([pose[0], pose[1], self.geometry.robot_z])
+        origin = jnp.stack([pose[0], pose[1], scene.geometry.robot_z])
         dirs = jnp.stack([jnp.cos(angles), jnp.sin(angles), jnp.zeros_like(angles)], axis=-1)
 
         def one(direction):
             with _mjx_promotion():
                 dist, _ = mjx.ray(
-                    self.mjx_model,
+                    scene.mjx_model,
                     data,
                     origin,
                     direction,
@@ -226,8 +286,11 @@ class MjxSceneEnv(episode.RobotEnv):
         dist = jax.vmap(one)(dirs)
         return jnp.where((dist < 0) | (dist > max_range), max_range, dist).astype(jnp.float32)
 
-    def _ranges(self, pose: jax.Array, mover_xy: jax.Array) -> jax.Array:
-        return self._cast(self._frame_with_movers(self._ray_data, mover_xy), pose)
+    def _ranges(self, scene: SceneArrays, pose: jax.Array, mover_xy: jax.Array) -> jax.Array:
+        """True ranges ``[S]`` from ``pose [3]`` with the movers at ``mover_xy [M, 2]``:
+        ``mjx.ray`` on the base scene's rest-state geom frame (a pooled scene, whose
+        boxes differ per layout, overrides this)."""
+        return self._cast(scene, self._frame_with_movers(scene, self._ray_data, mover_xy), pose)
 
     def _movers_for(self, mover_xy, batch_shape) -> jax.Array:
         """``mover_xy`` ``[M, 2]`` or ``[..., M, 2]`` (default nominal) -> ``[P, M, 2]``."""
@@ -237,11 +300,11 @@ class MjxSceneEnv(episode.RobotEnv):
 
     @cached_property
     def _batched_ranges(self):
-        return jax.jit(jax.vmap(self._ranges))
+        return jax.jit(jax.vmap(lambda pose, m: self._ranges(self._scene(), pose, m)))
 
     @cached_property
     def _batched_clearance(self):
-        return jax.jit(jax.vmap(lambda xy, m: robot_clearance(self.geometry, xy, m)))
+        return jax.jit(jax.vmap(lambda xy, m: robot_clearance(self._scene().geometry, xy, m)))
 
     def scene_drawing(self) -> dict:
         """Keyword arguments of ``envs.render.render_topdown`` that draw this scene."""
@@ -285,20 +348,27 @@ class MjxSceneEnv(episode.RobotEnv):
 
     # -- episode pieces ----------------------------------------------------------
 
-    def _draw_point(self, key: jax.Array, table: jax.Array, away_from: jax.Array, min_dist):
-        """A point of ``table [P, 2]`` at least ``min_dist`` from ``away_from [2]``.
+    def _draw_point(self, key: jax.Array, table: PointTable, away_from: jax.Array, min_dist):
+        """A point of ``table`` at least ``min_dist`` from ``away_from [2]``.
 
         Sixteen candidates; the first far enough wins, else the farthest (so the draw
         never loops and never fails).
         """
-        idx = jax.random.randint(key, (16,), 0, table.shape[0])
-        cand = table[idx]
+        idx = jax.random.randint(key, (16,), 0, table.count)
+        cand = table.points[idx]
         dist = jnp.linalg.norm(cand - away_from[None, :], axis=-1)
         ok = dist >= min_dist
         pick = jnp.where(jnp.any(ok), jnp.argmax(ok), jnp.argmax(dist))
         return cand[pick]
 
-    def _new_movers(self, key: jax.Array, robot_xy: jax.Array) -> MoverState:
+    def _random_pose(self, scene: SceneArrays, xy_key: jax.Array, heading_key: jax.Array):
+        """A random start pose ``[3]``: a point of the goal table, a uniform heading."""
+        table = scene.goal_table
+        xy = table.points[jax.random.randint(xy_key, (), 0, table.count)]
+        heading = jax.random.uniform(heading_key, (), jnp.float32, -jnp.pi, jnp.pi)
+        return jnp.concatenate([xy, heading[None]])
+
+    def _new_movers(self, scene: SceneArrays, key: jax.Array, robot_xy: jax.Array) -> MoverState:
         if self.num_movers == 0:
             empty = jnp.zeros((0, 2), jnp.float32)
             return MoverState(empty, empty)
@@ -308,7 +378,7 @@ class MjxSceneEnv(episode.RobotEnv):
         keys = jax.random.split(pos_key, self.num_movers)
         pos = jax.vmap(
             lambda k: self._draw_point(
-                k, self._mover_table, robot_xy, self.config.mover_start_distance
+                k, scene.mover_table, robot_xy, self.config.mover_start_distance
             )
         )(keys)
         heading = jax.random.uniform(dir_key, (self.num_movers,), jnp.float32, -jnp.pi, jnp.pi)
@@ -316,11 +386,13 @@ class MjxSceneEnv(episode.RobotEnv):
         vel = speed * jnp.stack([jnp.cos(heading), jnp.sin(heading)], axis=-1)
         return MoverState(pos.astype(jnp.float32), vel.astype(jnp.float32))
 
-    def _episode_movers(self, key: jax.Array, pose: jax.Array, movers=None) -> MoverState:
+    def _episode_movers(
+        self, scene: SceneArrays, key: jax.Array, pose: jax.Array, movers=None
+    ) -> MoverState:
         """The movers an episode starts with: ``movers`` as f32 ``[M, 2]`` arrays when
         given, else fresh ones drawn from ``key`` away from ``pose``."""
         if movers is None:
-            return self._new_movers(key, pose[:2])
+            return self._new_movers(scene, key, pose[:2])
         return MoverState(
             jnp.asarray(movers.pos, jnp.float32).reshape(self.num_movers, 2),
             jnp.asarray(movers.vel, jnp.float32).reshape(self.num_movers, 2),
@@ -338,43 +410,51 @@ class MjxSceneEnv(episode.RobotEnv):
         pick = jnp.where(jnp.any(ok), jnp.argmax(ok), jnp.argmax(dist))
         return jax.tree_util.tree_map(lambda a: a[pick], cand)
 
-    def move_movers(self, movers: MoverState, dt: float, num_steps: int):
-        """The movers' motion over ``num_steps`` sub-steps of ``dt``: ``(trajectory
-        [num_steps + 1, M, 2], new MoverState)`` (bounce or patrol, the layout's)."""
+    def move_movers(self, scene: SceneArrays, movers: MoverState, dt: float, num_steps: int):
+        """The movers' motion over ``num_steps`` sub-steps of ``dt`` on ``scene``:
+        ``(trajectory [num_steps + 1, M, 2], new MoverState)`` (bounce or patrol, the
+        layout's)."""
         if self.patrol:
             return patrol_movers(movers, self._patrol_a, self._patrol_b, dt, num_steps)
         layout = self.layout
         return move_movers(
             movers,
-            self._box_lo,
-            self._box_hi,
+            scene.box_lo,
+            scene.box_hi,
             layout.arena_size,
             layout.mover_radius,
             dt,
             num_steps,
         )
 
-    def _first_target(self, key: jax.Array, pose: jax.Array) -> jax.Array:
+    def _first_target(self, scene: SceneArrays, key: jax.Array, pose: jax.Array) -> jax.Array:
         if self.config.task == "tour":
             return self._tour[0]
-        return self._draw_point(key, self._goal_table, pose[:2], self.config.min_goal_distance)
+        return self._draw_point(key, scene.goal_table, pose[:2], self.config.min_goal_distance)
 
-    def _next_target(self, key: jax.Array, task: TaskState, pose: jax.Array) -> jax.Array:
+    def _next_target(
+        self, scene: SceneArrays, key: jax.Array, task: TaskState, pose: jax.Array
+    ) -> jax.Array:
         if self.config.task == "tour":
             return self._tour[jnp.minimum(task.leg + 1, self._tour.shape[0] - 1)]
-        return self._draw_point(key, self._goal_table, pose[:2], self.config.min_goal_distance)
+        return self._draw_point(key, scene.goal_table, pose[:2], self.config.min_goal_distance)
 
-    def _physics_data(self, pose: jax.Array, movers: MoverState) -> mjx.Data:
+    def _physics_data(self, scene: SceneArrays, pose: jax.Array, movers: MoverState) -> mjx.Data:
         data = self._data_template
         qpos = data.qpos.at[:3].set(pose)
         mocap = data.mocap_pos
         if self.num_movers:
-            z = jnp.broadcast_to(self.geometry.mover_z, (self.num_movers, 1))
+            z = jnp.broadcast_to(scene.geometry.mover_z, (self.num_movers, 1))
             mocap = mocap.at[self.mover_mocap].set(jnp.concatenate([movers.pos, z], axis=-1))
         return data.replace(qpos=qpos, qvel=jnp.zeros_like(data.qvel), mocap_pos=mocap)
 
     def _reset_physics(
-        self, data: mjx.Data, done: jax.Array, pose: jax.Array, movers: MoverState
+        self,
+        scene: SceneArrays,
+        data: mjx.Data,
+        done: jax.Array,
+        pose: jax.Array,
+        movers: MoverState,
     ) -> mjx.Data:
         """Where ``done``, put ``data`` back to rest at ``pose`` with the movers placed.
 
@@ -382,7 +462,7 @@ class MjxSceneEnv(episode.RobotEnv):
         ``mjx.Data`` is recomputed from it by the next step (a select over the whole
         pytree would cost as much as a physics step at large batch sizes).
         """
-        fresh = self._physics_data(pose, movers)
+        fresh = self._physics_data(scene, pose, movers)
         return data.replace(
             qpos=jnp.where(done, fresh.qpos, data.qpos),
             qvel=jnp.where(done, fresh.qvel, data.qvel),
@@ -397,31 +477,32 @@ class MjxSceneEnv(episode.RobotEnv):
     ):
         """A fresh episode: (robot state, obs, task, movers, physics data or None).
 
-        ``pose`` / ``movers`` given: start there instead of drawing them.
+        ``pose`` / ``movers`` given: start there instead of drawing them. The episode
+        picks its own scene (``_scene``), so an auto-reset inside ``step`` may start
+        on another scene than the step ran on.
         """
         pose_key, heading_key, target_key, mover_key, noise_key = jax.random.split(key, 5)
         config = self.config
+        scene = self._scene()
         at_start = pose is None and config.task == "tour"
         if pose is not None:
             pose = jnp.asarray(pose, jnp.float32)
         elif at_start:
             pose = self._start_pose
         else:
-            xy = self._goal_table[jax.random.randint(pose_key, (), 0, self._goal_table.shape[0])]
-            heading = jax.random.uniform(heading_key, (), jnp.float32, -jnp.pi, jnp.pi)
-            pose = jnp.concatenate([xy, heading[None]])
-        target = self._first_target(target_key, pose)
-        movers = self._episode_movers(mover_key, pose, movers)
+            pose = self._random_pose(scene, pose_key, heading_key)
+        target = self._first_target(scene, target_key, pose)
+        movers = self._episode_movers(scene, mover_key, pose, movers)
         if at_start:
             ranges = self._start_static_ranges
             if self.num_movers:
-                frame = self._frame_with_movers(self._ray_data, movers.pos)
-                ranges = jnp.minimum(ranges, self._cast(frame, pose, MOVER_GEOMGROUP))
+                frame = self._frame_with_movers(scene, self._ray_data, movers.pos)
+                ranges = jnp.minimum(ranges, self._cast(scene, frame, pose, MOVER_GEOMGROUP))
         else:
-            ranges = self._ranges(pose, movers.pos)
+            ranges = self._ranges(scene, pose, movers.pos)
         robot_state, obs = rb.robot_reset(config.robot, pose, target, noise_key, lambda _: ranges)
         task = fresh_task(target, config.num_legs)
-        data = self._physics_data(pose, movers) if config.mode == "dynamic" else None
+        data = self._physics_data(scene, pose, movers) if config.mode == "dynamic" else None
         return robot_state, obs, task, movers, data
 
     def reset(self, rng: jax.Array) -> State:
@@ -468,9 +549,9 @@ class MjxSceneEnv(episode.RobotEnv):
 
     # -- transitions -----------------------------------------------------------
 
-    def _kinematic_transition(self, robot_state, action, target, mover_path, key):
-        """``robot_step`` with the exact clearance test; ``mover_path [K + 1, M, 2]``."""
-        geometry = self.geometry
+    def _kinematic_transition(self, scene, robot_state, action, target, mover_path, key):
+        """``robot_step`` with ``scene``'s exact clearance test; ``mover_path [K + 1, M, 2]``."""
+        geometry = scene.geometry
 
         def collides_fn(poses):  # [K, 3] at t_1..t_K, movers at the same times
             return jax.vmap(lambda p, m: robot_clearance(geometry, p[:2], m) < 0)(
@@ -484,19 +565,20 @@ class MjxSceneEnv(episode.RobotEnv):
             action,
             target,
             key,
-            lambda p: self._ranges(p, mover_path[-1]),
+            lambda p: self._ranges(scene, p, mover_path[-1]),
             collides_fn,
         )
 
-    def _dynamic_transition(self, data, robot_state, action, target, mover_path, key):
-        """``physics_substeps`` ``mjx.step`` calls, then the shared reward/metrics logic."""
-        config, model = self.config, self.mjx_model
+    def _dynamic_transition(self, scene, data, robot_state, action, target, mover_path, key):
+        """``physics_substeps`` ``mjx.step`` calls on ``scene``'s model, then the shared
+        reward/metrics logic."""
+        config, model = self.config, scene.mjx_model
         dt = config.physics_timestep
         v, omega = rb.action_velocity(config.robot, action)
         # Chord speed of one physics step along its mid heading: a servo that tracks
         # it exactly reproduces the arc of envs/robot.py at the step ends.
         chord = v * jnp.sinc(omega * dt / (2 * jnp.pi))
-        z = jnp.broadcast_to(self.geometry.mover_z, (self.num_movers, 1))
+        z = jnp.broadcast_to(scene.geometry.mover_z, (self.num_movers, 1))
 
         def physics_step(d, mover_xy):
             heading = d.qpos[2] + omega * (dt / 2)
@@ -530,7 +612,7 @@ class MjxSceneEnv(episode.RobotEnv):
             hits,
             target,
             key,
-            lambda p: self._cast(data, p),
+            lambda p: self._cast(scene, data, p),
         )
         # Keep the physics state on the env's pose: yaw wrapped (a hinge has no limit,
         # so float32 would lose precision over long episodes) and, after a collision,
@@ -541,7 +623,12 @@ class MjxSceneEnv(episode.RobotEnv):
         return out, data.replace(qpos=qpos, qvel=qvel)
 
     def _advance_task(
-        self, out: rb.StepResult, task: TaskState, key: jax.Array, length_tm1: jax.Array
+        self,
+        scene: SceneArrays,
+        out: rb.StepResult,
+        task: TaskState,
+        key: jax.Array,
+        length_tm1: jax.Array,
     ):
         """Turn ``robot_step``'s "target reached" into the task's leg switch or success.
 
@@ -564,7 +651,7 @@ class MjxSceneEnv(episode.RobotEnv):
         ).astype(jnp.int32)
         metrics = metrics._replace(outcome=outcome)
         pose = out.state.pose
-        next_target = self._next_target(key, task, pose)
+        next_target = self._next_target(scene, key, task, pose)
         target = jnp.where(advance, next_target, task.target)
         out = rb.continue_after_waypoint(
             config.reward, out, rb.target_distance(pose, target), advance
@@ -593,6 +680,11 @@ class MjxSceneEnv(episode.RobotEnv):
 
     def step(self, state: State, action: jax.Array) -> State:
         """One action for one env; see the module docstring for auto-reset and info."""
+        return self._step_on(self._scene(), state, action)
+
+    def _step_on(self, scene: SceneArrays, state: State, action: jax.Array) -> State:
+        """``step`` with the running episode on ``scene``; an auto-reset's fresh episode
+        picks its own scene (``_new_episode``)."""
         config = self.config
         info = state.info
         key, noise_key, task_key, reset_key = jax.random.split(info["key"], 4)
@@ -602,21 +694,27 @@ class MjxSceneEnv(episode.RobotEnv):
         num_sub = config.physics_substeps if dynamic else config.robot.num_substeps
         if self.num_movers:
             mover_path, movers = self.move_movers(
-                movers, config.robot.action_duration / num_sub, num_sub
+                scene, movers, config.robot.action_duration / num_sub, num_sub
             )
         else:
             mover_path = jnp.zeros((num_sub + 1, 0, 2), jnp.float32)
         if dynamic:
             out, data = self._dynamic_transition(
-                state.pipeline_state, robot_state, action, task.target, mover_path, noise_key
+                scene,
+                state.pipeline_state,
+                robot_state,
+                action,
+                task.target,
+                mover_path,
+                noise_key,
             )
         else:
             out = self._kinematic_transition(
-                robot_state, action, task.target, mover_path, noise_key
+                scene, robot_state, action, task.target, mover_path, noise_key
             )
             data = None
         out, robot_state, obs, task, legs, success, advance, terminated, truncated = (
-            self._advance_task(out, task, task_key, robot_state.metrics.path_length)
+            self._advance_task(scene, out, task, task_key, robot_state.metrics.path_length)
         )
         done = terminated | truncated
         metrics = episode.step_metrics(
@@ -631,7 +729,7 @@ class MjxSceneEnv(episode.RobotEnv):
                 (robot_state, obs, task, movers),
             )
             if dynamic:
-                data = self._reset_physics(data, done, robot_state.pose, movers)
+                data = self._reset_physics(scene, data, done, robot_state.pose, movers)
         new_info = episode.episode_info(
             info,
             robot=robot_state,
@@ -656,6 +754,11 @@ class MjxSceneEnv(episode.RobotEnv):
 
 # ``state.metrics``: the shared ones, then whether the step reached a tour's waypoint.
 METRIC_NAMES = (*episode.METRIC_NAMES, "waypoint")
+
+
+def _full_table(points: np.ndarray) -> PointTable:
+    """A ``PointTable`` of all of ``points [P, 2]``."""
+    return PointTable(jnp.asarray(points), jnp.asarray(points.shape[0], jnp.int32))
 
 
 def _leg_metrics(task: TaskState) -> LegMetrics:
