@@ -8,6 +8,7 @@ round at the segment's ends, and speed x action_duration by hand.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 
 import jax
@@ -30,12 +31,26 @@ def _box_distance(point, box) -> float:
     return math.hypot(dx, dy)
 
 
+@functools.cache
+def _jitted(env):
+    """``env``'s batched ``reset``, ``reset_at`` and ``step`` under jit, built once per
+    env so that repeated rollouts on it reuse one compilation."""
+    return tuple(jax.jit(jax.vmap(f)) for f in (env.reset, env.reset_at, env.step))
+
+
+@pytest.fixture(scope="module", autouse=True)
+def _release_jitted():
+    """Drop ``_jitted``'s envs and compilations when this module's tests are done."""
+    yield
+    _jitted.cache_clear()
+
+
 def _rollout(env, steps: int, seed: int = 0, pose=None, movers=None):
     """``BATCH`` episodes of the action quick-left (a 0.8 m circle), from ``pose`` (and
     ``movers``) when given: the movers' positions and velocities ``[T + 1, B, M, 2]``
     and the steps' ``done [T, B]``."""
-    reset = jax.jit(jax.vmap(env.reset_at if pose is not None else env.reset))
-    step = jax.jit(jax.vmap(env.step))
+    reset_drawn, reset_at, step = _jitted(env)
+    reset = reset_at if pose is not None else reset_drawn
     keys = jax.random.split(jax.random.key(seed), BATCH)
     if pose is None:
         state = reset(keys)
@@ -198,7 +213,7 @@ def test_mover_speed_override_sets_the_displacement_per_step(speed, duration):
     step = np.linalg.norm(np.diff(np.stack(pos), axis=1), axis=-1)  # [H, T, B, M]
     np.testing.assert_allclose(step, speed * duration, rtol=1e-4)
     # Drawn movers (a plain reset) move at the overridden speed too.
-    state = jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.key(1), BATCH))
+    state = _jitted(env)[0](jax.random.split(jax.random.key(1), BATCH))
     np.testing.assert_allclose(
         np.linalg.norm(np.asarray(state.info["movers"].vel), axis=-1), speed, rtol=1e-5
     )

@@ -2,7 +2,8 @@
 
 Every reference here is written from scratch (perimeter sampling for box gaps, a
 deque BFS for reachability, segment-edge intersection for rays), not with the
-module's own helpers.
+module's own helpers. The nearest perimeter sample is found with scipy's k-d tree:
+the same answer as comparing every pair of samples, without the all-pairs cost.
 """
 
 from __future__ import annotations
@@ -14,6 +15,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from scipy.spatial import cKDTree
 
 import envs
 from envs import planning, scene_pool
@@ -62,6 +64,11 @@ def _perimeter(box, step=0.005):
     )
 
 
+def _nearest(points, samples):
+    """Distance from each of ``points [N, 2]`` to its nearest row of ``samples [K, 2]``."""
+    return cKDTree(samples).query(points)[0]
+
+
 def _brute_gap(a, b):
     """Distance between two closed rectangles: 0 if they intersect, else the smallest
     distance between their perimeters (sampled every 5 mm)."""
@@ -69,19 +76,15 @@ def _brute_gap(a, b):
     overlap_y = abs(a[1] - b[1]) <= (a[3] + b[3]) / 2
     if overlap_x and overlap_y:
         return 0.0
-    pa, pb = _perimeter(a), _perimeter(b)
-    return float(np.sqrt(((pa[:, None] - pb[None]) ** 2).sum(-1)).min())
+    return float(_nearest(_perimeter(a), _perimeter(b)).min())
 
 
 def _brute_clearance(points, boxes, size):
-    """Distance from points to the nearest box perimeter or wall (points outside boxes)."""
+    """Distance from points to the nearest box perimeter (sampled every 1 cm) or wall
+    (points outside boxes)."""
     wall = np.minimum.reduce([points[:, 0], size - points[:, 0], points[:, 1], size - points[:, 1]])
     per = np.concatenate([_perimeter(b, 0.01) for b in boxes])
-    best = wall.copy()
-    for chunk in np.array_split(np.arange(len(points)), max(1, len(points) // 256)):
-        d = np.sqrt(((points[chunk, None] - per[None]) ** 2).sum(-1)).min(1)
-        best[chunk] = np.minimum(best[chunk], d)
-    return best
+    return np.minimum(wall, _nearest(points, per))
 
 
 def test_every_layout_keeps_the_passage_rule(env):
@@ -178,11 +181,11 @@ def _brute_ray(origin, angle, boxes, size, movers=(), radius=0.25):
         s = (d[0] * rhs[1] - d[1] * rhs[0]) / den
         if t >= 0 and -1e-9 <= s <= 1 + 1e-9:
             best = min(best, t)
+    ts = np.linspace(0, 5, 50001)  # marching, 0.1 mm
     for m in movers:
-        for t in np.linspace(0, 5, 50001):  # marching, 0.1 mm
-            if np.hypot(*(origin + t * d - m)) <= radius:
-                best = min(best, t)
-                break
+        inside = np.hypot(*(origin + ts[:, None] * d - m).T) <= radius
+        if inside.any():
+            best = min(best, ts[np.argmax(inside)])  # the first sample inside
     return best
 
 
@@ -204,8 +207,8 @@ def test_kinematic_ranges_equal_brute_force_rays(env):
             np.testing.assert_allclose(row, want, atol=1e-4)
 
 
-def test_kinematic_ranges_see_movers():
-    env = envs.make("scene-random-movers", num_layouts=4)
+def test_kinematic_ranges_see_movers(movers_env):
+    env = movers_env  # ranges_at is the kinematic cast whatever the env's mode
     pose = np.asarray(env.pool.goal_points[0, 0].tolist() + [0.0], np.float32)
     mover = pose[:2] + np.asarray([1.0, 0.0], np.float32)
     far = np.asarray([[-5.0, -5.0]], np.float32)
