@@ -12,8 +12,10 @@ Layouts: ``grid10``, ``grid20``, ``grid30`` are committed, seeded layouts stored
 over the robot's own actions, ``shortest_length`` from an 8-connected A* on the map
 inflated by the robot radius; see ``envs/planning.py``). Random mode (``grid10-random``,
 ...) draws, at every reset, one of ``num_maps`` layouts generated and checked solvable
-the same way when the env is built (cached on disk; ``map_seed`` picks the pool, so a
-different seed gives held-out maps). A pool is used because certifying a layout
+the same way when the env is built (cached on disk; ``map_seed`` picks the pool). No
+pool holds the committed layout of its size; ``held_out=True`` gives the held-out pool
+of the same settings, drawn from a separate seed stream and sharing no layout with the
+training pool (``envs.maps.random_pool``). A pool is used because certifying a layout
 needs a search that does not fit inside a jitted step. A user's map file (text or
 PNG, ``GridConfig.map_path``, env ``grid-file``) is read, validated and certified by
 ``envs/map_files.py``, with its own start and target cells.
@@ -43,9 +45,10 @@ a reward without distance terms, builds no field.
 ``reward_safety``, ``reward_progress``, ``reward_shaping`` (the parts of
 ``reward.RewardParts``) and ``success``, ``collision``, ``timeout`` (0/1).
 ``state.info``: ``robot`` (``RobotState``), ``map`` ([] i32 layout index), ``key``,
-``truncation``, ``last_obs``, ``last_pose``, ``path``; in the ``random-pairs`` task
-(``GridConfig.task``) also ``pair`` (target index), ``start`` (pose), ``target`` and
-``shortest`` (the pair's geodesic length, metres) of the running episode.
+``truncation``, ``last_obs``, ``last_pose``, ``path``; in the ``random-pairs`` and
+``random-starts`` tasks (``GridConfig.task``) also ``pair`` (target index, within the
+layout's targets in a pool), ``start`` (pose), ``target`` and ``shortest`` (the pair's
+geodesic length, metres) of the running episode.
 """
 
 from __future__ import annotations
@@ -92,7 +95,11 @@ class GridConfig:
       random_maps: draw a layout from a generated pool at every reset instead of
         using the committed ``grid{size}`` layout.
       num_maps: pool size in random mode.
-      map_seed: seed of the random pool (use another one for held-out maps).
+      map_seed: seed of the random pool (another seed gives another pool).
+      held_out: random mode only: the held-out pool of these settings (``size``,
+        ``num_maps``, ``map_seed``, ``density``, the robot's motion), drawn from its own
+        seed stream and sharing no layout with the training pool
+        (``envs.maps.random_pool``).
       density: fraction of interior cells made obstacles in random layouts.
       robot, reward: the shared robot and reward configs (``envs/robot.py``,
         ``envs/reward.py``).
@@ -109,8 +116,11 @@ class GridConfig:
         built, at least ``min_pair_distance`` metres away along the free space
         (``planning.random_pairs``); ``info["shortest"]`` is the pair's geodesic
         length, for SPL. ``"random-starts"``: the same random starts, to the map's own
-        target (exploring starts for training; evaluate on ``"fixed"``). Single-map
-        envs only.
+        target (exploring starts for training; evaluate on ``"fixed"``). In random
+        mode each layout has its own ``num_pair_targets`` targets and starts, drawn
+        when the env is built; an episode draws its layout, then its pair. Each target
+        has a distance field on the device (``[M * T, NY, NX]`` f32: 64 layouts of
+        grid30 with 4 targets each are about 90 MB).
       map_start_fraction: in the ``random-starts`` task, the probability that an
         episode starts at the map's own start pose instead of a random cell (0: never).
     """
@@ -119,6 +129,7 @@ class GridConfig:
     random_maps: bool = False
     num_maps: int = 64
     map_seed: int = 0
+    held_out: bool = False
     density: float = 0.2
     robot: rb.RobotConfig = dataclasses.field(default_factory=lambda: _default_robot(10))
     reward: RewardConfig = dataclasses.field(default_factory=RewardConfig)
@@ -140,6 +151,10 @@ class GridConfig:
             raise ValueError(f"num_maps must be an int >= 1, got {self.num_maps!r}")
         if not isinstance(self.map_seed, int):
             raise ValueError(f"map_seed must be an int, got {self.map_seed!r}")
+        if not isinstance(self.held_out, bool):
+            raise ValueError(f"held_out must be a bool, got {self.held_out!r}")
+        if self.held_out and not self.random_maps:
+            raise ValueError("held_out=True needs random_maps=True (a pool to hold out)")
         if not 0.0 <= self.density < 0.6:
             raise ValueError(f"density must be in [0, 0.6), got {self.density}")
         if not isinstance(self.robot, rb.RobotConfig):
@@ -173,8 +188,6 @@ class GridConfig:
                 raise ValueError(f"{name} needs map_path (it moves a file map's mark)")
         if self.task not in GRID_TASKS:
             raise ValueError(f"task must be one of {GRID_TASKS}, got {self.task!r}")
-        if self.task != "fixed" and self.random_maps:
-            raise ValueError(f"task={self.task!r} needs one map (not random_maps=True)")
         if not (isinstance(self.num_pair_targets, int) and self.num_pair_targets >= 1):
             raise ValueError(f"num_pair_targets must be an int >= 1, got {self.num_pair_targets!r}")
         if not isinstance(self.pair_seed, int):
@@ -246,6 +259,7 @@ class GridEnv(episode.RobotEnv):
                 seed=config.map_seed,
                 density=config.density,
                 robot=config.robot,
+                held_out=config.held_out,
             )
         elif config.map_path is not None:
             pool = [
@@ -288,17 +302,30 @@ class GridEnv(episode.RobotEnv):
         self._target = jnp.asarray(self.target)
         self.pairs = None
         if config.task != "fixed":
-            self.pairs = planning.random_pairs(
-                pool[0].occupancy,
-                self.start_pose[:2],
-                radius=config.robot.radius,
-                num_targets=config.num_pair_targets,
-                seed=config.pair_seed,
-                min_distance=config.min_pair_distance,
-                resolution=self.field_resolution,
-                targets=self.target[None] if config.task == "random-starts" else None,
-            )
-            self._pairs = jax.tree_util.tree_map(jnp.asarray, self.pairs)
+            own = config.task == "random-starts"  # the map's own target: its field is known
+            tables = [
+                planning.random_pairs(
+                    p.occupancy,
+                    self.start_pose[:2],
+                    radius=config.robot.radius,
+                    num_targets=config.num_pair_targets,
+                    seed=config.pair_seed,
+                    min_distance=config.min_pair_distance,
+                    resolution=self.field_resolution,
+                    targets=self.target[None] if own else None,
+                    fields=self.distance_fields[k][None]
+                    if own and self.distance_fields is not None
+                    else None,
+                )
+                for k, p in enumerate(pool)
+            ]
+            stacked, counts = _stack_pairs(tables)
+            # One map: its table; a pool: the tables padded and stacked ([M, ...] leaves).
+            self.pairs = tables[0] if len(pool) == 1 else stacked
+            # On the device: the fields once, [M * T, NY, NX] (`_pair_field` indexes them).
+            self._pair_fields = jnp.asarray(stacked.fields.reshape(-1, *stacked.fields.shape[2:]))
+            self._pairs = jax.tree_util.tree_map(jnp.asarray, stacked._replace(fields=None))
+            self._pair_count = jnp.asarray(counts)
         # True ranges at the start of every layout: a reset is then a lookup.
         self._start_ranges = jax.jit(
             jax.vmap(lambda m: pose_ranges(self._layouts, config.robot, self._start_pose, m))
@@ -388,16 +415,21 @@ class GridEnv(episode.RobotEnv):
         if self._fields is None:
             return None
         if pair is not None:
-            fields = self._pairs.fields
-            return lambda pose: field_lookup(fields, pose[:2], self.field_resolution, pair)
+            fields, index = self._pair_fields, self._pair_field(map_index, pair)
+            return lambda pose: field_lookup(fields, pose[:2], self.field_resolution, index)
         return lambda pose: field_lookup(self._fields, pose[:2], self.field_resolution, map_index)
 
-    def _draw_pair(self, key: jax.Array) -> dict:
-        """A random-pairs episode's pair from ``key``: ``{"pair": [] i32 target index,
-        "start": [3] pose, "target": [2], "shortest": [] f32 metres}``."""
+    def _pair_field(self, map_index, pair):
+        """Index of the field of target ``pair`` of layout ``map_index`` in ``_pair_fields``."""
+        return map_index * self._pairs.targets.shape[1] + pair
+
+    def _draw_pair(self, key: jax.Array, map_index: jax.Array) -> dict:
+        """A random-pairs episode's pair on layout ``map_index`` from ``key``: ``{"pair":
+        [] i32 target index, "start": [3] pose, "target": [2], "shortest": [] f32 metres}``."""
         target_key, start_key, heading_key = jax.random.split(key, 3)
-        pairs = self._pairs
-        pair = jax.random.randint(target_key, (), 0, pairs.targets.shape[0], dtype=jnp.int32)
+        pairs = jax.tree_util.tree_map(lambda x: x[map_index], self._pairs)
+        count = self._pair_count[map_index]
+        pair = jax.random.randint(target_key, (), 0, count, dtype=jnp.int32)
         logits = jnp.where(pairs.valid[pair], 0.0, -jnp.inf)
         start = jax.random.categorical(start_key, logits)
         jitter = self.config.pair_heading_jitter
@@ -410,7 +442,10 @@ class GridEnv(episode.RobotEnv):
                 jax.random.fold_in(key, 1), self.config.map_start_fraction
             )
             pose = jnp.where(at_map_start, self._start_pose, pose)
-            at_start = field_lookup(pairs.fields, self._start_pose[:2], self.field_resolution, pair)
+            field = self._pair_field(map_index, pair)
+            at_start = field_lookup(
+                self._pair_fields, self._start_pose[:2], self.field_resolution, field
+            )
             shortest = jnp.where(at_map_start, at_start, shortest)
         return {
             "pair": pair,
@@ -429,8 +464,14 @@ class GridEnv(episode.RobotEnv):
         """
         map_key, noise_key = jax.random.split(key)
         if self.pairs is not None:
-            pair = self._draw_pair(map_key)
-            map_index = jnp.zeros((), jnp.int32)
+            if map_index is not None:
+                map_index = jnp.asarray(map_index, jnp.int32)
+            elif self.num_maps > 1:  # the layout first, then its pair (a key of its own)
+                map_key, layout_key = jax.random.split(map_key)
+                map_index = jax.random.randint(layout_key, (), 0, self.num_maps, dtype=jnp.int32)
+            else:
+                map_index = jnp.zeros((), jnp.int32)
+            pair = self._draw_pair(map_key, map_index)
             robot_state, obs = rb.robot_reset(
                 self.config.robot,
                 pair["start"],
@@ -542,6 +583,43 @@ class GridEnv(episode.RobotEnv):
             metrics=metrics,
             info=new_info,
         )
+
+
+def _stack_pairs(tables: list[planning.PairTable]) -> tuple[planning.PairTable, np.ndarray]:
+    """The layouts' pair tables as one with a leading ``[M]`` axis, and ``[M]`` i32 the
+    number of targets of each. Targets (with their fields) and starts are padded with
+    copies of the last one, the padded pairs marked invalid, so padding is never drawn."""
+    num_targets = max(len(t.targets) for t in tables)
+    num_starts = max(len(t.starts) for t in tables)
+
+    def pad(x, axis, size, invalid=None):
+        extra = size - x.shape[axis]
+        if extra == 0:
+            return x
+        if invalid is not None:
+            shape = list(x.shape)
+            shape[axis] = extra
+            return np.concatenate([x, np.full(shape, invalid, x.dtype)], axis=axis)
+        edge = np.take(x, [-1], axis=axis)
+        return np.concatenate([x, np.repeat(edge, extra, axis=axis)], axis=axis)
+
+    def padded(t: planning.PairTable) -> planning.PairTable:
+        grid = {
+            name: pad(pad(getattr(t, name), 0, num_targets), 1, num_starts, invalid)
+            for name, invalid in (("shortest", 0.0), ("valid", False), ("headings", 0.0))
+        }
+        # Padded targets repeat the last one, whose starts are valid: mark them invalid.
+        grid["valid"][len(t.targets) :] = False
+        return planning.PairTable(
+            targets=pad(t.targets, 0, num_targets),
+            starts=pad(t.starts, 0, num_starts),
+            fields=pad(t.fields, 0, num_targets),
+            **grid,
+        )
+
+    stacked = [padded(t) for t in tables]
+    table = planning.PairTable(*(np.stack(leaves) for leaves in zip(*stacked, strict=True)))
+    return table, np.asarray([len(t.targets) for t in tables], np.int32)
 
 
 def make_env(config: GridConfig) -> GridEnv:

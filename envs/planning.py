@@ -476,6 +476,27 @@ def free_distance_field(free: np.ndarray, target: np.ndarray, resolution: float)
     return np.where(finite, dist, cap).astype(np.float32)
 
 
+def field_at(field: np.ndarray, xy: np.ndarray, resolution: float = FIELD_RESOLUTION):
+    """``grid_geometry.field_lookup`` on the host: bilinear ``field [NY, NX]`` at
+    ``xy [..., 2]``, ``[...]`` f32, by the f32 operations XLA runs for it outside a jit
+    (which divides by the constant ``resolution`` as a multiplication by its f32
+    reciprocal), so the values are the same to the bit."""
+    field = np.asarray(field, np.float32)
+    xy = np.asarray(xy, np.float32)
+    ny, nx = field.shape
+    scale = np.float32(1.0) / np.float32(resolution)
+    u = xy[..., 0] * scale - np.float32(0.5)
+    v = xy[..., 1] * scale - np.float32(0.5)
+    a0 = np.clip(np.floor(u), 0, nx - 2).astype(np.int32)
+    b0 = np.clip(np.floor(v), 0, ny - 2).astype(np.int32)
+    fu = np.clip(u - a0.astype(np.float32), np.float32(0.0), np.float32(1.0))
+    fv = np.clip(v - b0.astype(np.float32), np.float32(0.0), np.float32(1.0))
+    one = np.float32(1.0)
+    low = field[b0, a0] * (one - fu) + field[b0, a0 + 1] * fu
+    high = field[b0 + 1, a0] * (one - fu) + field[b0 + 1, a0 + 1] * fu
+    return (low * (one - fv) + high * fv).astype(np.float32)
+
+
 class PairTable(NamedTuple):
     """Random start/goal pairs of a grid map (``random_pairs``); ``T`` targets, ``C`` starts.
 
@@ -506,6 +527,7 @@ def random_pairs(
     min_distance: float,
     resolution: float = FIELD_RESOLUTION,
     targets: np.ndarray | None = None,
+    fields: np.ndarray | None = None,
 ) -> PairTable:
     """Start/goal pairs for the random-pairs task of a grid map (``GridConfig.task``).
 
@@ -514,8 +536,10 @@ def random_pairs(
     which is the connectivity of ``distance_field``'s graph); ``num_targets`` of them
     (all if fewer) are drawn with ``seed`` as targets. A pair is valid when its geodesic
     length is at least ``min_distance``. ``targets [T, 2]``, when given, replaces the
-    drawn ones (the random-starts task: the map's own target). Raises ValueError when
-    no pair is.
+    drawn ones (the random-starts task: the map's own target), and ``fields [T, NY, NX]``
+    their ``distance_field``s when the caller has them already. The lookups run on the
+    host (``field_at``, the same f32 arithmetic as ``grid_geometry.field_lookup``), so a
+    pool of maps costs no compilation per map. Raises ValueError when no pair is.
     """
     from scipy import ndimage
 
@@ -540,20 +564,17 @@ def random_pairs(
         pick = rng.choice(len(starts), size=min(num_targets, len(starts)), replace=False)
         targets = starts[np.sort(pick)]
     targets = np.asarray(targets, np.float32).reshape(-1, 2)
-    fields = np.stack([distance_field(occupancy, t, radius=radius, resolution=resolution)
-                       for t in targets])  # fmt: skip
-    lookup = jax.vmap(lambda t: geometry.field_lookup(jnp.asarray(fields), jnp.asarray(starts),
-                                                      resolution, t))  # fmt: skip
-    shortest = np.asarray(lookup(jnp.arange(len(targets))), np.float32)  # [T, C], bilinear
+    if fields is None:
+        fields = np.stack([distance_field(occupancy, t, radius=radius, resolution=resolution)
+                           for t in targets])  # fmt: skip
+    fields = np.asarray(fields, np.float32).reshape(len(targets), *free.shape)
+    shortest = np.stack([field_at(f, starts, resolution) for f in fields])  # [T, C], bilinear
     valid = shortest >= min_distance
     if not valid.any():
         raise ValueError(f"random_pairs: no start is {min_distance} m from any target")
     angles = np.linspace(-np.pi, np.pi, 32, endpoint=False)
     probes = starts[:, None, :] + 0.3 * np.stack([np.cos(angles), np.sin(angles)], -1)  # [C, 32, 2]
-    probed = np.asarray(
-        jax.vmap(
-            lambda t: geometry.field_lookup(jnp.asarray(fields), jnp.asarray(probes), resolution, t)
-        )(jnp.arange(len(targets)))
-    )  # [T, C, 32]
+    probes = probes.astype(np.float32)
+    probed = np.stack([field_at(f, probes, resolution) for f in fields])  # [T, C, 32]
     headings = angles[np.argmin(probed, axis=-1)].astype(np.float32)
     return PairTable(targets, starts, fields.astype(np.float32), shortest, valid, headings)

@@ -85,8 +85,36 @@ def test_an_episode_keeps_its_pair_and_a_reset_draws_a_new_one():
 def test_random_pairs_is_refused_where_it_cannot_work():
     with pytest.raises(ValueError, match="task must be one of"):
         envs.make("grid10", task="random-goals")
-    with pytest.raises(ValueError, match="needs one map"):
-        envs.make("grid10-random", task="random-pairs")
+    with pytest.raises(ValueError, match="held_out=True needs random_maps=True"):
+        envs.make("grid10", held_out=True)
+
+
+def test_a_pool_draws_its_layout_then_one_of_that_layouts_pairs():
+    """Random pairs on a pool of 3 layouts (2 targets each): every episode's start, target
+    and length belong to its own layout's table; a given layout is honoured."""
+    env = envs.make("grid10-random", num_maps=3, map_seed=7, task="random-pairs",
+                    num_pair_targets=2, auto_reset=False)  # fmt: skip
+    assert env.pairs.targets.shape == (3, 2, 2) and env.pairs.fields.shape[:2] == (3, 2)
+    states = jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.key(5), 48))
+    layout, pair = np.asarray(states.info["map"]), np.asarray(states.info["pair"])
+    assert set(layout) == {0, 1, 2}
+    np.testing.assert_array_equal(states.info["target"], env.pairs.targets[layout, pair])
+    starts = np.asarray(states.info["start"])
+    for k in range(48):
+        m = layout[k]
+        row = np.nonzero(np.all(env.pairs.starts[m] == starts[k, :2], axis=1))[0]
+        assert row.size and env.pairs.valid[m, pair[k], row[0]]
+        assert states.info["shortest"][k] == env.pairs.shortest[m, pair[k], row[0]]
+    assert not np.any(jax.jit(jax.vmap(env.collides_at))(starts, layout))
+    # The reward's distance is the episode's own target's field on its own layout.
+    one = jax.tree_util.tree_map(lambda x: x[0], states)
+    np.testing.assert_allclose(
+        one.obs[env.config.robot.num_sensors] * env.config.robot.distance_scale,
+        np.hypot(*(np.asarray(one.info["target"]) - np.asarray(one.info["start"])[:2])),
+        rtol=1e-5,
+    )
+    given = jax.jit(env.reset_at)(jax.random.key(0), 2)
+    assert int(given.info["map"]) == 2
 
 
 def _result(outcome, length, shortest):

@@ -7,7 +7,9 @@ top row (largest y) first so the file looks like the map: ``X`` obstacle, ``.`` 
 ``S`` start cell, ``T`` target cell. In memory ``occupancy[j, i]`` has row 0 at y = 0.
 
 ``python -m envs.maps`` regenerates the committed layouts (deterministic from their
-seeds); random-mode pools are generated the same way and cached on disk.
+seeds); random-mode pools are generated the same way and cached on disk. A pool never
+holds the committed layout of its size, and a held-out pool (``held_out=True``) never
+holds a layout of the training pool with the same settings (``random_pool``).
 """
 
 from __future__ import annotations
@@ -27,7 +29,11 @@ from envs import robot as rb
 
 MAPS_DIR = Path(__file__).resolve().parent
 # Bump when the generator or the certificate changes, to invalidate cached pools.
-GENERATOR_VERSION = 1
+# 2: pools skip the committed layout of their size (map_seed 0's layout N was gridN).
+GENERATOR_VERSION = 2
+# The seed stream of held-out pools: their draws use [HELD_OUT_STREAM, seed, attempt],
+# which no training pool's [seed, attempt] can equal.
+HELD_OUT_STREAM = 9_410_001
 # Committed layouts: size -> (seed, obstacle density).
 COMMITTED = {10: (10, 0.2), 20: (20, 0.2), 30: (30, 0.2)}
 
@@ -192,11 +198,25 @@ def certify(
     return GridLayout(name, occupancy, seed, density, result.fewest_steps, length, result.actions)
 
 
-def solvable_layout(name: str, size: int, seed: int, density: float, robot) -> GridLayout:
-    """The first solvable layout drawn from ``seed`` (attempts use ``[seed, attempt]``)."""
+def solvable_layout(
+    name: str,
+    size: int,
+    seed: int,
+    density: float,
+    robot,
+    *,
+    stream: int | None = None,
+    exclude: frozenset[bytes] = frozenset(),
+) -> GridLayout:
+    """The first solvable layout drawn from ``seed`` (attempts use ``[seed, attempt]``,
+    or ``[stream, seed, attempt]``) whose occupancy (``occupancy.tobytes()``) is not in
+    ``exclude``."""
     for attempt in range(1000):
-        rng = np.random.default_rng([seed, attempt])
-        layout = certify(name, random_occupancy(rng, size, density), seed, density, robot)
+        entropy = [seed, attempt] if stream is None else [stream, seed, attempt]
+        occupancy = random_occupancy(np.random.default_rng(entropy), size, density)
+        if occupancy.tobytes() in exclude:
+            continue
+        layout = certify(name, occupancy, seed, density, robot)
         if layout is not None:
             return layout
     raise RuntimeError(f"no solvable {size}x{size} layout in 1000 attempts at density {density}")
@@ -215,26 +235,43 @@ def _cache_dir() -> Path | None:
     return Path(base) / "nddqn-jax" / "maps"
 
 
-def random_pool(*, size: int, num_maps: int, seed: int, density: float, robot) -> list[GridLayout]:
+def committed_occupancy(size: int) -> np.ndarray | None:
+    """``[size, size]`` bool of the committed ``grid{size}``, or None if there is none."""
+    name = f"grid{size}"
+    return load_layout(name).occupancy if name in committed_names() else None
+
+
+def random_pool(
+    *, size: int, num_maps: int, seed: int, density: float, robot, held_out: bool = False
+) -> list[GridLayout]:
     """``num_maps`` solvable random layouts; cached as ``.npz`` under the nddqn-jax cache.
 
     Layout ``k`` is ``solvable_layout(seed=seed * 1_000_003 + k)``, so pools with the
-    same seed share their first layouts. Set ``NDDQN_JAX_CACHE_DIR=`` to skip the cache.
+    same seed share their first layouts; a draw equal to the committed layout of this
+    size is skipped (without that, pool 0's layout ``size`` would be ``grid{size}``,
+    drawn from the same seed), so a policy trained on a pool meets the committed map
+    for the first time when it is evaluated there.
+
+    ``held_out``: the held-out pool of these settings: draws from ``HELD_OUT_STREAM``
+    (``[HELD_OUT_STREAM, seed * 1_000_003 + k, attempt]``), skipping the committed
+    layout and every layout of the training pool with the same arguments, so the two
+    pools share no occupancy grid (and, by the separate stream, share none with a
+    training pool of another size only by chance). Set ``NDDQN_JAX_CACHE_DIR=`` to
+    skip the cache.
     """
     robot = motion_robot(robot)
-    fingerprint = json.dumps(
-        [GENERATOR_VERSION, size, num_maps, seed, density, _fingerprint_fields(robot)],
-        sort_keys=True,
-    )
+    key = [GENERATOR_VERSION, size, num_maps, seed, density, _fingerprint_fields(robot)]
+    fingerprint = json.dumps(key + (["held-out"] if held_out else []), sort_keys=True)
     digest = hashlib.sha256(fingerprint.encode()).hexdigest()[:16]
     cache = _cache_dir()
-    path = cache / f"grid{size}-random-{digest}.npz" if cache is not None else None
+    kind = "held-out" if held_out else "random"
+    path = cache / f"grid{size}-{kind}-{digest}.npz" if cache is not None else None
     if path is not None and path.is_file():
         try:
             data = np.load(path)
             return [
                 GridLayout(
-                    f"grid{size}-random-{k}",
+                    f"grid{size}-{kind}-{k}",
                     data["occupancy"][k],
                     int(data["seeds"][k]),
                     density,
@@ -246,8 +283,23 @@ def random_pool(*, size: int, num_maps: int, seed: int, density: float, robot) -
             ]
         except (OSError, KeyError, ValueError, IndexError):
             pass  # a damaged cache file is regenerated below
+    committed = committed_occupancy(size)
+    exclude = set() if committed is None else {committed.tobytes()}
+    if held_out:
+        same = {"size": size, "num_maps": num_maps, "seed": seed, "density": density}
+        training = random_pool(**same, robot=robot)
+        exclude |= {layout.occupancy.tobytes() for layout in training}
+    stream = HELD_OUT_STREAM if held_out else None
     pool = [
-        solvable_layout(f"grid{size}-random-{k}", size, seed * 1_000_003 + k, density, robot)
+        solvable_layout(
+            f"grid{size}-{kind}-{k}",
+            size,
+            seed * 1_000_003 + k,
+            density,
+            robot,
+            stream=stream,
+            exclude=frozenset(exclude),
+        )
         for k in range(num_maps)
     ]
     if path is not None:
