@@ -3,7 +3,9 @@
 `experiment_defaults(env)` is the one place that maps an env to the settings its
 experiment trains with (`python -m experiments.e1`, `e2`, `grid --size N`; the
 ablation and the benchmarks reuse them). The experiment modules only name their
-entry here and call `experiments.common.main`.
+entry here and call `experiments.common.main`. `generalise_defaults(env)` does the same
+for `python -m experiments.generalise`, per env family (the generated scenes, the
+grid pools), built from the E1 and grid entries, not copies of them.
 """
 
 from __future__ import annotations
@@ -139,6 +141,72 @@ def grid_defaults(size: int) -> ExperimentDefaults:
         train_env_overrides=GRID_TRAIN_TASK,
         eval_env_overrides=GRID_EVAL_TASK,
     )
+
+
+# `python -m experiments.generalise --env gridN-random`: train on the pool of random N x N
+# layouts with the grid experiments' task and budget (random starts to each layout's
+# target, GRID_BUDGETS[N]), evaluate zero-shot. The main evaluation is the committed
+# gridN from its start (as experiments.grid's, so the two eval.json compare key for
+# key); the sections repeat it as `fixed_map` (with the A* SPL) and add `held_out`:
+# random start/goal pairs on the held-out pool of the same settings, which shares no
+# layout with the training pool, nor does either hold gridN (`envs.maps.random_pool`).
+# Each held-out layout gets GRID_HELD_OUT_TARGETS random targets (a distance field each,
+# on the device: 64 x 4 fields of grid30 are about 90 MB).
+GRID_HELD_OUT_TARGETS = 4
+GRID_HELD_OUT_EPISODES = 200
+
+
+def grid_generalise_sections(size: int) -> tuple[Section, ...]:
+    """The zero-shot sections of a policy trained on (or for) the N x N grids."""
+    return (
+        Section("fixed_map", f"grid{size}", GRID_EVAL_TASK, grid_defaults(size).eval_episodes),
+        Section(
+            "held_out",
+            f"grid{size}-random",
+            (
+                ("held_out", True),
+                ("task", "random-pairs"),
+                ("num_pair_targets", GRID_HELD_OUT_TARGETS),
+            ),
+            GRID_HELD_OUT_EPISODES,
+        ),
+    )
+
+
+GENERALISE_GRID_ENVS = tuple(f"grid{size}-random" for size in GRID_BUDGETS)
+
+
+def generalise_defaults(env_name: str) -> ExperimentDefaults:
+    """`python -m experiments.generalise --env ENV`: the defaults of the env's family
+    (GENERALISE for the generated scenes, the grid experiment's task and budget with
+    the grid sections for `gridN-random`); ValueError naming the envs it trains on."""
+    if env_name in GENERALISE_ENVS:
+        return GENERALISE
+    size = grid_size(env_name)
+    if env_name in GENERALISE_GRID_ENVS:
+        return dataclasses.replace(
+            grid_defaults(size),
+            name="generalise",
+            env=env_name,
+            eval_env=f"grid{size}",
+            sections=grid_generalise_sections(size),
+        )
+    names = (*GENERALISE_ENVS, *GENERALISE_GRID_ENVS)
+    raise ValueError(
+        f"--env: experiments.generalise trains on {', '.join(names[:-1])} or {names[-1]}, "
+        f"got {env_name}"
+    )
+
+
+def generalise_family(env_name: str) -> str | None:
+    """Which sections of experiments.generalise a policy trained on `env_name` is tested
+    on: `gridN` for the N x N grids (`gridN`, `gridN-random`, N in GRID_BUDGETS),
+    `scene` for the MJX scenes (every env that is not a grid), None for other grids
+    (`grid-file`: no pool of its size)."""
+    size = grid_size(env_name)
+    if size in GRID_BUDGETS and env_name in (f"grid{size}", f"grid{size}-random"):
+        return f"grid{size}"
+    return None if env_name.startswith("grid") else "scene"
 
 
 def grid_size(env_name: str) -> int | None:

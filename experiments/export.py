@@ -297,6 +297,43 @@ def run_seeds(config: dict[str, Any]) -> list[int]:
     return [base + k for k in range(int(run.get("num_seeds", 1)))]
 
 
+def load_params(path: str | Path, like: Any) -> tuple[Any, dict[str, Any]]:
+    """(the `params` of the training state in checkpoint `path`, its metadata); `like`:
+    the params' structure (e.g. `jax.eval_shape` of the agent's init, `.params`).
+
+    Only the parameters are read, so the state's env part (which follows the run's
+    training env, e.g. the random-pairs entries of a grid trained from random starts)
+    need not match the env the policy is evaluated on. `checkpoint.CheckpointError`
+    (a ValueError) in one line when a parameter is missing, extra or of another shape
+    or dtype.
+    """
+    import jax
+    import jax.numpy as jnp
+
+    from nddqn_jax import checkpoint
+
+    flat, meta = checkpoint.load(path)
+    named, treedef = jax.tree_util.tree_flatten_with_path(like)
+    names = [".params" + jax.tree_util.keystr(key_path) for key_path, _ in named]
+    missing = [name for name in names if name not in flat]
+    extra = sorted(set(n for n in flat if n.startswith(".params")) - set(names))
+    if missing or extra:
+        raise checkpoint.CheckpointError(
+            f"{path}: the network does not match this agent's (parameters missing: "
+            f"{missing[:3]}, not expected: {extra[:3]})"
+        )
+    leaves = []
+    for name, (_, want) in zip(names, named, strict=True):
+        value = flat[name]
+        if value.shape != tuple(want.shape) or value.dtype != want.dtype:
+            raise checkpoint.CheckpointError(
+                f"{path}: parameter {name} is {value.dtype}{list(value.shape)} in the file, "
+                f"{want.dtype}{list(want.shape)} for this agent"
+            )
+        leaves.append(jnp.asarray(value))
+    return jax.tree_util.tree_unflatten(treedef, leaves), meta
+
+
 def policy_from_run(run_dir: str | Path, seed: int | None = None) -> Policy:
     """The greedy policy of seed `seed` (default: the run's first) in its newest checkpoint."""
     from nddqn_jax import checkpoint

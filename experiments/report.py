@@ -179,6 +179,24 @@ def scene_shortest(env, results):
     return results._replace(shortest=shortest)
 
 
+def single_shortest(env) -> float | None:
+    """The one shortest path (metres) of an env with one start and target (a single
+    grid map's A* length, the reference of its SPL), else None."""
+    shortest = getattr(env, "shortest_length", None)
+    return float(shortest) if np.ndim(shortest) == 0 and shortest else None
+
+
+def _pool(env) -> dict[str, Any]:
+    """Which pool an evaluation's layouts come from (a generated scene's or a grid's)."""
+    config = env.config
+    if hasattr(env, "num_layouts"):  # scene-random
+        return {"held_out": bool(getattr(config, "held_out", False)),
+                "layout_seed": getattr(config, "layout_seed", None),
+                "num_layouts": int(env.num_layouts)}  # fmt: skip
+    return {"held_out": bool(config.held_out), "map_seed": int(config.map_seed),
+            "num_maps": int(env.num_maps)}  # fmt: skip
+
+
 def _action_duration(env) -> float:
     """Seconds one action lasts in `env` (its robot config's), 1 s if it does not say."""
     robot = getattr(getattr(env, "config", None), "robot", None)
@@ -340,8 +358,7 @@ def evaluate_and_write(
     """
     params = result.state.params
     num_seeds = run_config.num_seeds
-    shortest = getattr(env, "shortest_length", None)
-    shortest = float(shortest) if np.ndim(shortest) == 0 and shortest else None
+    shortest = single_shortest(env)
     run_main = _evaluator(agent, env, num_episodes)
     results = run_main(params, _seed_keys(10_000 + run_config.seed, num_seeds))
     seconds = _action_duration(env)
@@ -405,22 +422,23 @@ def evaluate_sections(agent, params, sections: dict[str, tuple[Any, int]], num_s
     """`{name: section}` for each `name: (env, episodes)` of `sections`, plus `sections`
     (their names in order): `episodes` per seed on `env` from the fixed `EVAL_KEY`,
     each with `per_seed`, `aggregate`, `pooled` (`_section`), SPL where the episodes
-    carry their shortest path, `collision_classes` with movers, and, on a layout pool,
-    `pool` (which pool) and `layouts` (each episode's layout index; the fixed key gives
-    every seed the same episodes)."""
+    carry their shortest path or the env has one (a single grid map: its A* length),
+    `collision_classes` with movers, and, on a layout pool (a generated scene's or a
+    grid's), `pool` (which pool) and `layouts` (each episode's layout index; the fixed
+    key gives every seed the same episodes)."""
     fixed_keys = np.stack([np.asarray(jax.random.PRNGKey(EVAL_KEY))] * num_seeds)
     out: dict[str, Any] = {"sections": list(sections)}
     for name, (env, episodes) in sections.items():
         results = _evaluator(agent, env, episodes)(params, fixed_keys)
+        shortest = single_shortest(env)
         section = {
-            **_section(results, num_seeds, None, episodes, _action_duration(env)),
+            **_section(results, num_seeds, shortest, episodes, _action_duration(env)),
             **_collision_section(env, results),
         }
+        if shortest is not None:
+            section["shortest_length_m"] = shortest
         if results.layout is not None:
-            config = env.config
-            section["pool"] = {"held_out": bool(getattr(config, "held_out", False)),
-                               "layout_seed": getattr(config, "layout_seed", None),
-                               "num_layouts": int(env.num_layouts)}  # fmt: skip
+            section["pool"] = _pool(env)
             section["layouts"] = np.asarray(results.layout)[0].tolist()
         out[name] = section
     return out

@@ -44,7 +44,8 @@ class EvalResult(NamedTuple):
     # [N, 2] f32 first target of each episode (the grid's random pairs, a scene's task).
     target: Any = None
     # [N] i32 layout index of each episode in the env's pool (``info["layout"]`` of the
-    # generated scenes, ``scene-random``); None for envs without a pool index.
+    # generated scenes, ``scene-random``; ``info["map"]`` of a grid pool, ``num_maps > 1``);
+    # None for envs without a pool.
     layout: Any = None
 
 
@@ -135,6 +136,8 @@ def make_evaluate(
         shortest = state.info.get("shortest")
         target = state.info.get("target")
         layout = state.info.get("layout")
+        if layout is None and getattr(env, "num_maps", 1) > 1:  # a grid map pool
+            layout = state.info["map"]
         if target is None and "task" in state.info:
             target = state.info["task"].target
 

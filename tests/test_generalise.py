@@ -1,16 +1,19 @@
 """`python -m experiments.generalise`: the three zero-shot sections, the held-out pool,
-`--policy-from` on an E1 run, and its refusals. Every run is `--quick` (8 episodes per
-section), made once per module in-process."""
+`--policy-from` on an E1 run, and its refusals; on the grid pools (`--env grid10-random`)
+the `fixed_map` and `held_out` sections, the held-out pool's disjointness, `--policy-from`
+on an `experiments.grid` run and its refusals. Every run is `--quick` (8 episodes per
+section), made once per module in-process (the grid runs by their own fixture)."""
 
 from __future__ import annotations
 
 import json
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from experiments import e1, generalise
+from experiments import e1, generalise, grid
 
 SECTIONS = ("e1_tour", "e2_tour", "held_out")
 DEVICES = ["--devices", str(jax.local_device_count())]
@@ -104,6 +107,170 @@ def test_policy_from_refusals_are_one_line(quick_runs, tmp_path, capsys, extra, 
     assert not (tmp_path / "eval.json").exists()
 
 
-def test_training_on_another_env_is_refused(capsys):
-    assert generalise.cli(["--quick", "--env", "e1", *DEVICES]) == 2
-    assert "trains on scene-random or scene-random-movers" in capsys.readouterr().err
+@pytest.mark.parametrize("env", ["e1", "grid10", "grid-file"])
+def test_training_on_another_env_is_refused(capsys, env):
+    assert generalise.cli(["--quick", "--env", env, *DEVICES]) == 2
+    err = capsys.readouterr().err
+    names = "scene-random, scene-random-movers, grid10-random, grid20-random or grid30-random"
+    assert f"trains on {names}, got {env}" in err and err.count("\n") == 1
+
+
+# -- the grid pools ----------------------------------------------------------------------
+
+GRID_SECTIONS = ("fixed_map", "held_out")
+
+
+@pytest.fixture(scope="module")
+def grid_runs(tmp_path_factory):
+    """(generalise run on grid10-random, experiments.grid --size 10 run, --policy-from
+    evaluation of that grid run) directories."""
+    root = tmp_path_factory.mktemp("generalise-grid")
+    quick = ["--quick", "--no-progress", *DEVICES]
+    assert generalise.cli([*quick, "--env", "grid10-random", "--out", str(root / "gen")]) == 0
+    assert grid.cli([*quick, "--size", "10", "--out", str(root / "grid")]) == 0
+    argv = ["--quick", "--policy-from", str(root / "grid"), "--out", str(root / "pf"), *DEVICES]
+    assert generalise.cli(argv) == 0
+    return root / "gen", root / "grid", root / "pf"
+
+
+def test_a_quick_grid_pool_run_writes_fixed_map_and_held_out(grid_runs):
+    from experiments.defaults import GRID_BUDGETS
+
+    run = grid_runs[0]
+    evaluation = _eval(run)
+    assert evaluation["sections"] == list(GRID_SECTIONS)
+    for name in GRID_SECTIONS:
+        section = evaluation[name]
+        assert section["episodes_per_seed"] == 8 and section["pooled"]["episodes"] == 8
+        assert "spl" in section["aggregate"]  # the A* length, or each pair's own
+    assert evaluation["fixed_map"]["shortest_length_m"] == pytest.approx(12.01, abs=0.01)
+    assert evaluation["held_out"]["pool"] == {"held_out": True, "map_seed": 0, "num_maps": 64}
+    # The main evaluation is experiments.grid's: grid10 from its start; deterministic, so
+    # the fixed_map section (other keys) gives the same episodes.
+    assert evaluation["per_seed"] == evaluation["fixed_map"]["per_seed"]
+    assert evaluation["shortest_length_m"] == evaluation["fixed_map"]["shortest_length_m"]
+    config = json.loads((run / "config.json").read_text())
+    assert (config["env"], config["eval_env"]) == ("grid10-random", "grid10")
+    assert config["train_env_overrides"] == {"task": "random-starts"}
+    assert config["eval_env_overrides"] == {"task": "fixed"}
+    assert config["cli"]["total_steps"] == GRID_BUDGETS[10]  # --quick trains 4096 instead
+    summary = (run / "summary.md").read_text()
+    assert all(f"| {name} | 8 |" in summary for name in GRID_SECTIONS)
+
+
+@pytest.fixture(scope="module")
+def held_out():
+    """(the held_out section's env, built as the section builds it, and its first 8
+    evaluation episodes: the reset states from the fixed evaluation key)."""
+    import envs
+    from experiments.defaults import grid_generalise_sections
+    from experiments.report import EVAL_KEY
+
+    section = {s.name: s for s in grid_generalise_sections(10)}["held_out"]
+    env = envs.make(section.env, **dict(section.overrides))
+    keys = jax.random.split(jax.random.PRNGKey(EVAL_KEY), 8)
+    return env, jax.jit(jax.vmap(env.reset))(keys)
+
+
+def test_the_held_out_pool_shares_no_layout_with_the_training_pool_or_grid10(grid_runs, held_out):
+    import envs
+    from envs import maps
+
+    train = envs.make("grid10-random").layouts  # the pool the generalise run trained on
+    held, first = held_out
+    assert held.layouts.shape == train.shape == (64, 10, 10)
+    same = np.all(held.layouts[:, None] == train[None], axis=(2, 3))  # [64, 64]
+    assert not same.any()
+    committed = maps.load_layout("grid10").occupancy
+    # Seed 10's first draw is grid10 (solvable: the committed map), so pool 0's layout 10
+    # was grid10 before the pools learnt to skip it.
+    draw = maps.random_occupancy(np.random.default_rng([10, 0]), 10, 0.2)
+    np.testing.assert_array_equal(draw, committed)
+    assert not np.all(train == committed, axis=(1, 2)).any()
+    assert not np.all(held.layouts == committed, axis=(1, 2)).any()
+    # The section's episodes are the held-out env's own draws from the evaluation key.
+    layouts = _eval(grid_runs[0])["held_out"]["layouts"]
+    np.testing.assert_array_equal(np.asarray(first.info["map"]), layouts)
+    assert len(set(layouts)) > 4
+
+
+def test_the_held_out_section_matches_a_replay_with_the_exported_policy(grid_runs, held_out):
+    """success, collision rate and SPL of `held_out` against the run's policy run in
+    numpy (`export.policy_from_run`) one step at a time; each pair's shortest length
+    against an A* of its own layout."""
+    from envs import planning
+    from experiments.export import policy_from_run
+
+    section = _eval(grid_runs[0])["held_out"]["per_seed"][0]
+    policy = policy_from_run(grid_runs[0])
+    env, state = held_out
+    start, target = np.asarray(state.info["start"]), np.asarray(state.info["target"])
+    shortest, maps = np.asarray(state.info["shortest"]), np.asarray(state.info["map"])
+    step = jax.jit(jax.vmap(env.step))
+    running = np.ones(8, bool)
+    success, collision, length = np.zeros(8), np.zeros(8), np.zeros(8)
+    for _ in range(env.config.robot.episode_step_limit):
+        state = step(state, jnp.asarray(policy.act(np.asarray(state.obs)), jnp.int32))
+        ends = running & (np.asarray(state.done) > 0)
+        success[ends] = np.asarray(state.metrics["success"])[ends]
+        collision[ends] = np.asarray(state.metrics["collision"])[ends]
+        length[ends] = np.asarray(state.info["path"].path_length)[ends]
+        running &= ~ends
+        if not running.any():
+            break
+    assert not running.any()
+    spl = np.mean(success * shortest / np.maximum(length, shortest))
+    assert section["success_rate"] == pytest.approx(success.mean())
+    assert section["collision_rate"] == pytest.approx(collision.mean())
+    assert section["spl"] == pytest.approx(spl, abs=1e-6)
+    for k in range(8):  # A* on its own 0.2 m lattice, within its 8-connected error
+        a_star = planning.shortest_path_length(
+            env.layouts[maps[k]], start[k, :2], target[k], radius=env.config.robot.radius
+        )
+        assert shortest[k] == pytest.approx(a_star, rel=0.06, abs=0.3)
+
+
+def test_policy_from_a_grid_run_tests_it_on_the_grid_sections(grid_runs):
+    gen, grid_run, evaluated = grid_runs
+    own, zero_shot = _eval(grid_run), _eval(evaluated)
+    assert zero_shot["sections"] == list(GRID_SECTIONS)
+    assert zero_shot["main_section"] == "fixed_map"
+    assert zero_shot["policy_from"]["env"] == "grid10"
+    # grid10 from its start is deterministic: the run's own evaluation, metric for metric.
+    assert zero_shot["fixed_map"]["per_seed"] == own["per_seed"]
+    assert zero_shot["per_seed"] == own["per_seed"]
+    # The same held-out pool and episodes as the pool-trained run's.
+    for key in ("pool", "layouts"):
+        assert zero_shot["held_out"][key] == _eval(gen)["held_out"][key]
+    assert "| held_out | 8 |" in (evaluated / "summary.md").read_text()
+
+
+@pytest.mark.parametrize(
+    ("run_env", "extra", "message"),
+    [
+        ("grid10", ["--env", "grid20-random"], "trained on grid10 (the 10 x 10 grids); it "
+         "cannot be tested on grid20-random's sections"),
+        ("grid20", ["--env", "grid10-random"], "trained on grid20 (the 20 x 20 grids)"),
+        ("e1", ["--env", "grid10-random"], "trained on e1 (an MJX scene); it cannot be tested"),
+        ("grid10", ["--env", "scene-random"], "it cannot be tested on scene-random's sections"),
+        ("grid10", ["--env", "grid10"], "trains on scene-random, scene-random-movers, grid10-"),
+        ("grid-file", [], "a policy trained on grid-file has no generalisation sections"),
+    ],
+    ids=["grid10-on-grid20", "grid20-on-grid10", "scene-on-grid10", "grid10-on-scenes",
+         "not-a-pool", "grid-file"],
+)  # fmt: skip
+def test_policy_from_refuses_other_maps_and_families(
+    grid_runs, tmp_path, capsys, run_env, extra, message
+):
+    """The run's config.json decides (before its checkpoint is read): the grid run's,
+    with its env replaced."""
+    config = json.loads((grid_runs[1] / "config.json").read_text())
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / "config.json").write_text(json.dumps({**config, "env": run_env}))
+    argv = ["--quick", "--policy-from", str(run), "--out", str(tmp_path / "out"), *extra]
+    capsys.readouterr()
+    assert generalise.cli([*argv, *DEVICES]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("error: ") and message in err and "\n" not in err
+    assert not (tmp_path / "out").exists()
