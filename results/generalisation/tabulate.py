@@ -21,7 +21,15 @@ from experiments.stats import rate_mean_ci  # noqa: E402
 
 HERE = Path(__file__).resolve().parent
 ALGOS = {"nddqn": "NDDQN", "dqn": "DQN", "ppo": "PPO"}
-TRAINED = {"e1": "E1 (fixed boxes)", "e2": "E2 (E1 + 2 movers)", "scene-random": "scene-random"}
+TRAINED = {
+    "e1": "E1 (fixed boxes)",
+    "e2": "E2 (E1 + 2 movers)",
+    "e2-train6": "E2 among 6 movers (`--train-movers 6`)",
+    "scene-random": "scene-random",
+}
+# Grid rows: trained on the committed map (`experiments.grid`) or on its random pool.
+GRID_TRAINED = {"grid{n}": "grid{n} (the committed map)", "grid{n}-random": "grid{n}-random pool"}
+GRID_SECTIONS = ("fixed_map", "held_out")
 SECTIONS = ("e1_tour", "e2_tour", "held_out")
 
 
@@ -31,15 +39,15 @@ def cell(section: dict) -> str:
     return f"{mean:.2f} [{low:.2f}, {high:.2f}]"
 
 
-def row(trained: str, algo: str) -> str:
+def row(trained: str, name: str, algo: str, sections) -> str:
     path = HERE / f"{trained}_{algo}_eval.json"
     if not path.is_file():
-        return f"| {TRAINED[trained]} | {ALGOS[algo]} | not run | | | | |"
+        return f"| {name} | {ALGOS[algo]} | not run |" + " |" * (len(sections) + 1)
     e = json.loads(path.read_text())
     seeds = len(e["seeds"])
     held = e["held_out"]
     spl = np.mean([m["spl"] for m in held["per_seed"]])
-    cells = [TRAINED[trained], ALGOS[algo], str(seeds), *(cell(e[s]) for s in SECTIONS)]
+    cells = [name, ALGOS[algo], str(seeds), *(cell(e[s]) for s in sections)]
     cells.append(f"{spl:.3f}")
     return "| " + " | ".join(cells) + " |"
 
@@ -50,6 +58,14 @@ if __name__ == "__main__":
         "| held-out SPL |"
     )
     print("|" + "---|" * 7)
-    for trained in TRAINED:
+    for trained, name in TRAINED.items():
         for algo in ALGOS:
-            print(row(trained, algo))
+            print(row(trained, name, algo, SECTIONS))
+    print()
+    print("| trained on | algorithm | seeds | the committed map | held-out pool, random pairs "
+          "| held-out SPL |")  # fmt: skip
+    print("|" + "---|" * 6)
+    for n in (10, 20):
+        for trained, name in GRID_TRAINED.items():
+            for algo in ALGOS:
+                print(row(trained.format(n=n), name.format(n=n), algo, GRID_SECTIONS))
