@@ -196,6 +196,9 @@ class Agent(NamedTuple):
     greedy_action: Callable[[networks.MLPParams, jax.Array], jax.Array]
     action_values: Callable[[networks.MLPParams, jax.Array], jax.Array]
     output_name: str
+    # DQN family only (None for PPO): `learn_only(state, K) -> (state, stats)`, K
+    # gradient updates without acting (`make_train`), for benchmarking the learner.
+    learn_only: Callable[[TrainState, int], tuple[TrainState, Any]] | None = None
 
 
 def epsilon_schedule(config: DQNConfig) -> optax.Schedule:
@@ -445,6 +448,36 @@ def make_train(config: DQNConfig, env, traced=()) -> Agent:
         finite = finite & jnp.isfinite(loss) & jnp.all(jnp.isfinite(abs_td))
         return (params, target_params, opt_state, buffer), (loss, jnp.mean(abs_td), finite)
 
+    def gradient_updates(carry, key, beta, hparams, num_updates: int):
+        """`num_updates` `gradient_update`s in one scan, each with its own key ->
+        (carry, (loss [K], mean |TD| [K], finite [K]))."""
+        keys = jax.random.split(key, num_updates)
+        update = lambda c, k: gradient_update(c, k, beta, hparams)  # noqa: E731
+        return jax.lax.scan(update, carry, keys)
+
+    def learn_only(state: TrainState, num_updates: int):
+        """`num_updates` (static) gradient updates and nothing else: no acting, no env
+        step, no replay add. The learner of `train_chunk` (the same `gradient_update`s,
+        beta at `state.env_steps`), for timing it alone (`experiments.bench learner`);
+        the replay buffer must already hold at least `batch_size` transitions.
+
+        Returns (state, (loss [K], mean |TD| [K], finite [K])); `num_updates` counts them."""
+        key, learn_key = jax.random.split(state.key)
+        beta = beta_at(state.hparams, state.env_steps)
+        carry = (state.params, state.target_params, state.opt_state, state.replay)
+        (params, target_params, opt_state, buffer), stats = gradient_updates(
+            carry, learn_key, beta, state.hparams, num_updates
+        )
+        state = state._replace(
+            params=params,
+            target_params=target_params,
+            opt_state=opt_state,
+            replay=buffer,
+            key=key,
+            num_updates=state.num_updates + num_updates,
+        )
+        return state, stats
+
     # One iteration in four named steps: act, store, learn, record.
 
     def act(state: TrainState, explore_key: jax.Array, action_key: jax.Array):
@@ -492,9 +525,9 @@ def make_train(config: DQNConfig, env, traced=()) -> Agent:
             return carry, zero, zero, jnp.ones((), bool), jnp.zeros((), jnp.int32)
 
         def run(carry):
-            keys = jax.random.split(key, num_updates)
-            update = lambda c, k: gradient_update(c, k, beta, state.hparams)  # noqa: E731
-            carry, (loss, abs_td, finite) = jax.lax.scan(update, carry, keys)
+            carry, (loss, abs_td, finite) = gradient_updates(
+                carry, key, beta, state.hparams, num_updates
+            )
             return carry, jnp.sum(loss), jnp.sum(abs_td), jnp.all(finite), num_updates
 
         def skip(carry):
@@ -569,4 +602,5 @@ def make_train(config: DQNConfig, env, traced=()) -> Agent:
         greedy_action=greedy_action,
         action_values=q_values,
         output_name="q_values",
+        learn_only=learn_only,
     )
