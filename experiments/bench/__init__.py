@@ -11,4 +11,5 @@ SUBCOMMANDS = {
     "soak": "experiments.bench.soak",
     "scale": "experiments.bench.scale",
     "gpu": "experiments.bench.gpu",
+    "learner": "experiments.bench.learner",
 }
