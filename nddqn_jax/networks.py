@@ -142,7 +142,7 @@ def _copied_xt_bwd(residuals, dy: jax.Array):
     # fusion, so it ran as a plain Eigen dot at about half the rate of the forward.
     # Materialising x^T (an [in, B] copy, behind an optimization barrier so that it is
     # not folded back in) makes it an ordinary [in, B] x [B, out] dot: the same sum of
-    # the same products, 6-8 % less time per NDDQN update of the paper network
+    # the same products, 5-8 % less CPU time per NDDQN update of the paper network
     # (`python -m experiments.bench learner`, BENCHMARKS.md).
     x, w = residuals
     x_t = jax.lax.optimization_barrier(x.reshape(-1, x.shape[-1]).T)
