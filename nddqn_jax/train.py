@@ -176,23 +176,63 @@ def seed_keys(seed: int, num_seeds: int) -> jax.Array:
     return jnp.stack([jax.random.PRNGKey(seed + k) for k in range(num_seeds)])
 
 
-def over_seeds(fn: Callable, num_seeds: int) -> Callable:
-    """`fn` mapped over a leading seed axis: `jax.vmap(fn)`, except for one seed.
+SEED_MAPS = ("loop", "vmap")
 
-    With a seed axis of size 1, vmap turns every matmul into a batched dot with batch
-    size 1, which XLA's CPU backend runs about 1.5x slower than the plain matmul
-    (`experiments.bench train`: 1.80 vs 1.16 ms per NDDQN iteration on E1). One seed
-    therefore runs `fn` unbatched between a squeeze and an expand of the axis; the
-    result is the same.
+
+def over_seeds(fn: Callable, num_seeds: int, how: str | None = None) -> Callable:
+    """`fn` mapped over a leading seed axis, each seed computed as if it ran alone.
+
+    - One seed: `fn` unbatched between a squeeze and an expand of the axis. With a seed
+      axis of size 1, vmap turns every matmul into a batched dot with batch size 1,
+      which XLA's CPU backend runs about 1.5x slower than the plain matmul
+      (`experiments.bench train`: 1.80 vs 1.16 ms per NDDQN iteration on E1).
+    - Several seeds on the CPU: `lax.map`, a loop over the seeds inside the one compiled
+      call, for the same reason: vmap makes the learner's matmuls batched dots, and a
+      CPU core gains nothing from batching seeds (measured on grid30's NDDQN
+      `train_chunk`, 4 seeds, back to back on the loaded 2-core box: 1.46x the
+      updates/s of vmap on one device; 1.75x sharded over two, see `jit_over_seeds`).
+    - Several seeds on an accelerator: `jax.vmap`, which runs them in parallel.
+
+    `how` ("loop" or "vmap") forces one of the two for several seeds (the benchmark
+    compares them); None picks by backend as above.
     """
-    if num_seeds != 1:
-        return jax.vmap(fn)
+    if how is not None and how not in SEED_MAPS:
+        raise ValueError(f"how must be one of {SEED_MAPS} or None, got {how!r}")
+    if num_seeds == 1:
 
-    def single(*args):
-        out = fn(*jax.tree.map(lambda x: x[0], args))
-        return jax.tree.map(lambda x: jnp.expand_dims(x, 0), out)
+        def single(*args):
+            out = fn(*jax.tree.map(lambda x: x[0], args))
+            return jax.tree.map(lambda x: jnp.expand_dims(x, 0), out)
 
-    return single
+        return single
+    if how is None:
+        how = "loop" if jax.default_backend() == "cpu" else "vmap"
+    if how == "loop":
+        return lambda *args: jax.lax.map(lambda each: fn(*each), args)
+    return jax.vmap(fn)
+
+
+def jit_over_seeds(
+    fn: Callable, num_seeds: int, shardings=None, donate: bool = False, how: str | None = None
+):
+    """`jax.jit(over_seeds(fn, num_seeds))` for one argument, the stacked state.
+
+    `shardings` (from `_shardings`; None: one device) splits the seed axis over the
+    devices; then each device maps over its own seeds (`jax.shard_map`), because a
+    `lax.map` over a sharded axis would gather every seed onto every device. Every
+    output keeps the seed axis, sharded the same way. `donate`: donate the state.
+    """
+    donate_argnums = (0,) if donate else ()
+    if shardings is None:
+        return jax.jit(over_seeds(fn, num_seeds, how), donate_argnums=donate_argnums)
+    sharding = jax.tree_util.tree_leaves(shardings)[0]
+    mesh = sharding.mesh
+    local = over_seeds(fn, num_seeds // mesh.size, how)
+    spec = jax.sharding.PartitionSpec("d")
+    # check_vma=False: the scans inside `fn` carry values that do not vary over "d"
+    # next to ones that do, which the check would refuse; every seed is independent.
+    mapped = jax.shard_map(local, mesh=mesh, in_specs=spec, out_specs=spec, check_vma=False)
+    return jax.jit(mapped, in_shardings=(shardings,), donate_argnums=donate_argnums)
 
 
 def _shardings(state_shape, num_seeds: int):
@@ -544,12 +584,7 @@ def run(
     several = jax.process_count() > 1
     writer = jax.process_index() == 0
     replicate_fn = _replicate_fn() if several else None
-    chunk_fn = jax.jit(
-        over_seeds(agent.train_chunk, num_seeds),
-        in_shardings=(shardings,) if shardings is not None else None,
-        out_shardings=(shardings, None, None) if shardings is not None else None,
-        donate_argnums=0,
-    )
+    chunk_fn = jit_over_seeds(agent.train_chunk, num_seeds, shardings, donate=True)
 
     eval_every = run_config.eval_every
     rule = run_config.greedy_stop

@@ -282,6 +282,26 @@ def test_kill_9_leaves_a_loadable_checkpoint_and_resume_matches(agent, tmp_path)
     )
 
 
+def test_each_seed_of_a_multi_seed_run_is_its_own_single_run(agent, tmp_path):
+    # Seeds run side by side (a loop over seeds on the CPU, vmap elsewhere) compute
+    # what each seed computes alone: seed k of a 2-seed run from base seed 0 is the
+    # 1-seed run from base seed k, bit for bit on the CPU.
+    both = _run(agent, tmp_path / "both", 2)
+    for k in range(2):
+        config = train.RunConfig(
+            total_env_steps=2 * CHUNK_STEPS, num_seeds=1, seed=k, checkpoint_every=2,
+            success_window=10, stop_at_threshold=False,
+        )  # fmt: skip
+        alone = train.run(agent, config, tmp_path / f"alone{k}", progress=False)
+        for got, want in zip(
+            jax.tree.leaves(both.state.params), jax.tree.leaves(alone.state.params), strict=True
+        ):
+            if jax.default_backend() == "cpu":
+                np.testing.assert_array_equal(np.asarray(got)[k], np.asarray(want)[0])
+            else:
+                np.testing.assert_allclose(np.asarray(got)[k], np.asarray(want)[0], rtol=1e-5)
+
+
 def test_over_seeds_matches_vmap_for_one_and_several_seeds():
     def fn(w, x):
         return {"y": jnp.tanh(x @ w), "s": jnp.sum(w)}

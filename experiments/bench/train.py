@@ -49,6 +49,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--num-envs", type=int, default=16, help="envs per seed")
     parser.add_argument("--chunks", type=int, default=3, help="timed chunks per setting")
     parser.add_argument("--iterations", type=int, default=100, help="iterations per chunk")
+    parser.add_argument(
+        "--seed-map",
+        default="auto",
+        help="how several seeds share a device, comma-separated: auto (the library's "
+        "choice), loop (lax.map), vmap; each gives its own rows (nddqn_jax.train.over_seeds)",
+    )
     parser.add_argument("--worker", type=int, default=0, help=argparse.SUPPRESS)
     parser.add_argument(
         "--peers",
@@ -101,16 +107,18 @@ def _worker(args) -> dict:
     config = dataclasses.replace(base, iterations_per_chunk=args.iterations, learning_starts=256)
     agent = dqn.make_train(config, env)
     results = []
-    for num_seeds in [int(s) for s in args.seeds.split(",")]:
+    maps = [m.strip() for m in args.seed_map.split(",") if m.strip()]
+    for m in maps:
+        if m != "auto" and m not in train.SEED_MAPS:
+            raise ValueError(f"--seed-map: {m!r} is not auto, loop or vmap")
+    settings = [(int(s), m) for s in args.seeds.split(",") for m in maps]
+    for num_seeds, seed_map in settings:
+        how = None if seed_map == "auto" else seed_map
         keys = train.seed_keys(0, num_seeds)
         init = jax.jit(train.over_seeds(agent.init, num_seeds))
         state_shape = jax.eval_shape(train.over_seeds(agent.init, num_seeds), keys)
         shardings = train._shardings(state_shape, num_seeds)
-        chunk = jax.jit(
-            train.over_seeds(agent.train_chunk, num_seeds),
-            in_shardings=(shardings,) if shardings is not None else None,
-            out_shardings=(shardings, None, None) if shardings is not None else None,
-        )
+        chunk = train.jit_over_seeds(agent.train_chunk, num_seeds, shardings, how=how)
         state = init(keys)
         if shardings is not None:
             state = jax.device_put(state, shardings)
@@ -132,6 +140,7 @@ def _worker(args) -> dict:
             {
                 "devices": jax.device_count(),
                 "seeds": num_seeds,
+                "seed_map": seed_map,
                 "num_envs": config.num_envs,
                 "updates_per_iteration": config.updates_per_iteration,
                 "first_call_s": compile_s,
@@ -160,6 +169,7 @@ def run(args) -> dict:
             sys.executable, "-m", "experiments.bench", "train", "--worker", "1",
             "--env", args.env, "--seeds", args.seeds, "--num-envs", str(args.num_envs),
             "--chunks", str(args.chunks), "--iterations", str(args.iterations),
+            "--seed-map", args.seed_map,
         ]  # fmt: skip
         proc = subprocess.run(cmd, env=env, capture_output=True, text=True)
         lines = [line for line in proc.stdout.splitlines() if line.startswith("RESULT ")]
@@ -168,10 +178,10 @@ def run(args) -> dict:
         rows.extend(json.loads(lines[-1][len("RESULT ") :])["rows"])
     print(f"train_chunk on {args.env}: NDDQN, paper network, {args.iterations} iterations/chunk")
     print_table(
-        ["devices", "seeds", "envs/seed", "updates/iter", "first call s", "chunk s",
+        ["devices", "seeds", "seed map", "envs/seed", "updates/iter", "first call s", "chunk s",
          "env-steps/s", "updates/s"],
         [
-            [r["devices"], r["seeds"], r["num_envs"], r["updates_per_iteration"],
+            [r["devices"], r["seeds"], r["seed_map"], r["num_envs"], r["updates_per_iteration"],
              r["first_call_s"], r["median_chunk_s"], r["env_steps_per_s"], r["updates_per_s"]]
             for r in rows
         ],
