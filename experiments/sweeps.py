@@ -1,7 +1,7 @@
 """`--sweep FIELD=V1,V2 ...`: every combination × every seed in one compiled training call.
 
 `run(session, defaults, args)` trains the grid of values (`nddqn_jax.sweep`) as one
-`nddqn_jax.train.run` whose row axis is combinations × seeds (vmapped, and sharded over
+`nddqn_jax.train.run` whose row axis is combinations × seeds (one compiled call, sharded over
 the devices as seeds are), then writes each combination's outputs as a run of it
 alone would have them:
 

@@ -5,7 +5,7 @@ the ε and β schedules' ends, alpha, max_grad_norm). Every combination × every
 one row of a single leading axis: row `c * S + k` is combination `c`, seed `k`, with
 the seed's own key (`PRNGKey(seed + k)`, as in a run of that combination alone) and
 the combination's values in `TrainState.hparams`. `nddqn_jax.train.run` then trains
-all rows as it trains seeds: one `jit(vmap(train_chunk))` per chunk, the row axis
+all rows as it trains seeds: one jitted `train_chunk` over the rows per chunk, the row axis
 sharded over the devices when it is a multiple of their count. The values are read
 from the state instead of compiled in (`dqn.make_train(..., traced=fields)`), so all
 combinations share one program; switches and shapes (double, n_step, prioritized,
