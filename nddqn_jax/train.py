@@ -232,7 +232,10 @@ def jit_over_seeds(
     # check_vma=False: the scans inside `fn` carry values that do not vary over "d"
     # next to ones that do, which the check would refuse; every seed is independent.
     mapped = jax.shard_map(local, mesh=mesh, in_specs=spec, out_specs=spec, check_vma=False)
-    return jax.jit(mapped, in_shardings=(shardings,), donate_argnums=donate_argnums)
+    # No in_shardings: XLA may hand back a zero-size leaf (E1's empty mover arrays)
+    # replicated rather than split, and a fixed input sharding would then refuse the
+    # next chunk's state; shard_map lays every input out by `spec` itself.
+    return jax.jit(mapped, donate_argnums=donate_argnums)
 
 
 def _shardings(state_shape, num_seeds: int):

@@ -235,6 +235,34 @@ def test_seeds_sharded_over_two_devices_match_one_device(agent, tmp_path):
     )
 
 
+EMPTY_LEAF_SCRIPT = """
+import jax, jax.numpy as jnp, numpy as np
+from nddqn_jax import train
+assert jax.device_count() == 2, jax.devices()
+state = {"w": jnp.arange(8.0).reshape(4, 2), "empty": jnp.zeros((4, 0, 2))}
+shardings = train._shardings(jax.eval_shape(lambda: state), 4)
+step = train.jit_over_seeds(lambda s: ({**s, "w": 2 * s["w"]}, jnp.sum(s["w"])), 4, shardings)
+state = jax.device_put(state, shardings)
+for _ in range(3):  # the second call gets the first's outputs back
+    state, total = step(state)
+np.testing.assert_array_equal(np.asarray(state["w"]), 8 * np.arange(8.0).reshape(4, 2))
+np.testing.assert_array_equal(np.asarray(total), 4 * np.arange(8.0).reshape(4, 2).sum(1))
+"""
+
+
+def test_sharded_seeds_take_back_their_own_outputs_with_empty_leaves():
+    # E1's states hold zero-size mover arrays, which XLA may return replicated: the
+    # next chunk must still accept them (it once raised a sharding mismatch).
+    env = dict(
+        os.environ, PYTHONPATH=str(REPO), XLA_FLAGS="--xla_force_host_platform_device_count=2"
+    )
+    proc = subprocess.run(
+        [sys.executable, "-c", EMPTY_LEAF_SCRIPT], env=env, capture_output=True, text=True,
+        timeout=300,
+    )  # fmt: skip
+    assert proc.returncode == 0, proc.stderr[-2000:]
+
+
 KILLED_SCRIPT = """
 import sys
 import envs
