@@ -26,6 +26,8 @@ ROWS = (
     ("rays17", 1, 1.0, "17 front", "--rays 17"),
     ("fan360", 1, 1.0, "16 over 360°", "--rays 16 --fan 360"),
     ("combo", 4, 0.5, "17 front", "--range-frames 4 --action-duration 0.5 --rays 17"),
+    # The paper's five actions and a stop (session 6's 4-seed probe).
+    ("stop", 1, 1.0, "5 front, + stop action", "--action-set paper-stop"),
     # Trained among 6 bouncing capsules, evaluated with E2's two.
     ("crowd6", 1, 1.0, "5 front", "--train-movers 6"),
 )
