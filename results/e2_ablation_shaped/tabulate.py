@@ -17,26 +17,31 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
 from experiments.stats import format_ci, mean_ci  # noqa: E402
 
 HERE = Path(__file__).resolve().parent
-# name, frames, control interval (s), sensors, the command's robot options
+# name, scene (its movers), frames, control interval (s), sensors, the command's options
 ROWS = (
-    ("paper", 1, 1.0, "5 front (paper)", ""),
-    ("frames2", 2, 1.0, "5 front", "--range-frames 2"),
-    ("frames4", 4, 1.0, "5 front", "--range-frames 4"),
-    ("dt05", 1, 0.5, "5 front", "--action-duration 0.5"),
-    ("rays17", 1, 1.0, "17 front", "--rays 17"),
-    ("fan360", 1, 1.0, "16 over 360°", "--rays 16 --fan 360"),
-    ("combo", 4, 0.5, "17 front", "--range-frames 4 --action-duration 0.5 --rays 17"),
+    ("paper", "e2: 2 bouncing at 0.4 m/s", 1, 1.0, "5 front (paper)", ""),
+    ("frames2", "e2", 2, 1.0, "5 front", "--range-frames 2"),
+    ("frames4", "e2", 4, 1.0, "5 front", "--range-frames 4"),
+    ("dt05", "e2", 1, 0.5, "5 front", "--action-duration 0.5"),
+    ("rays17", "e2", 1, 1.0, "17 front", "--rays 17"),
+    ("fan360", "e2", 1, 1.0, "16 over 360°", "--rays 16 --fan 360"),
+    ("combo", "e2", 4, 0.5, "17 front", "--range-frames 4 --action-duration 0.5 --rays 17"),
     # The paper's five actions and a stop (session 6's 4-seed probe).
-    ("stop", 1, 1.0, "5 front, + stop action", "--action-set paper-stop"),
+    ("stop", "e2", 1, 1.0, "5 front, + stop action", "--action-set paper-stop"),
     # Trained among 6 bouncing capsules, evaluated with E2's two.
-    ("crowd6", 1, 1.0, "5 front", "--train-movers 6"),
+    ("crowd6", "e2, trained among 6", 1, 1.0, "5 front", "--train-movers 6"),
+    # The movers: standing still, slower, patrolling fixed segments.
+    ("static", "e2-static: standing still", 1, 1.0, "5 front", "--env e2-static"),
+    ("speed01", "e2 at 0.1 m/s", 1, 1.0, "5 front", "--mover-speed 0.1"),
+    ("speed02", "e2 at 0.2 m/s", 1, 1.0, "5 front", "--mover-speed 0.2"),
+    ("patrol", "e2-patrol: 3 m segments at 0.2 m/s", 1, 1.0, "5 front", "--env e2-patrol"),
 )
 
 
-def row(name, frames, interval, sensors, options) -> str:
+def row(name, scene, frames, interval, sensors, options) -> str:
     path = HERE / f"{name}_eval.json"
     if not path.is_file():
-        return f"| {frames} | {interval:g} | {sensors} | not run | | | | | `{options}` |"
+        return f"| {scene} | {frames} | {interval:g} | {sensors} | not run | | | | | `{options}` |"
     e = json.loads(path.read_text())
     tours = [m["success_rate"] for m in e["per_seed"]]
     mean, half, n = mean_ci(tours)
@@ -48,6 +53,7 @@ def row(name, frames, interval, sensors, options) -> str:
     kinds = ("static", "mover_seen", "mover_unseen")
     classes = " / ".join(f"{100 * shares[k]:.0f} %" for k in kinds)
     cells = [
+        scene,
         str(frames),
         f"{interval:g}",
         sensors,
@@ -63,10 +69,10 @@ def row(name, frames, interval, sensors, options) -> str:
 
 if __name__ == "__main__":
     print(
-        "| frames | interval s | sensors | tour success, mean over seeds [95 %] "
+        "| movers | frames | interval s | sensors | tour success, mean over seeds [95 %] "
         "| pooled tours [95 % Wilson] | per leg | 7 random goals "
         "| collisions static / mover seen / unseen | `python -m experiments.e2 --seeds 4` plus |"
     )
-    print("|" + "---|" * 9)
+    print("|" + "---|" * 10)
     for spec in ROWS:
         print(row(*spec))
