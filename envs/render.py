@@ -2,7 +2,8 @@
 
 Scene-agnostic: a scene is given as any mix of an occupancy grid (the grid maps), axis-
 aligned or rotated rectangles and circles (the MJX arenas E1/E2 and their moving
-cylinders), so the paper's Figs. 7-11 all come from ``render_topdown``. Uses
+cylinders), so the paper's Figs. 7-11 all come from ``render_topdown`` (one map;
+``draw_topdown`` draws the same picture on one panel of a larger figure). Uses
 matplotlib's Agg backend (no display); host-side only, never inside jitted code.
 At the end, the E1/E2 scenes (``envs/mjx/``): ``scene_drawing`` turns an
 ``envs.layouts.SceneLayout`` into those shapes, ``render_scene`` draws it, and
@@ -169,10 +170,49 @@ def render_topdown(
       extent: ``(xmin, xmax, ymin, ymax)``; default from the occupancy or the data.
       title, size_inches, dpi: figure options.
     """
+    fig = _figure(size_inches)
+    draw_topdown(
+        fig.add_subplot(1, 1, 1),
+        occupancy=occupancy,
+        boxes=boxes,
+        circles=circles,
+        start=start,
+        targets=targets,
+        trajectories=trajectories,
+        movers=movers,
+        mover_radius=mover_radius,
+        colours=colours,
+        goal_radius=goal_radius,
+        extent=extent,
+        title=title,
+    )
+    out = Path(path)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=dpi, bbox_inches="tight")
+    return out
+
+
+def draw_topdown(
+    ax,
+    *,
+    occupancy: np.ndarray | None = None,
+    boxes: Sequence[Box] = (),
+    circles: Sequence[Circle] = (),
+    start: Sequence[float] | None = None,
+    targets: Mapping[str, Sequence[float]] | Sequence[Sequence[float]] = (),
+    trajectories: Mapping[str, np.ndarray] = {},  # noqa: B006 (read-only)
+    movers: np.ndarray | None = None,
+    mover_radius: float | None = None,
+    colours: Mapping[str, str] | None = None,
+    goal_radius: float | None = None,
+    extent: tuple[float, float, float, float] | None = None,
+    title: str | None = None,
+    legend: bool = True,
+) -> None:
+    """``render_topdown``'s picture on the axes ``ax`` (one panel of a larger figure);
+    the same arguments, and ``legend=False`` to leave the trajectories' legend out."""
     from matplotlib.patches import Circle as CirclePatch
 
-    fig = _figure(size_inches)
-    ax = fig.add_subplot(1, 1, 1)
     draw_scene(ax, occupancy=occupancy, boxes=boxes, circles=circles)
     named_targets = (
         dict(targets)
@@ -241,13 +281,9 @@ def render_topdown(
     ax.set_ylabel("y (m)")
     if title:
         ax.set_title(title)
-    if trajectories:
+    if trajectories and legend:
         # Outside the map, to the right: eight episodes' entries would cover the scene.
         ax.legend(loc="upper left", bbox_to_anchor=(1.02, 1.0), borderaxespad=0.0, fontsize="small")
-    out = Path(path)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out, dpi=dpi, bbox_inches="tight")
-    return out
 
 
 MOVER_COLOUR = "0.35"  # the movers' tracks: grey, like the obstacles they are

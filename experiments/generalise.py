@@ -25,6 +25,11 @@ shortest path), so the two compare key for key, and it has one section each for
   no layout with the training pool (nor with gridN), 200 episodes per seed, SPL
   against each pair's geodesic length; `layouts` lists each episode's layout.
 
+Every run (training or `--policy-from`) also writes held_out_paths.png: the first seed's
+greedy policy on the first 6 `held_out` episodes with distinct layouts, one panel each
+(the layout, start, goal, driven path; outcome and SPL in the title), the episodes and
+layouts it shows named in `held_out`'s `figure`.
+
 `--policy-from RUN_DIR` skips training and evaluates an existing run's newest
 checkpoint on the sections of its env's family, with the run's robot, and writes
 eval.json and summary.md into `--out`: an `experiments.e1` run (trained on E1) on the
@@ -148,7 +153,7 @@ def _section_overrides(config: dict, args, env_name: str) -> dict:
 
 def evaluate_policy(session: cli_tools.Session, args, given: set[str]) -> int:
     """`--policy-from`: the run's greedy policy on the sections of its env's family
-    (`policy_defaults`); eval.json, summary.md."""
+    (`policy_defaults`); eval.json, summary.md, held_out_paths.png."""
     import jax
 
     import envs
@@ -201,7 +206,9 @@ def evaluate_policy(session: cli_tools.Session, args, given: set[str]) -> int:
     like = jax.eval_shape(train.over_seeds(agent.init, len(seeds)), keys).params
     params, meta = load_params(path, like)  # the params only: the env state is the run's
     session.check("before the evaluation (nothing written yet)")
-    evaluation = report.evaluate_sections(agent, params, envs_by_name, len(seeds))
+    out = Path(args.out) if args.out else Path("runs/generalise") / time.strftime("%Y%m%d-%H%M%S")
+    out.mkdir(parents=True, exist_ok=True)
+    evaluation = report.evaluate_sections(agent, params, envs_by_name, len(seeds), out)
     main_section = evaluation[sections[0].name]
     evaluation = {
         "policy_from": {
@@ -218,8 +225,6 @@ def evaluate_policy(session: cli_tools.Session, args, given: set[str]) -> int:
         **{k: main_section[k] for k in ("episodes_per_seed", "per_seed", "aggregate", "pooled")},
         **evaluation,
     }
-    out = Path(args.out) if args.out else Path("runs/generalise") / time.strftime("%Y%m%d-%H%M%S")
-    out.mkdir(parents=True, exist_ok=True)
     (out / "eval.json").write_text(json.dumps(report._nan_to_none(evaluation), indent=2))
     lines = [
         f"# {label(algo)} trained on {config['env']} ({run_dir}), zero-shot",

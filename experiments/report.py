@@ -16,7 +16,7 @@ import dataclasses
 import json
 import math
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -94,10 +94,15 @@ def episode_metrics(result, shortest_length: float | None, action_duration: floa
     if shortest_length is not None and np.all(np.asarray(shortest_length) > 0):
         shortest = np.broadcast_to(np.asarray(shortest_length, dtype=float), length.shape)
         metrics["length_ratio"] = _mean(length[success] / shortest[success])
-        metrics["spl"] = float(
-            np.mean(np.where(success, shortest / np.maximum(length, shortest), 0.0))
-        )
+        metrics["spl"] = float(np.mean(episode_spl(outcome, shortest, length)))
     return metrics
+
+
+def episode_spl(outcome, shortest, length) -> np.ndarray:
+    """Each episode's SPL (docs/metrics.md): success × shortest / max(path, shortest)."""
+    shortest, length = np.asarray(shortest, dtype=float), np.asarray(length, dtype=float)
+    success = np.asarray(outcome) == Outcome.SUCCESS
+    return np.where(success, shortest / np.maximum(length, shortest), 0.0)
 
 
 def aggregate(per_seed: list[dict[str, float]]) -> dict[str, dict[str, float]]:
@@ -409,7 +414,7 @@ def evaluate_and_write(
             **rows,
         }
     if sections:
-        evaluation.update(evaluate_sections(agent, params, sections, num_seeds))
+        evaluation.update(evaluate_sections(agent, params, sections, num_seeds, out))
     (out / "eval.json").write_text(json.dumps(_nan_to_none(evaluation), indent=2))
     movers = {} if results.movers is None else {"movers": np.asarray(results.movers)}
     np.savez_compressed(
@@ -418,16 +423,20 @@ def evaluate_and_write(
     return evaluation
 
 
-def evaluate_sections(agent, params, sections: dict[str, tuple[Any, int]], num_seeds: int):
+def evaluate_sections(
+    agent, params, sections: dict[str, tuple[Any, int]], num_seeds: int, out: Path | None = None
+):
     """`{name: section}` for each `name: (env, episodes)` of `sections`, plus `sections`
     (their names in order): `episodes` per seed on `env` from the fixed `EVAL_KEY`,
     each with `per_seed`, `aggregate`, `pooled` (`_section`), SPL where the episodes
     carry their shortest path or the env has one (a single grid map: its A* length),
     `collision_classes` with movers, and, on a layout pool (a generated scene's or a
     grid's), `pool` (which pool) and `layouts` (each episode's layout index; the fixed
-    key gives every seed the same episodes)."""
+    key gives every seed the same episodes). With `out`, a `held_out` section on a pool
+    also draws `out / HELD_OUT_FIGURE` (`write_held_out_paths`, from the section's own
+    recorded poses) and names its episodes and layouts in the section's `figure`."""
     fixed_keys = np.stack([np.asarray(jax.random.PRNGKey(EVAL_KEY))] * num_seeds)
-    out: dict[str, Any] = {"sections": list(sections)}
+    sections_out: dict[str, Any] = {"sections": list(sections)}
     for name, (env, episodes) in sections.items():
         results = _evaluator(agent, env, episodes)(params, fixed_keys)
         shortest = single_shortest(env)
@@ -440,8 +449,93 @@ def evaluate_sections(agent, params, sections: dict[str, tuple[Any, int]], num_s
         if results.layout is not None:
             section["pool"] = _pool(env)
             section["layouts"] = np.asarray(results.layout)[0].tolist()
-        out[name] = section
-    return out
+            if name == "held_out" and out is not None:
+                path = Path(out) / HELD_OUT_FIGURE
+                episodes = write_held_out_paths(path, env, results).episodes
+                section["figure"] = {
+                    "file": HELD_OUT_FIGURE,
+                    "seed_index": 0,
+                    "episodes": episodes,
+                    "layouts": [section["layouts"][k] for k in episodes],
+                }
+        sections_out[name] = section
+    return sections_out
+
+
+HELD_OUT_FIGURE = "held_out_paths.png"
+HELD_OUT_PANELS = 6  # 2 x 3
+
+
+def held_out_episodes(layouts, count: int = HELD_OUT_PANELS) -> list[int]:
+    """The first `count` episodes (their indices) whose layouts all differ: one per
+    layout, in episode order; fewer when the episodes use fewer layouts."""
+    chosen, seen = [], set()
+    for k, layout in enumerate(np.asarray(layouts).tolist()):
+        if layout not in seen and len(chosen) < count:
+            seen.add(layout)
+            chosen.append(k)
+    return chosen
+
+
+class HeldOutFigure(NamedTuple):
+    """What `write_held_out_paths` drew: the matplotlib Figure (one axes per panel) and
+    the episodes of its panels (indices into the section's episodes)."""
+
+    figure: Any
+    episodes: list[int]
+
+
+def write_held_out_paths(path: Path, env, results) -> HeldOutFigure:
+    """held_out_paths.png: the first seed's greedy episodes of a layout pool's
+    evaluation `results` (a batched `EvalResult`, [S, ...] leaves, with `layout`), the
+    first `HELD_OUT_PANELS` that use distinct layouts (`held_out_episodes`), one panel
+    each in a 2 x 3 grid (unused panels removed): the episode's layout
+    (`env.scene_drawing(layout)`: boxes and walls, or occupied cells), its start
+    (square), its goal (star, with the goal radius), the driven path, the movers'
+    tracks where the env has movers; the title names the episode, the layout, the
+    outcome and the episode's SPL (n/a without a shortest path)."""
+    from envs import render
+
+    first = jax.tree_util.tree_map(lambda x: np.asarray(x)[0], results)  # the first seed
+    episodes = held_out_episodes(first.layout)
+    spl = np.full(first.outcome.shape, np.nan)
+    if first.shortest is not None:
+        spl = episode_spl(first.outcome, first.shortest, first.path.path_length)
+    fig = render._figure((13.0, 8.6))
+    axes = fig.subplots(2, HELD_OUT_PANELS // 2).ravel()
+    for ax, k in zip(axes, episodes, strict=False):
+        layout = int(first.layout[k])
+        track = first.poses[:, k, :2]
+        track = track[np.all(np.isfinite(track), axis=1)]
+        scene = {
+            **env.scene_drawing(layout),
+            "start": tuple(float(v) for v in track[0]),
+            "targets": {"G": tuple(float(v) for v in first.target[k][:2])},
+        }
+        if first.movers is not None:
+            scene["movers"] = first.movers[:, k]
+        score = "n/a" if not np.isfinite(spl[k]) else f"{spl[k]:.2f}"
+        outcome = outcome_name(int(first.outcome[k]))
+        outcome = {"timeout": "time-out"}.get(outcome, outcome)
+        render.draw_topdown(
+            ax,
+            **scene,
+            trajectories={"greedy path": track},
+            colours={"greedy path": "tab:blue"},
+            legend=False,
+            title=f"episode {k}, layout {layout}: {outcome}, SPL {score}",
+        )
+        ax.title.set_fontsize(9)
+    for ax in axes[len(episodes) :]:
+        fig.delaxes(ax)
+    fig.suptitle(
+        "Greedy policy (first seed) on held-out layouts: the first episodes with distinct "
+        "layouts (S start, G goal)"
+    )
+    fig.tight_layout()
+    Path(path).parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=100, bbox_inches="tight")
+    return HeldOutFigure(fig, episodes)
 
 
 def stop_section(result, run_config) -> dict[str, Any]:

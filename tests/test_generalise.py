@@ -274,3 +274,55 @@ def test_policy_from_refuses_other_maps_and_families(
     err = capsys.readouterr().err.strip()
     assert err.startswith("error: ") and message in err and "\n" not in err
     assert not (tmp_path / "out").exists()
+
+
+def test_a_grid_pool_run_draws_the_held_out_paths(grid_runs):
+    """held_out_paths.png of the training run and of --policy-from: a 2 x 3 picture of
+    the first 6 held_out episodes with distinct layouts, named in `figure`."""
+    from PIL import Image
+
+    from experiments.report import held_out_episodes
+
+    for run in (grid_runs[0], grid_runs[2]):
+        section = _eval(run)["held_out"]
+        figure, layouts = section["figure"], section["layouts"]
+        assert figure["file"] == "held_out_paths.png" and figure["seed_index"] == 0
+        episodes = figure["episodes"]
+        assert len(episodes) == 6 and episodes == held_out_episodes(layouts)
+        assert figure["layouts"] == [layouts[k] for k in episodes]
+        assert len(set(figure["layouts"])) == 6
+        # The first episode of each layout, in order: no earlier episode was skipped.
+        assert all(layouts[j] in figure["layouts"] for j in range(episodes[-1] + 1))
+        with Image.open(run / "held_out_paths.png") as image:
+            width, height = image.size
+        assert 1000 < width < 2000 and 600 < height < 1400 and width > height
+
+
+def test_the_held_out_figure_draws_one_panel_per_distinct_layout(held_out, tmp_path):
+    """`write_held_out_paths` on the held-out env's first 8 episodes (a straight path
+    from each start to its goal, every one a success of SPL 1): one axes per panel,
+    titled with its episode's layout; episodes repeating a layout get no panel."""
+    from experiments.report import held_out_episodes, write_held_out_paths
+    from nddqn_jax.evaluate import EvalResult
+
+    env, state = held_out
+    start = np.asarray(state.info["robot"].pose)  # [8, 3]
+    target = np.asarray(state.info["target"])[:, :2]
+    shortest = np.asarray(state.info["shortest"])
+    path = state.info["path"]._replace(path_length=jnp.asarray(shortest))
+    poses = np.stack([start, np.concatenate([target, start[:, 2:]], axis=1)])  # [2, 8, 3]
+
+    def batched(layouts):
+        result = EvalResult(np.zeros(8), np.ones(8, np.int32), np.zeros(8, np.int8), path,
+                            poses, None, None, shortest, target, np.asarray(layouts))  # fmt: skip
+        return jax.tree_util.tree_map(lambda x: np.asarray(x)[None], result)
+
+    maps = np.asarray(state.info["map"])
+    drawn = write_held_out_paths(tmp_path / "a.png", env, batched(maps))
+    assert len(drawn.figure.axes) == len(drawn.episodes) == min(6, len(set(maps.tolist())))
+    for ax, k in zip(drawn.figure.axes, drawn.episodes, strict=True):
+        assert ax.get_title() == f"episode {k}, layout {maps[k]}: success, SPL 1.00"
+    repeated = np.repeat(maps[held_out_episodes(maps, 4)], 2)  # 4 layouts, each twice
+    drawn = write_held_out_paths(tmp_path / "b.png", env, batched(repeated))
+    assert drawn.episodes == [0, 2, 4, 6] and len(drawn.figure.axes) == 4
+    assert (tmp_path / "b.png").stat().st_size > 10_000
