@@ -255,9 +255,7 @@ def test_per_episode_layout_scenes_share_e1s_reward():
         assert env.config.reward == envs.default_config("e1").reward, name
 
 
-@pytest.mark.parametrize(
-    "name", [n for n in envs.list_envs() if n not in PER_EPISODE_LAYOUTS]
-)
+@pytest.mark.parametrize("name", [n for n in envs.list_envs() if n not in PER_EPISODE_LAYOUTS])
 def test_planned_path_beats_circling_and_every_never_reaching_policy(name, tour_plan):
     env = build(name)
     reward = env.config.reward
