@@ -30,6 +30,8 @@ TRAINED = {
 # Grid rows: trained on the committed map (`experiments.grid`) or on its random pool.
 GRID_TRAINED = {"grid{n}": "grid{n} (the committed map)", "grid{n}-random": "grid{n}-random pool"}
 GRID_SECTIONS = ("fixed_map", "held_out")
+# Probes run for NDDQN only: their other algorithms are not rows.
+NDDQN_ONLY = {"e2-train6"}
 SECTIONS = ("e1_tour", "e2_tour", "held_out")
 
 
@@ -59,7 +61,7 @@ if __name__ == "__main__":
     )
     print("|" + "---|" * 7)
     for trained, name in TRAINED.items():
-        for algo in ALGOS:
+        for algo in ("nddqn",) if trained in NDDQN_ONLY else ALGOS:
             print(row(trained, name, algo, SECTIONS))
     print()
     print("| trained on | algorithm | seeds | the committed map | held-out pool, random pairs "
