@@ -26,6 +26,7 @@ ROWS = (
     ("rays9", "e2", 1, 1.0, "9 front", "--rays 9"),
     ("rays17", "e2", 1, 1.0, "17 front", "--rays 17"),
     ("rays33", "e2", 1, 1.0, "33 front", "--rays 33"),
+    ("rays17f2", "e2", 2, 1.0, "17 front", "--rays 17 --range-frames 2"),
     ("fan360", "e2", 1, 1.0, "16 over 360°", "--rays 16 --fan 360"),
     ("combo", "e2", 4, 0.5, "17 front", "--range-frames 4 --action-duration 0.5 --rays 17"),
     # The paper's five actions and a stop (session 6's 4-seed probe).
