@@ -235,7 +235,7 @@ def build_parser(
         help="reward preset (docs/reward.md): potential-based shaping without per-step "
         "bonus; the paper's eq. (19)-(20); or the previous default (paper + progress term)",
     )
-    robot_options.add_options(p)
+    robot_options.add_options(p, dict(defaults.robot_options))
     p.add_argument(
         "--out", default=None, help=f"run directory (default runs/{defaults.name}/<time>)"
     )
@@ -374,9 +374,7 @@ def _main(session: cli.Session, defaults, args, given: set[str], resolve) -> int
             args.env = "grid-file"
     if resolve is not None:
         defaults = resolve(args, given)
-    for name in ("env", "num_envs", "total_steps", "eval_episodes", "threshold"):
-        if getattr(args, name) is None:
-            setattr(args, name, getattr(defaults, name))
+    fill_defaults(defaults, args)
     if args.env not in envs.list_envs():
         raise ValueError(f"unknown env {args.env!r}; registered: {', '.join(envs.list_envs())}")
     if getattr(args, "sweep", None):
@@ -386,6 +384,23 @@ def _main(session: cli.Session, defaults, args, given: set[str], resolve) -> int
     if args.algo == "all":
         return _run_all(session, defaults, args)
     return _run(session, defaults, args)
+
+
+def fill_defaults(defaults: ExperimentDefaults, args) -> None:
+    """Fill what `args` leaves out (None) from `defaults`: the env, the sizes, the
+    threshold, and the experiment's own robot options (`ExperimentDefaults.robot_options`:
+    E2's 17 rays) on the experiment's scenes only (`same_experiment_env`; another `--env`
+    keeps its env's robot). A resumed run keeps the robot it was started with: its
+    options were read back from its cli entry, where None means the env's own. Filled
+    values go into config.json's `cli` and `env_overrides` like given ones."""
+    for name in ("env", "num_envs", "total_steps", "eval_episodes", "threshold"):
+        if getattr(args, name) is None:
+            setattr(args, name, getattr(defaults, name))
+    if getattr(args, "resume", False) or not same_experiment_env(args.env, defaults.env):
+        return
+    for name, value in defaults.robot_options:
+        if getattr(args, name, None) is None:
+            setattr(args, name, value)
 
 
 def _run_options(args) -> dict[str, Any]:

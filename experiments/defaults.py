@@ -63,6 +63,9 @@ class ExperimentDefaults:
     eval_env: str | None = None
     # Further named evaluations (`Section`s): eval.json gets one section each.
     sections: tuple[Section, ...] = ()
+    # The robot options (`experiments.robot_options.OPTIONS`, as argparse dests) this
+    # experiment uses on its own scenes when the command line leaves them out.
+    robot_options: tuple[tuple[str, Any], ...] = ()
 
 
 @dataclasses.dataclass(frozen=True)
@@ -91,7 +94,14 @@ E1 = ExperimentDefaults(
     train_env_overrides=(("task", "random-goals"),),
     eval_env_overrides=(("task", "tour"),),
 )
-E2 = dataclasses.replace(E1, name="e2", env="e2")
+# E2 senses with 17 front rays (11.25 degrees apart) instead of the paper's 5 (45 degrees
+# apart): of the robot options measured (RESULTS.md, "E2 ablation under the shaped reward",
+# NDDQN, 4 seeds a row), it is the one whose tour-success interval clears the paper
+# robot's (0.480 [0.431, 0.529] against 0.370 [0.324, 0.418]); 33 rays, a 16-ray 360-degree
+# fan, 2 range frames, 0.5 s actions and a stop action did not do better. `--rays 5` gives
+# the paper's robot back.
+E2_ROBOT = (("rays", 17),)
+E2 = dataclasses.replace(E1, name="e2", env="e2", robot_options=E2_ROBOT)
 
 # `python -m experiments.generalise`: train on generated layouts (`scene-random`, E1's
 # training task), evaluate zero-shot. The main evaluation is E1's tour, so that its

@@ -28,8 +28,12 @@ FANS = ("front", "360")
 ACTION_SETS = ("paper", "paper-stop")
 
 
-def add_options(parser: argparse.ArgumentParser) -> None:
-    """The robot and mover options (module docstring) on `parser`."""
+def add_options(parser: argparse.ArgumentParser, own: dict[str, Any] | None = None) -> None:
+    """The robot and mover options (module docstring) on `parser`; `own` names the
+    experiment's defaults that differ from the env's (`ExperimentDefaults.robot_options`),
+    shown in the help."""
+    rays = (own or {}).get("rays")
+    rays_default = "default 5" if rays is None else f"default {rays} on this experiment's scenes, 5 elsewhere; 5: the paper's robot"
     parser.add_argument(
         "--range-frames",
         type=int,
@@ -51,7 +55,7 @@ def add_options(parser: argparse.ArgumentParser) -> None:
         type=int,
         default=None,
         metavar="N",
-        help="range sensors (default 5): a front fan evenly from -90 to +90 degrees, "
+        help=f"range sensors ({rays_default}): a front fan evenly from -90 to +90 degrees, "
         "or with --fan 360 evenly round the circle",
     )
     parser.add_argument(

@@ -167,3 +167,33 @@ def test_eval_paths_hold_the_movers_of_an_e2_evaluation(tmp_path):
     np.testing.assert_allclose(first[:, 0, 0], 7.6, atol=1e-5)
     np.testing.assert_allclose(first[:, 1, 1], 7.6, atol=1e-5)
     assert np.all(np.isnan(movers[0, 6]))
+
+
+def _spec(defaults, argv):
+    from experiments import common
+
+    args = common.build_parser(defaults, "test").parse_args(argv)
+    common.fill_defaults(defaults, args)
+    return args, common.run_spec(defaults, args)
+
+
+def test_e2_senses_with_17_front_rays_unless_told():
+    from experiments.defaults import E1, E2
+
+    want = [math.radians(-90 + 11.25 * k) for k in range(17)]  # 180 degrees / 16 gaps
+    for env_name in ("e2", "e2-static", "e2-patrol"):
+        args, spec = _spec(E2, ["--env", env_name])
+        np.testing.assert_allclose(spec.env_overrides["sensor_angles"], want, atol=1e-12)
+        assert spec.cli["rays"] == 17  # recorded, so --resume and the export read it back
+    _, paper = _spec(E2, ["--rays", "5"])
+    np.testing.assert_allclose(
+        paper.env_overrides["sensor_angles"], [math.radians(d) for d in (-90, -45, 0, 45, 90)]
+    )
+    _, fan = _spec(E2, ["--fan", "360"])
+    assert len(fan.env_overrides["sensor_angles"]) == 17
+    # E1, and another env run through experiments.e2, keep the env's own five.
+    assert "sensor_angles" not in _spec(E1, [])[1].env_overrides
+    assert "sensor_angles" not in _spec(E2, ["--env", "e1"])[1].env_overrides
+    # A resumed run's options come from its config.json: None there is the env's robot.
+    args, _ = _spec(E2, ["--resume", "--out", "somewhere"])
+    assert args.rays is None
