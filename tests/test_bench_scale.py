@@ -84,3 +84,26 @@ def test_gym_adapter_loop_rate_is_positive_and_counts_steps(monkeypatch):
     monkeypatch.setattr(gym_adapter, "make", counting_make)
     sps = bench_env.gym_steps_per_second("grid10", None, 30)
     assert sps > 0 and calls["step"] == 20 + 30  # warm-up, then the timed steps
+
+
+def test_env_bench_compares_envs_side_by_side():
+    import argparse
+
+    from experiments.bench import env as bench_env
+
+    parser = argparse.ArgumentParser()
+    bench_env.add_arguments(parser)
+    args = parser.parse_args(
+        ["--env", "grid10,grid20", "--num-envs", "4,8", "--steps", "5", "--repeats", "1",
+         "--gym-steps", "0"]  # fmt: skip
+    )
+    out = bench_env.run(args)
+    assert [e["env"] for e in out["envs"]] == ["grid10", "grid20"]
+    assert [(r["num_envs"], r["env"]) for r in out["ratios"]] == [(4, "grid20"), (8, "grid20")]
+    for k, ratio in enumerate(out["ratios"]):
+        base, other = (e["results"][k] for e in out["envs"])
+        # env-steps/s is N x steps per call over the median call time, for either env
+        rate = [r["num_envs"] * 5 / r["median_s"] for r in (base, other)]
+        assert ratio["env_steps_per_s"] == pytest.approx(rate[1] / rate[0])
+    with pytest.raises(ValueError, match="grids with grids"):
+        bench_env.run(parser.parse_args(["--env", "grid10,e1", "--gym-steps", "0"]))

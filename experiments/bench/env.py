@@ -13,6 +13,11 @@ the same scene stepped by MuJoCo's C library (`experiments/bench/mjx_peer.py`:
 `mujoco.rollout` on 2 threads plus `mj_multiRay` for dynamic mode; C collision and
 ray calls for kinematic mode) as the peer, with the ratio ours / peer.
 
+`--env e1,scene-random` measures several envs in one call, back to back at every
+(mode, N), and prints each one's rate as a ratio to the first's (the generated layouts
+against E1, say): a side-by-side figure that a drift of the machine's load touches
+less than two separate calls.
+
 Last, every env (and mode) is stepped through the gymnasium adapter (`envs.gym`), one
 env at a time from a Python loop: the cost of a Gazebo-style loop with our env, and
 the factor the batched, jitted rollout gains over it.
@@ -25,7 +30,12 @@ import time
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--env", default="grid30", help="registered env name (envs.list_envs())")
+    parser.add_argument(
+        "--env",
+        default="grid30",
+        help="registered env name (envs.list_envs()); a comma-separated list measures each "
+        "in turn at every N and prints each one's rate over the first's",
+    )
     parser.add_argument(
         "--num-envs",
         default="1,64,1024,16384",
@@ -117,88 +127,139 @@ def gym_steps_per_second(name: str, mode: str | None, num_steps: int, seed: int 
     return num_steps / (time.perf_counter() - start)
 
 
+def _measure(env_name: str, mode, num_envs: int, args, all_devices) -> dict:
+    """One row: env-steps/s of `env_name` (in `mode`) at N = `num_envs`, and its C peer."""
+    import jax
+
+    import envs
+    from experiments.bench.timing import time_call
+
+    env = envs.make(env_name, mode=mode) if mode else envs.make(env_name)
+    devices = all_devices if num_envs % len(all_devices) == 0 else all_devices[:1]
+    rollout, shard = _rollout_fn(env, num_envs, args.steps, devices)
+    keys = jax.random.split(jax.random.key(args.seed), num_envs)
+    state_box = [shard(jax.jit(jax.vmap(env.reset))(keys))]
+    key = jax.random.key(args.seed + 1)
+
+    start = time.perf_counter()
+    state_box[0], total = rollout(state_box[0], key)
+    jax.block_until_ready(total)
+    compile_s = time.perf_counter() - start
+
+    def call(rollout=rollout, state_box=state_box, key=key):
+        state_box[0], total = rollout(state_box[0], key)
+        jax.block_until_ready(total)
+
+    timing = time_call(call, warmup=1, repeats=args.repeats)
+    # CPU seconds of this process for one call: on a shared machine, steps per
+    # CPU-second says what the code costs independently of the other load.
+    cpu_start = time.process_time()
+    call()
+    cpu_s = time.process_time() - cpu_start
+    peer = None
+    if not env_name.startswith("grid") and not args.no_peer:
+        from experiments.bench.mjx_peer import peer_steps_per_second
+
+        peer = peer_steps_per_second(env_name, mode, num_envs, num_steps=10, threads=2)
+    return {
+        "env": env_name,
+        "mode": mode,
+        "num_envs": num_envs,
+        "peer": peer,
+        "devices": len(devices),
+        "steps_per_call": args.steps,
+        "first_call_s": compile_s,
+        "env_steps_per_s": num_envs * args.steps / timing["median_s"],
+        "cpu_s_per_call": cpu_s,
+        "env_steps_per_cpu_s": num_envs * args.steps / cpu_s,
+        **timing,
+    }
+
+
 def run(args) -> dict:
+    """The rows of `--env` (module docstring). With `--env A,B,...` every (mode, N) is
+    measured for each env in turn, back to back, and a table of each env's rate over the
+    first's is printed; the result is then `{"envs": [one result per env], "ratios": ...}`."""
     from nddqn_jax.runtime import set_host_device_count
 
     if args.devices:
         set_host_device_count(args.devices)
     import jax
 
-    import envs
-    from experiments.bench.timing import print_table, time_call
+    from experiments.bench.timing import print_table
 
+    names = [name.strip() for name in str(args.env).split(",") if name.strip()]
+    if not names:
+        raise ValueError("--env needs at least one env name")
+    kinds = {name.startswith("grid") for name in names}
+    if len(kinds) > 1:
+        raise ValueError(f"--env {args.env}: compare grids with grids and scenes with scenes")
     sizes = [int(n) for n in str(args.num_envs).split(",") if n.strip()]
-    is_scene = not args.env.startswith("grid")
+    is_scene = not names[0].startswith("grid")
     modes = [m for m in args.mode.split(",") if m] if is_scene else [None]
     all_devices = jax.devices()
-    rows, results = [], []
+    results: dict[str, list[dict]] = {name: [] for name in names}
     for mode, num_envs in [(m, n) for m in modes for n in sizes]:
-        env = envs.make(args.env, mode=mode) if mode else envs.make(args.env)
-        devices = all_devices if num_envs % len(all_devices) == 0 else all_devices[:1]
-        rollout, shard = _rollout_fn(env, num_envs, args.steps, devices)
-        keys = jax.random.split(jax.random.key(args.seed), num_envs)
-        state_box = [shard(jax.jit(jax.vmap(env.reset))(keys))]
-        key = jax.random.key(args.seed + 1)
+        for name in names:  # interleaved, so that a change of load hits every env alike
+            results[name].append(_measure(name, mode, num_envs, args, all_devices))
+    out = [_report(name, results[name], modes, args) for name in names]
+    if len(names) == 1:
+        return out[0]
+    ratios = []
+    for k, base in enumerate(results[names[0]]):
+        for name in names[1:]:
+            row = results[name][k]
+            ratios.append(
+                {
+                    "env": name,
+                    "against": names[0],
+                    "mode": base["mode"],
+                    "num_envs": base["num_envs"],
+                    "env_steps_per_s": row["env_steps_per_s"] / base["env_steps_per_s"],
+                    "env_steps_per_cpu_s": row["env_steps_per_cpu_s"] / base["env_steps_per_cpu_s"],
+                }
+            )
+    print(f"ratio to {names[0]}, measured back to back in this call")
+    print_table(
+        ["env", "mode", "N", "env-steps/s ratio", "per CPU-s ratio"],
+        [
+            [r["env"], r["mode"] or "-", r["num_envs"], r["env_steps_per_s"], r["env_steps_per_cpu_s"]]
+            for r in ratios
+        ],
+    )
+    return {"envs": out, "ratios": ratios}
 
-        start = time.perf_counter()
-        state_box[0], total = rollout(state_box[0], key)
-        jax.block_until_ready(total)
-        compile_s = time.perf_counter() - start
 
-        def call(rollout=rollout, state_box=state_box, key=key):
-            state_box[0], total = rollout(state_box[0], key)
-            jax.block_until_ready(total)
+def _report(name: str, results: list[dict], modes, args) -> dict:
+    """Print one env's table (and its gymnasium-adapter rows); its JSON result."""
+    from experiments.bench.timing import print_table
 
-        timing = time_call(call, warmup=1, repeats=args.repeats)
-        steps_per_s = num_envs * args.steps / timing["median_s"]
-        # CPU seconds of this process for one call: on a shared machine, steps per
-        # CPU-second says what the code costs independently of the other load.
-        cpu_start = time.process_time()
-        call()
-        cpu_s = time.process_time() - cpu_start
-        peer = None
-        if is_scene and not args.no_peer:
-            from experiments.bench.mjx_peer import peer_steps_per_second
-
-            peer = peer_steps_per_second(args.env, mode, num_envs, num_steps=10, threads=2)
-        peer_sps = peer["env_steps_per_s"] if peer else float("nan")
+    rows = []
+    for r in results:
+        peer_sps = r["peer"]["env_steps_per_s"] if r["peer"] else float("nan")
         rows.append(
             [
-                mode or "-",
-                num_envs,
-                len(devices),
-                args.steps,
-                timing["median_s"],
-                compile_s,
-                steps_per_s,
-                num_envs * args.steps / cpu_s,
+                r["mode"] or "-",
+                r["num_envs"],
+                r["devices"],
+                r["steps_per_call"],
+                r["median_s"],
+                r["first_call_s"],
+                r["env_steps_per_s"],
+                r["env_steps_per_cpu_s"],
                 peer_sps,
-                steps_per_s / peer_sps if peer else float("nan"),
+                r["env_steps_per_s"] / peer_sps if r["peer"] else float("nan"),
             ]
-        )
-        results.append(
-            {
-                "mode": mode,
-                "num_envs": num_envs,
-                "peer": peer,
-                "devices": len(devices),
-                "steps_per_call": args.steps,
-                "first_call_s": compile_s,
-                "env_steps_per_s": steps_per_s,
-                "cpu_s_per_call": cpu_s,
-                "env_steps_per_cpu_s": num_envs * args.steps / cpu_s,
-                **timing,
-            }
         )
     gym_rows = []
     if args.gym_steps > 0:
         for mode in modes:
-            sps = gym_steps_per_second(args.env, mode, args.gym_steps, args.seed)
+            sps = gym_steps_per_second(name, mode, args.gym_steps, args.seed)
             best = max(r["env_steps_per_s"] for r in results if r["mode"] == mode)
             gym_rows.append(
                 {"mode": mode, "env_steps_per_s": sps, "ours_best_over_gym": best / sps}
             )
-    print(f"env: {args.env}")
+    print(f"env: {name}")
     print_table(
         [
             "mode",
@@ -220,4 +281,6 @@ def run(args) -> dict:
             ["mode", "env-steps/s", "best batched / this"],
             [[r["mode"] or "-", r["env_steps_per_s"], r["ours_best_over_gym"]] for r in gym_rows],
         )
-    return {"env": args.env, "results": results, "gym_adapter": gym_rows}
+    for r in results:
+        del r["env"]
+    return {"env": name, "results": results, "gym_adapter": gym_rows}

@@ -3,7 +3,9 @@
     python results/e2_ablation_shaped/tabulate.py
 
 Each row reads `<name>_eval.json`, the eval.json of one `python -m experiments.e2`
-run (NDDQN, 400 000 env steps per seed, its robot options in ROWS). Tour success is
+run (NDDQN, 400 000 env steps per seed, its robot options in ROWS, written as today's
+`experiments.e2` takes them: it senses with 17 front rays unless told `--rays 5`; every
+row was run with its sensors given explicitly). Tour success is
 the mean over seeds with a 95 % Student-t interval over seeds, then the pooled rate
 with its 95 % Wilson interval over every tour; per-leg success is pooled over tours.
 Rows whose file is missing are printed as "not run".
@@ -19,25 +21,26 @@ from experiments.stats import format_ci, mean_ci  # noqa: E402
 HERE = Path(__file__).resolve().parent
 # name, scene (its movers), frames, control interval (s), sensors, the command's options
 ROWS = (
-    ("paper", "e2: 2 bouncing at 0.4 m/s", 1, 1.0, "5 front (paper)", ""),
-    ("frames2", "e2", 2, 1.0, "5 front", "--range-frames 2"),
-    ("frames4", "e2", 4, 1.0, "5 front", "--range-frames 4"),
-    ("dt05", "e2", 1, 0.5, "5 front", "--action-duration 0.5"),
+    ("paper", "e2: 2 bouncing at 0.4 m/s", 1, 1.0, "5 front (paper)", "--rays 5"),
+    ("frames2", "e2", 2, 1.0, "5 front", "--rays 5 --range-frames 2"),
+    ("frames4", "e2", 4, 1.0, "5 front", "--rays 5 --range-frames 4"),
+    ("dt05", "e2", 1, 0.5, "5 front", "--rays 5 --action-duration 0.5"),
+    ("dt025", "e2", 1, 0.25, "5 front", "--rays 5 --action-duration 0.25"),
     ("rays9", "e2", 1, 1.0, "9 front", "--rays 9"),
-    ("rays17", "e2", 1, 1.0, "17 front", "--rays 17"),
+    ("rays17", "e2", 1, 1.0, "17 front (E2's default now)", ""),
     ("rays33", "e2", 1, 1.0, "33 front", "--rays 33"),
-    ("rays17f2", "e2", 2, 1.0, "17 front", "--rays 17 --range-frames 2"),
+    ("rays17f2", "e2", 2, 1.0, "17 front", "--range-frames 2"),
     ("fan360", "e2", 1, 1.0, "16 over 360°", "--rays 16 --fan 360"),
-    ("combo", "e2", 4, 0.5, "17 front", "--range-frames 4 --action-duration 0.5 --rays 17"),
+    ("combo", "e2", 4, 0.5, "17 front", "--range-frames 4 --action-duration 0.5"),
     # The paper's five actions and a stop (session 6's 4-seed probe).
-    ("stop", "e2", 1, 1.0, "5 front, + stop action", "--action-set paper-stop"),
+    ("stop", "e2", 1, 1.0, "5 front, + stop action", "--rays 5 --action-set paper-stop"),
     # Trained among 6 bouncing capsules, evaluated with E2's two.
-    ("crowd6", "e2, trained among 6", 1, 1.0, "5 front", "--train-movers 6"),
+    ("crowd6", "e2, trained among 6", 1, 1.0, "5 front", "--rays 5 --train-movers 6"),
     # The movers: standing still, slower, patrolling fixed segments.
-    ("static", "e2-static: standing still", 1, 1.0, "5 front", "--env e2-static"),
-    ("speed01", "e2 at 0.1 m/s", 1, 1.0, "5 front", "--mover-speed 0.1"),
-    ("speed02", "e2 at 0.2 m/s", 1, 1.0, "5 front", "--mover-speed 0.2"),
-    ("patrol", "e2-patrol: 3 m segments at 0.2 m/s", 1, 1.0, "5 front", "--env e2-patrol"),
+    ("static", "e2-static: standing still", 1, 1.0, "5 front", "--rays 5 --env e2-static"),
+    ("speed01", "e2 at 0.1 m/s", 1, 1.0, "5 front", "--rays 5 --mover-speed 0.1"),
+    ("speed02", "e2 at 0.2 m/s", 1, 1.0, "5 front", "--rays 5 --mover-speed 0.2"),
+    ("patrol", "e2-patrol: 3 m segments at 0.2 m/s", 1, 1.0, "5 front", "--rays 5 --env e2-patrol"),
 )
 
 
