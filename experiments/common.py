@@ -88,7 +88,13 @@ def agent_config(
 # -- greedy evaluation during training, and its stop rule (nddqn_jax.greedy) ----------
 GREEDY_OPTIONS = ("eval_every", "eval_batch", "stop_when")
 RUN_OPTIONS += GREEDY_OPTIONS  # read back by --resume like the others
-STOP_KEYS = {"success": "min_success", "per_leg": "min_per_leg", "consecutive": "consecutive"}
+STOP_KEYS = {
+    "success": "min_success",
+    "per_leg": "min_per_leg",
+    "goals_success": "min_goals_success",
+    "goals_per_leg": "min_goals_per_leg",
+    "consecutive": "consecutive",
+}
 
 
 def add_greedy_options(p: argparse.ArgumentParser) -> None:
@@ -109,10 +115,11 @@ def add_greedy_options(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--stop-when",
         default=None,
-        metavar="success=S,per_leg=L,consecutive=K",
+        metavar="success=S,per_leg=L,goals_per_leg=G,consecutive=K",
         help="stop training once every seed's greedy evaluation had success >= S and/or "
         "per-leg success >= L in K evaluations in a row (K default 2; needs --eval-every); "
-        "the budget becomes a cap",
+        "goals_success=, goals_per_leg= test a second batch of the training task's episodes "
+        "(E1/E2: 7 random goals each); the budget becomes a cap",
     )
 
 
@@ -140,7 +147,8 @@ def greedy_run_config(args) -> dict[str, Any]:
         key = key.strip()
         if not sep or key not in STOP_KEYS:
             raise ValueError(
-                f"--stop-when: {part!r} is not one of success=S, per_leg=L, consecutive=K"
+                f"--stop-when: {part!r} is not one of "
+                + ", ".join(f"{name}=" for name in STOP_KEYS)
             )
         try:
             criteria[STOP_KEYS[key]] = int(value) if key == "consecutive" else float(value)

@@ -178,8 +178,20 @@ def train_and_evaluate(
                 from nddqn_jax import greedy
 
                 max_steps = reports.episode_limit(eval_env) + 1  # as the final evaluation
+                goals = None
+                rule = spec.run.greedy_stop
+                if rule is not None and rule.needs_goals:
+                    # The training task's episodes (E1/E2: 7 random goals), with the
+                    # scene's own movers, as the final evaluation's random goals.
+                    goals_env = env
+                    if spec.train_only_overrides:
+                        goals_env = make_env(
+                            session, spec.env, **gamma, **spec.env_overrides,
+                            **spec.train_env_overrides,
+                        )  # fmt: skip
+                    goals = (goals_env, spec.run.eval_batch, reports.episode_limit(goals_env) + 1)
                 hooks["greedy_eval"] = greedy.make_greedy_eval(
-                    agent, eval_env, spec.run.eval_batch, max_steps
+                    agent, eval_env, spec.run.eval_batch, max_steps, goals=goals
                 )
                 if on_chunk is not None:
                     hooks["on_greedy"] = on_chunk.greedy

@@ -12,6 +12,13 @@ into the rates of a `greedy.csv` row on the host (as `experiments.report.episode
 defines them: per-leg success = legs reached / legs attempted, a failed episode having
 attempted one more leg).
 
+With `goals=(env, num_episodes, max_steps)` the hook also evaluates a second fixed
+batch, the training task's (E1/E2: random start, 7 random goals), from the same key:
+its counts come as `goals_<count>`, its rates as the `goals_*` columns of greedy.csv
+(`hook.fields`), and `GreedyStop.min_goals_success` / `min_goals_per_leg` test them.
+That is the stop rule of "a policy we can trust": the tour passes *and* the robot
+reaches goals it was not shown the tour of.
+
 `nddqn_jax.train.run(..., greedy_eval=hook)` calls the hook every
 `RunConfig.eval_every` chunks and after the last one, writes `greedy.csv` and, with
 `RunConfig.greedy_stop` (a `GreedyStop`), stops once every seed met the criteria in
@@ -49,8 +56,11 @@ GREEDY_FIELDS = (
     "timeout_rate",
     "mean_return",
 )
+# The columns the second batch adds (`make_greedy_eval(..., goals=...)`).
+GOALS_FIELDS = ("goals_episodes", "goals_success_rate", "goals_per_leg_success")
 # The metrics a row carries (and TensorBoard shows as greedy/<name>).
 RATE_FIELDS = ("success_rate", "per_leg_success", "collision_rate", "timeout_rate", "mean_return")
+GOALS_RATE_FIELDS = ("goals_success_rate", "goals_per_leg_success")
 # The counts the hook returns, [S] each.
 COUNT_FIELDS = (
     "episodes",
@@ -71,15 +81,31 @@ class GreedyStop:
     Attributes:
       min_success: success rate at or above which an evaluation counts as met.
       min_per_leg: per-leg success at or above which it counts as met.
-      consecutive: evaluations in a row a seed must meet both.
+      min_goals_success, min_goals_per_leg: the same on the second batch, the training
+        task's episodes (needs a hook made with `goals=...`).
+      consecutive: evaluations in a row a seed must meet all of them.
     """
 
     min_success: float | None = None
     min_per_leg: float | None = None
     consecutive: int = 2
+    min_goals_success: float | None = None
+    min_goals_per_leg: float | None = None
+
+    CRITERIA = (
+        ("min_success", "success_rate"),
+        ("min_per_leg", "per_leg_success"),
+        ("min_goals_success", "goals_success_rate"),
+        ("min_goals_per_leg", "goals_per_leg_success"),
+    )
+
+    @property
+    def needs_goals(self) -> bool:
+        """Whether a criterion reads the second batch (the training task's episodes)."""
+        return self.min_goals_success is not None or self.min_goals_per_leg is not None
 
     def __post_init__(self):
-        for name in ("min_success", "min_per_leg"):
+        for name, _ in self.CRITERIA:
             value = getattr(self, name)
             if value is None:
                 continue
@@ -87,8 +113,10 @@ class GreedyStop:
                 raise ValueError(f"greedy_stop {name} must be a number, got {value!r}")
             if not (0 < value <= 1):
                 raise ValueError(f"greedy_stop {name} must be in (0, 1], got {value}")
-        if self.min_success is None and self.min_per_leg is None:
-            raise ValueError("greedy_stop needs min_success or min_per_leg")
+        if all(getattr(self, name) is None for name, _ in self.CRITERIA):
+            raise ValueError(
+                "greedy_stop needs min_success, min_per_leg, min_goals_success or min_goals_per_leg"
+            )
         consecutive = self.consecutive
         if not isinstance(consecutive, int) or isinstance(consecutive, bool) or consecutive < 1:
             raise ValueError(f"greedy_stop consecutive must be an int >= 1, got {consecutive!r}")
@@ -96,10 +124,12 @@ class GreedyStop:
     def met(self, row: Mapping[str, Any]) -> bool:
         """Whether one seed's evaluation (a greedy.csv row) meets the criteria; a NaN
         rate never does."""
-        for name, key in (("min_success", "success_rate"), ("min_per_leg", "per_leg_success")):
+        for name, key in self.CRITERIA:
             bound = getattr(self, name)
             if bound is None:
                 continue
+            if key not in row:
+                raise ValueError(f"greedy_stop {name} needs {key} (a hook made with goals=...)")
             value = float(row[key])
             if math.isnan(value) or value < bound:
                 return False
@@ -150,7 +180,20 @@ def counts_of(result) -> dict[str, jax.Array]:
 
 
 def rates(counts: Mapping[str, Any], k: int) -> dict[str, float]:
-    """Seed `k`'s greedy.csv metrics from the hook's counts (host numbers)."""
+    """Seed `k`'s greedy.csv metrics from the hook's counts (host numbers), and the
+    second batch's `goals_*` when the counts have them."""
+    out = _rates(counts, k)
+    if "goals_episodes" in counts:
+        goals = _rates({name: counts[f"goals_{name}"] for name in COUNT_FIELDS}, k)
+        out.update(
+            goals_episodes=goals["episodes"],
+            goals_success_rate=goals["success_rate"],
+            goals_per_leg_success=goals["per_leg_success"],
+        )
+    return out
+
+
+def _rates(counts: Mapping[str, Any], k: int) -> dict[str, float]:
     episodes = int(counts["episodes"][k])
     per = lambda name: int(counts[name][k]) / episodes if episodes else math.nan  # noqa: E731
     attempted = int(counts["legs_attempted"][k])
@@ -169,18 +212,33 @@ def greedy_key() -> jax.Array:
 
 
 def make_greedy_eval(
-    agent, env, num_episodes: int, max_steps: int, key: jax.Array | None = None
+    agent,
+    env,
+    num_episodes: int,
+    max_steps: int,
+    key: jax.Array | None = None,
+    goals: tuple[Any, int, int] | None = None,
 ) -> Callable[[Any], dict[str, jax.Array]]:
     """`evaluate(params [S, ...]) -> {name: [S]}` (`COUNT_FIELDS`): the greedy policy of
     `agent` on `num_episodes` envs of `env` from the fixed `key` (default
     `PRNGKey(GREEDY_KEY)`), at most `max_steps` steps, jitted once, vmapped over seeds.
+    `goals=(env, num_episodes, max_steps)` adds a second batch (module docstring), its
+    counts as `goals_<name>`. `hook.fields` is the header of its greedy.csv.
 
     The arrays stay on device; `train.run` gathers them to the host."""
-    evaluate = make_evaluate(env, agent.greedy_action, num_episodes, max_steps)
+    batches = [("", make_evaluate(env, agent.greedy_action, num_episodes, max_steps))]
+    if goals is not None:
+        goals_env, goals_episodes, goals_steps = goals
+        batches.append(
+            ("goals_", make_evaluate(goals_env, agent.greedy_action, goals_episodes, goals_steps))
+        )
     key = greedy_key() if key is None else key
 
     def one_seed(params, key):
-        return counts_of(evaluate(params, key))
+        out = {}
+        for prefix, evaluate in batches:
+            out.update({prefix + k: v for k, v in counts_of(evaluate(params, key)).items()})
+        return out
 
     def over_seeds(params, key):
         # One seed runs unbatched, as `train.over_seeds` does (vmap over a size-1 axis
@@ -195,6 +253,7 @@ def make_greedy_eval(
     def hook(params):
         return batched(params, key)
 
+    hook.fields = GREEDY_FIELDS + (GOALS_FIELDS if goals is not None else ())
     return hook
 
 

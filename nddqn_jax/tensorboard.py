@@ -111,12 +111,12 @@ class ChunkScalars:
     def greedy(self, chunk: int, rows: Sequence[Mapping[str, Any]]) -> None:
         """`on_greedy(chunk, rows)` of `train.run`: each greedy.csv row's rates as
         `greedy/<name>` scalars, in the seed's directory, env steps as the step."""
-        from nddqn_jax.greedy import RATE_FIELDS
+        from nddqn_jax.greedy import GOALS_RATE_FIELDS, RATE_FIELDS
 
         for row in rows:
             step = int(row["env_steps"])
             writer = self._writer(int(row["seed"]), step)
-            for field in RATE_FIELDS:
+            for field in RATE_FIELDS + tuple(f for f in GOALS_RATE_FIELDS if f in row):
                 writer.add_scalar(f"greedy/{field}", float(row[field]), global_step=step)
         for writer in self._writers.values():
             writer.flush()

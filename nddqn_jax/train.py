@@ -617,8 +617,14 @@ def run(
     )
     greedy_log = None
     if eval_every:
+        fields = getattr(greedy_eval, "fields", GREEDY_FIELDS)
+        if rule is not None and rule.needs_goals and "goals_per_leg_success" not in fields:
+            raise ValueError(
+                "greedy_stop tests the training task's batch: make the greedy_eval hook "
+                "with goals=(env, episodes, max_steps)"
+            )
         greedy_log = open_log(
-            out_dir / "greedy.csv", GREEDY_FIELDS, keep_rows and keep_rows.get("greedy")
+            out_dir / "greedy.csv", fields, keep_rows and keep_rows.get("greedy")
         )
         book.greedy = book.greedy[: greedy_log.rows]  # what the log kept
     streaks = Streaks(num_seeds, book.streaks)

@@ -197,7 +197,7 @@ def test_stop_rule_per_leg_and_both_criteria():
         rows = [{"success_rate": 0, "per_leg_success": leg} for leg in (a, b)]
         stops.append(streaks.update(legs, rows))
     assert stops == [False, False, False, False, True] and streaks.counts == [2, 4]
-    with pytest.raises(ValueError, match="min_success or min_per_leg"):
+    with pytest.raises(ValueError, match="needs min_success, min_per_leg"):
         greedy.GreedyStop()
     with pytest.raises(ValueError, match="consecutive"):
         greedy.GreedyStop(min_success=0.5, consecutive=0)
@@ -310,6 +310,60 @@ def _options(**values):
     return argparse.Namespace(**{"eval_every": 0, "eval_batch": None, "stop_when": None, **values})
 
 
+def test_greedy_eval_with_the_training_tasks_batch():
+    class Scripted:
+        greedy_action = staticmethod(policy)
+
+    params = jnp.asarray([[action_for(*ep) for ep in FIRST]], jnp.int32)
+    # The second batch: the same episodes cut at 2 steps, so only FIRST's one-step
+    # success finishes; the other four end unfinished (failures, neither collision nor
+    # time-out).
+    hook = greedy.make_greedy_eval(
+        Scripted(), ScriptedEvalEnv(), len(FIRST), MAX_STEPS,
+        goals=(ScriptedEvalEnv(), len(FIRST), 2),
+    )  # fmt: skip
+    assert hook.fields == greedy.GREEDY_FIELDS + greedy.GOALS_FIELDS
+    (row,) = greedy.greedy_rows(jax.device_get(hook(params)), 1, 0, np.array([10]), 1.0, 0.1)
+    assert row["success_rate"] == pytest.approx(2 / 5)  # the main batch as before
+    assert row["goals_episodes"] == 5
+    assert row["goals_success_rate"] == pytest.approx(1 / 5)
+    # 1 leg reached, 4 failed episodes each attempted one more: 1 / 5.
+    assert row["goals_per_leg_success"] == pytest.approx(1 / 5)
+    rule = greedy.GreedyStop(min_success=0.4, min_goals_per_leg=0.2, consecutive=1)
+    assert rule.needs_goals and rule.met(row)
+    assert not dataclasses.replace(rule, min_goals_per_leg=0.21).met(row)
+    assert not dataclasses.replace(rule, min_goals_success=0.21).met(row)
+    with pytest.raises(ValueError, match="needs goals_per_leg_success"):
+        rule.met({"success_rate": 1.0, "per_leg_success": 1.0})
+    assert common.greedy_run_config(
+        _options(eval_every=2, stop_when="success=1,goals_per_leg=0.99")
+    )["greedy_stop"] == greedy.GreedyStop(min_success=1.0, min_goals_per_leg=0.99)
+
+
+def test_a_goals_rule_needs_a_hook_with_goals(grid, tmp_path):
+    _, agent = grid
+    hook, _ = scripted_hook(SCRIPT)
+    config = _config(2, eval_every=1, greedy_stop=greedy.GreedyStop(min_goals_per_leg=0.9))
+    with pytest.raises(ValueError, match="goals="):
+        train.run(agent, config, tmp_path, progress=False, greedy_eval=hook)
+
+
+def test_a_grid_run_stops_on_the_training_tasks_batch(tmp_path):
+    from experiments import grid as grid_cli
+
+    out = tmp_path / "run"
+    argv = ["--quick", "--no-progress", "--out", str(out), "--eval-every", "1",
+            "--eval-batch", "4", "--stop-when", "goals_per_leg=0.01,consecutive=1",
+            "--devices", str(jax.local_device_count())]  # fmt: skip
+    assert grid_cli.cli(argv) == 0
+    rows = read_csv(out / "greedy.csv")
+    assert tuple(rows[0]) == greedy.GREEDY_FIELDS + greedy.GOALS_FIELDS
+    assert int(rows[0]["goals_episodes"]) == 4
+    evaluation = json.loads((out / "eval.json").read_text())
+    per_leg = float(rows[-1]["goals_per_leg_success"])
+    assert (evaluation["stopped_by"] == "greedy_stop") == (per_leg >= 0.01)
+
+
 def test_cli_options_parse_to_the_run_config():
     assert common.greedy_run_config(_options()) == {"eval_every": 0}
     fields = common.greedy_run_config(
@@ -336,7 +390,8 @@ def test_cli_options_parse_to_the_run_config():
         ({"eval_every": 1, "stop_when": "success=high"}, "success must be a number"),
         ({"eval_every": 1, "stop_when": "success=0.9,consecutive=1.5"}, "must be an int"),
         ({"eval_every": 1, "stop_when": "success=1.2"}, r"\(0, 1\]"),
-        ({"eval_every": 1, "stop_when": "consecutive=2"}, "min_success or min_per_leg"),
+        ({"eval_every": 1, "stop_when": "consecutive=2"}, "needs min_success, min_per_leg"),
+        ({"eval_every": 1, "stop_when": "goals_per_leg=1.5"}, r"\(0, 1\]"),
         ({"eval_every": 1, "stop_when": "success=0.9,consecutive=0"}, "consecutive"),
     ],
 )
@@ -396,7 +451,10 @@ def test_eval_json_section_and_greedy_curves(grid, tmp_path):
     assert section["stopped_by"] == "greedy_stop"
     assert section["stopped_at"]["chunk"] == 5
     assert section["stopped_at"]["env_steps"] == 5 * CHUNK_STEPS
-    assert section["greedy_stop"] == {"min_success": 0.9, "min_per_leg": None, "consecutive": 2}
+    assert section["greedy_stop"] == {
+        "min_success": 0.9, "min_per_leg": None, "consecutive": 2,
+        "min_goals_success": None, "min_goals_per_leg": None,
+    }  # fmt: skip
     plain = report.stop_section(result._replace(stopped=None), train.RunConfig())
     assert plain == {"stopped_by": "budget", "stopped_at": {}, "eval_every": 0}
     (tmp_path / "config.json").write_text(json.dumps({"algo": "nddqn", "env": "grid10"}))
