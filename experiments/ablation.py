@@ -3,8 +3,8 @@
 Trains NDDQN, `no-nstep`, `no-per`, `no-double` and baseline DQN (`presets.PRESETS`;
 the paper's NDDQN, −N-step, −PER, −DQL and DQN, as the tables label them) with
 identical hyperparameters (`experiments.common.agent_config` with each preset) and
-the same env-step budget; the seeds of one configuration are trained together by
-`vmap` (`nddqn_jax.train.run`). Every configuration trains the whole budget (no
+the same env-step budget; the seeds of one configuration are trained together in one
+compiled call (`nddqn_jax.train.run`). Every configuration trains the whole budget (no
 early stop), then each seed is evaluated greedily (`experiments.report`), in a
 sub-directory per configuration. Default env `e1`: training on random goals,
 evaluation on the fixed tour, as `experiments.e1` does; `--env grid10` etc. work too.
@@ -165,7 +165,8 @@ def write_tables(
     lines = [
         f"# Ablation on {env_name}",
         "",
-        f"Seeds per configuration: {'/'.join(map(str, num_seeds))}, trained together by vmap; "
+        f"Seeds per configuration: {'/'.join(map(str, num_seeds))}, trained together in one "
+        "compiled call; "
         f"the same hyperparameters and the same budget of {results[0].env_steps} env steps "
         f"per seed for every configuration; greedy evaluation over {eval_episodes} episodes "
         "per seed. Values are mean ± 95 % confidence interval over seeds (Student t, n - 1 "
@@ -208,7 +209,12 @@ def build_parser() -> argparse.ArgumentParser:
         formatter_class=cli.HelpFormatter,
     )
     p.add_argument("--env", default="e1", help="registered env name (e1, e2, grid10, ...)")
-    p.add_argument("--seeds", type=int, default=10, help="seeds per configuration (vmapped)")
+    p.add_argument(
+        "--seeds",
+        type=int,
+        default=10,
+        help="seeds per configuration (trained in one compiled call)",
+    )
     p.add_argument("--seed", type=int, default=0, help="base seed (seed k uses seed + k)")
     p.add_argument(
         "--total-steps",

@@ -196,7 +196,9 @@ def build_parser(
         "-N-step, -PER, -DQL), baseline DQN, or PPO; 'all' trains "
         f"{', '.join(COMPARED_ALGOS)} in turn (a sub-directory each) and writes comparison.md",
     )
-    p.add_argument("--seeds", type=int, default=1, help="seeds trained together by vmap")
+    p.add_argument(
+        "--seeds", type=int, default=1, help="seeds trained together in one compiled call"
+    )
     p.add_argument("--seed", type=int, default=0, help="base seed (seed k uses seed + k)")
     p.add_argument(
         "--num-envs",

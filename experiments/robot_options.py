@@ -33,7 +33,11 @@ def add_options(parser: argparse.ArgumentParser, own: dict[str, Any] | None = No
     experiment's defaults that differ from the env's (`ExperimentDefaults.robot_options`),
     shown in the help."""
     rays = (own or {}).get("rays")
-    rays_default = "default 5" if rays is None else f"default {rays} on this experiment's scenes, 5 elsewhere; 5: the paper's robot"
+    rays_default = (
+        "default 5"
+        if rays is None
+        else f"default {rays} on this experiment's scenes, 5 elsewhere; 5: the paper's robot"
+    )
     parser.add_argument(
         "--range-frames",
         type=int,

@@ -1,4 +1,4 @@
-"""The host training loop: seeds by vmap, chunks by jit, logs, checkpoints, interrupts.
+"""The host training loop: seeds in one compiled call, chunks by jit, logs, checkpoints, interrupts.
 
 `run(agent, run_config, out_dir)` trains `num_seeds` seeds of one agent together:
 `jit(vmap(agent.init))` once, then `jit(vmap(agent.train_chunk))` repeatedly. Between
@@ -82,7 +82,7 @@ class RunConfig:
 
     Attributes:
       total_env_steps: budget per seed, summed over its envs.
-      num_seeds: seeds trained together by vmap.
+      num_seeds: seeds trained together in one compiled call (`over_seeds`).
       seed: base seed; seed k uses `PRNGKey(seed + k)`.
       success_threshold: the moving success rate that counts as converged.
       success_window: episodes in the moving success rate.
@@ -623,9 +623,7 @@ def run(
                 "greedy_stop tests the training task's batch: make the greedy_eval hook "
                 "with goals=(env, episodes, max_steps)"
             )
-        greedy_log = open_log(
-            out_dir / "greedy.csv", fields, keep_rows and keep_rows.get("greedy")
-        )
+        greedy_log = open_log(out_dir / "greedy.csv", fields, keep_rows and keep_rows.get("greedy"))
         book.greedy = book.greedy[: greedy_log.rows]  # what the log kept
     streaks = Streaks(num_seeds, book.streaks)
 

@@ -94,8 +94,18 @@ def test_env_bench_compares_envs_side_by_side():
     parser = argparse.ArgumentParser()
     bench_env.add_arguments(parser)
     args = parser.parse_args(
-        ["--env", "grid10,grid20", "--num-envs", "4,8", "--steps", "5", "--repeats", "1",
-         "--gym-steps", "0"]  # fmt: skip
+        [
+            "--env",
+            "grid10,grid20",
+            "--num-envs",
+            "4,8",
+            "--steps",
+            "5",
+            "--repeats",
+            "1",
+            "--gym-steps",
+            "0",
+        ]  # fmt: skip
     )
     out = bench_env.run(args)
     assert [e["env"] for e in out["envs"]] == ["grid10", "grid20"]

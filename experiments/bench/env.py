@@ -223,7 +223,13 @@ def run(args) -> dict:
     print_table(
         ["env", "mode", "N", "env-steps/s ratio", "per CPU-s ratio"],
         [
-            [r["env"], r["mode"] or "-", r["num_envs"], r["env_steps_per_s"], r["env_steps_per_cpu_s"]]
+            [
+                r["env"],
+                r["mode"] or "-",
+                r["num_envs"],
+                r["env_steps_per_s"],
+                r["env_steps_per_cpu_s"],
+            ]
             for r in ratios
         ],
     )

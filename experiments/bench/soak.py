@@ -47,7 +47,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--total-steps", type=int, default=10_000_000, help="env steps per seed, in total"
     )
     parser.add_argument("--num-envs", type=int, default=1024, help="envs per seed")
-    parser.add_argument("--seeds", type=int, default=1, help="seeds trained together by vmap")
+    parser.add_argument(
+        "--seeds", type=int, default=1, help="seeds trained together in one compiled call"
+    )
     parser.add_argument("--iterations", type=int, default=50, help="iterations per chunk")
     parser.add_argument(
         "--updates-per-iteration", type=int, default=1, help="gradient updates per iteration"

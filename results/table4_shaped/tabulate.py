@@ -62,11 +62,16 @@ ROWS = (
     "training wall-clock, 6 seeds together",
 )
 
+
 def columns_of(argv: list[str]) -> dict[str, Path]:
     """{label: eval.json} from a directory name or `--col LABEL=FILE` pairs."""
     if len(argv) == 1 and not argv[0].startswith("--"):
         where = HERE / argv[0]
-        return {n: where / f"{a}_eval.json" for a, n in ALGOS.items() if (where / f"{a}_eval.json").is_file()}
+        return {
+            n: where / f"{a}_eval.json"
+            for a, n in ALGOS.items()
+            if (where / f"{a}_eval.json").is_file()
+        }
     out = {}
     for flag, pair in zip(argv[::2], argv[1::2], strict=True):
         label, sep, path = pair.partition("=")
