@@ -88,6 +88,7 @@ def agent_config(
 # -- greedy evaluation during training, and its stop rule (nddqn_jax.greedy) ----------
 GREEDY_OPTIONS = ("eval_every", "eval_batch", "stop_when")
 RUN_OPTIONS += GREEDY_OPTIONS  # read back by --resume like the others
+STOP_NONE = "none"  # --stop-when none: no stop rule (the whole budget)
 STOP_KEYS = {
     "success": "min_success",
     "per_leg": "min_per_leg",
@@ -102,9 +103,9 @@ def add_greedy_options(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--eval-every",
         type=int,
-        default=0,
+        default=None,
         help="greedy evaluation of the current policy every N chunks (and after the last), "
-        "written to greedy.csv; 0: none",
+        "written to greedy.csv; 0: none (default: the experiment's, docs/training.md)",
     )
     p.add_argument(
         "--eval-batch",
@@ -116,7 +117,8 @@ def add_greedy_options(p: argparse.ArgumentParser) -> None:
         "--stop-when",
         default=None,
         metavar="success=S,per_leg=L,goals_per_leg=G,consecutive=K",
-        help="stop training once every seed's greedy evaluation had success >= S and/or "
+        help="'none': train the whole budget; or stop training once every seed's greedy "
+        "evaluation had success >= S and/or "
         "per-leg success >= L in K evaluations in a row (K default 2; needs --eval-every); "
         "goals_success=, goals_per_leg= test a second batch of the training task's episodes "
         "(E1/E2: 7 random goals each); the budget becomes a cap",
@@ -137,7 +139,7 @@ def greedy_run_config(args) -> dict[str, Any]:
     fields: dict[str, Any] = {"eval_every": every}
     if batch is not None:
         fields["eval_batch"] = batch
-    if text is None:
+    if text is None or text.strip().lower() == STOP_NONE:
         return fields
     if every == 0:
         raise ValueError("--stop-when needs --eval-every N >= 1 (greedy evaluations to stop on)")
@@ -398,15 +400,30 @@ def _main(session: cli.Session, defaults, args, given: set[str], resolve) -> int
 
 def fill_defaults(defaults: ExperimentDefaults, args) -> None:
     """Fill what `args` leaves out (None) from `defaults`: the env, the sizes, the
-    threshold, and the experiment's own robot options (`ExperimentDefaults.robot_options`:
-    E2's 17 rays) on the experiment's scenes only (`same_experiment_env`; another `--env`
-    keeps its env's robot). A resumed run keeps the robot it was started with: its
-    options were read back from its cli entry, where None means the env's own. Filled
-    values go into config.json's `cli` and `env_overrides` like given ones."""
+    threshold, and on the experiment's scenes only (`same_experiment_env`; another `--env`
+    keeps its env's robot and trains the whole budget) its robot options
+    (`ExperimentDefaults.robot_options`: 17 rays) and its greedy evaluation and stop rule
+    (`ExperimentDefaults.greedy`: E1's). `--eval-every 0` or `--stop-when none` turn the
+    default rule off, and a sweep or a `--quick` run never gets it. A resumed run keeps what it was started
+    with: its options were read back from its cli entry, where None means the env's
+    robot and no evaluations. Filled values go into config.json's `cli` (and the robot's
+    into `env_overrides`) like given ones."""
     for name in ("env", "num_envs", "total_steps", "eval_episodes", "threshold"):
         if getattr(args, name) is None:
             setattr(args, name, getattr(defaults, name))
-    if getattr(args, "resume", False) or not same_experiment_env(args.env, defaults.env):
+    own = not getattr(args, "resume", False) and same_experiment_env(args.env, defaults.env)
+    # A sweep (which refuses a stop rule) trains every combination's whole budget, and
+    # --quick (a smoke run: the main evaluation only) evaluates nothing during training.
+    plain = not (getattr(args, "sweep", None) or getattr(args, "quick", False))
+    greedy = dict(defaults.greedy) if own and plain else {}
+    if getattr(args, "eval_every", None) == 0:  # no evaluations asked for: no default rule
+        greedy.pop("stop_when", None)
+    for name in GREEDY_OPTIONS:
+        if getattr(args, name, None) is None and name in greedy:
+            setattr(args, name, greedy[name])
+    if getattr(args, "eval_every", None) is None:
+        args.eval_every = 0
+    if not own:
         return
     for name, value in defaults.robot_options:
         if getattr(args, name, None) is None:

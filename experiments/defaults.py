@@ -66,6 +66,10 @@ class ExperimentDefaults:
     # The robot options (`experiments.robot_options.OPTIONS`, as argparse dests) this
     # experiment uses on its own scenes when the command line leaves them out.
     robot_options: tuple[tuple[str, Any], ...] = ()
+    # The greedy evaluation during training and its stop rule (`eval_every`,
+    # `eval_batch`, `stop_when`, as the command line spells them) on its own scenes when
+    # the command line leaves them out (`experiments.common.fill_defaults`).
+    greedy: tuple[tuple[str, Any], ...] = ()
 
 
 @dataclasses.dataclass(frozen=True)
@@ -80,6 +84,23 @@ class Section:
     episodes: int
 
 
+# The MJX scene experiments (e1, e2, generalise) sense with 17 front rays (11.25 degrees
+# apart) instead of the paper's 5 (45 degrees apart); `--rays 5` gives the paper's robot.
+# Measured (RESULTS.md, NDDQN unless said, the shaped reward): E2's tour 0.370 -> 0.480 (4
+# seeds, the only robot option of the E2 ablation whose interval clears the paper robot's)
+# and 0.388 -> 0.465 over 6 seeds (DQN 0.367 -> 0.493); E1's random 7-goal episodes
+# 0.854 -> 0.920 at 400k steps (6 seeds); scene-random's zero-shot E1 tour 0.83 -> 1.00 and
+# held-out pairs 0.99 -> 0.999 (6 seeds).
+SCENE_ROBOT = (("rays", 17),)
+# E1 stops when its policy is trusted, the budget a cap: a greedy evaluation every 5
+# chunks (20 000 env steps) of 32 tours and 32 random 7-goal episodes, stopping once every
+# seed completes the tour on all 32 and reaches >= 98 % of its random goals, twice in a
+# row (`nddqn_jax.greedy`; docs/training.md). `--stop-when none` trains the whole budget.
+E1_STOP = (
+    ("eval_every", 5),
+    ("eval_batch", 32),
+    ("stop_when", "success=1,goals_per_leg=0.98,consecutive=2"),
+)
 E1 = ExperimentDefaults(
     name="e1",
     env="e1",
@@ -93,15 +114,12 @@ E1 = ExperimentDefaults(
     stop_at_threshold=False,
     train_env_overrides=(("task", "random-goals"),),
     eval_env_overrides=(("task", "tour"),),
+    robot_options=SCENE_ROBOT,
+    greedy=E1_STOP,
 )
-# E2 senses with 17 front rays (11.25 degrees apart) instead of the paper's 5 (45 degrees
-# apart): of the robot options measured (RESULTS.md, "E2 ablation under the shaped reward",
-# NDDQN, 4 seeds a row), it is the one whose tour-success interval clears the paper
-# robot's (0.480 [0.431, 0.529] against 0.370 [0.324, 0.418]); 33 rays, a 16-ray 360-degree
-# fan, 2 range frames, 0.5 s actions and a stop action did not do better. `--rays 5` gives
-# the paper's robot back.
-E2_ROBOT = (("rays", 17),)
-E2 = dataclasses.replace(E1, name="e2", env="e2", robot_options=E2_ROBOT)
+# E2 keeps E1's robot (17 rays) but trains its whole budget: at its tours' 0.47 the E1
+# rule would never fire (a tour passing on all 32 batches) and would cost ~10 % more time.
+E2 = dataclasses.replace(E1, name="e2", env="e2", greedy=())
 
 # `python -m experiments.generalise`: train on generated layouts (`scene-random`, E1's
 # training task), evaluate zero-shot. The main evaluation is E1's tour, so that its
@@ -115,6 +133,7 @@ GENERALISE_SECTIONS = (
 GENERALISE = dataclasses.replace(
     E1,
     name="generalise",
+    greedy=(),  # its budget trained whole: the stop rule is E1's, on E1's own tasks
     env="scene-random",
     # E1's budget (400k env steps, 16 envs): not yet chosen by measurement on the
     # generated layouts, which may need more.
@@ -191,7 +210,7 @@ def generalise_defaults(env_name: str) -> ExperimentDefaults:
     (GENERALISE for the generated scenes, the grid experiment's task and budget with
     the grid sections for `gridN-random`); ValueError naming the envs it trains on."""
     if env_name in GENERALISE_ENVS:
-        return GENERALISE
+        return dataclasses.replace(GENERALISE, env=env_name)  # its robot on either scene
     size = grid_size(env_name)
     if env_name in GENERALISE_GRID_ENVS:
         return dataclasses.replace(

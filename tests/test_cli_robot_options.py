@@ -177,12 +177,14 @@ def _spec(defaults, argv):
     return args, common.run_spec(defaults, args)
 
 
-def test_e2_senses_with_17_front_rays_unless_told():
-    from experiments.defaults import E1, E2
+def test_the_scene_experiments_sense_with_17_front_rays_unless_told():
+    from experiments.defaults import E1, E2, generalise_defaults
 
     want = [math.radians(-90 + 11.25 * k) for k in range(17)]  # 180 degrees / 16 gaps
-    for env_name in ("e2", "e2-static", "e2-patrol"):
-        args, spec = _spec(E2, ["--env", env_name])
+    cases = [(E1, "e1"), *((E2, name) for name in ("e2", "e2-static", "e2-patrol"))]
+    cases += [(generalise_defaults(name), name) for name in ("scene-random", "scene-random-movers")]
+    for defaults, env_name in cases:
+        args, spec = _spec(defaults, ["--env", env_name])
         np.testing.assert_allclose(spec.env_overrides["sensor_angles"], want, atol=1e-12)
         assert spec.cli["rays"] == 17  # recorded, so --resume and the export read it back
     _, paper = _spec(E2, ["--rays", "5"])
@@ -191,9 +193,30 @@ def test_e2_senses_with_17_front_rays_unless_told():
     )
     _, fan = _spec(E2, ["--fan", "360"])
     assert len(fan.env_overrides["sensor_angles"]) == 17
-    # E1, and another env run through experiments.e2, keep the env's own five.
-    assert "sensor_angles" not in _spec(E1, [])[1].env_overrides
+    # Another env run through an experiment keeps that env's own five.
     assert "sensor_angles" not in _spec(E2, ["--env", "e1"])[1].env_overrides
+    assert "sensor_angles" not in _spec(E1, ["--env", "grid10"])[1].env_overrides
     # A resumed run's options come from its config.json: None there is the env's robot.
     args, _ = _spec(E2, ["--resume", "--out", "somewhere"])
     assert args.rays is None
+
+
+def test_e1_stops_on_its_greedy_evaluations_unless_told():
+    from experiments.defaults import E1, E2
+    from nddqn_jax.greedy import GreedyStop
+
+    rule = GreedyStop(min_success=1.0, min_goals_per_leg=0.98, consecutive=2)
+    _, spec = _spec(E1, [])
+    assert (spec.run.eval_every, spec.run.eval_batch, spec.run.greedy_stop) == (5, 32, rule)
+    assert spec.cli["stop_when"] == "success=1,goals_per_leg=0.98,consecutive=2"
+    _, spec = _spec(E1, ["--eval-every", "2"])  # the rule kept, evaluated more often
+    assert (spec.run.eval_every, spec.run.greedy_stop) == (2, rule)
+    for off in (["--eval-every", "0"], ["--stop-when", "none"], ["--quick"]):
+        _, spec = _spec(E1, off)
+        assert spec.run.greedy_stop is None, off
+    assert _spec(E1, ["--eval-every", "0"])[1].run.eval_every == 0
+    assert _spec(E1, ["--quick"])[1].run.eval_every == 0
+    # E2, another env through experiments.e1, and a resumed run: no evaluations.
+    for defaults, argv in ((E2, []), (E1, ["--env", "grid10"]), (E1, ["--resume", "--out", "x"])):
+        _, spec = _spec(defaults, argv)
+        assert (spec.run.eval_every, spec.run.greedy_stop) == (0, None), argv

@@ -93,7 +93,7 @@ def test_policy_from_evaluates_the_runs_own_parameters(quick_runs):
 @pytest.mark.parametrize(
     ("extra", "message"),
     [
-        (["--rays", "7"], "takes 10 observations but e1 here gives 12"),
+        (["--rays", "7"], "takes 22 observations but e1 here gives 12"),
         (["--seeds", "2"], "--seeds does not apply"),
     ],
 )
