@@ -404,10 +404,10 @@ def fill_defaults(defaults: ExperimentDefaults, args) -> None:
     keeps its env's robot and trains the whole budget) its robot options
     (`ExperimentDefaults.robot_options`: 17 rays) and its greedy evaluation and stop rule
     (`ExperimentDefaults.greedy`: E1's). `--eval-every 0` or `--stop-when none` turn the
-    default rule off, and a sweep or a `--quick` run never gets it. A resumed run keeps what it was started
-    with: its options were read back from its cli entry, where None means the env's
-    robot and no evaluations. Filled values go into config.json's `cli` (and the robot's
-    into `env_overrides`) like given ones."""
+    default rule off, and a sweep or a `--quick` run never gets it. A resumed run keeps
+    what it was started with: its options were read back from its cli entry, where None
+    means the env's robot and no evaluations. Filled values go into config.json's `cli`
+    (and the robot's into `env_overrides`) like given ones."""
     for name in ("env", "num_envs", "total_steps", "eval_episodes", "threshold"):
         if getattr(args, name) is None:
             setattr(args, name, getattr(defaults, name))
