@@ -25,13 +25,14 @@ TRAINED = {
     "e1": "E1 (fixed boxes)",
     "e2": "E2 (E1 + 2 movers)",
     "e2-train6": "E2 among 6 movers (`--train-movers 6`)",
-    "scene-random": "scene-random",
+    "scene-random": "scene-random, 5 rays (the paper's robot)",
+    "scene-random-rays17": "scene-random, 17 rays (today's default)",
 }
 # Grid rows: trained on the committed map (`experiments.grid`) or on its random pool.
 GRID_TRAINED = {"grid{n}": "grid{n} (the committed map)", "grid{n}-random": "grid{n}-random pool"}
 GRID_SECTIONS = ("fixed_map", "held_out")
 # Probes run for NDDQN only: their other algorithms are not rows.
-NDDQN_ONLY = {"e2-train6"}
+NDDQN_ONLY = {"e2-train6", "scene-random-rays17"}
 SECTIONS = ("e1_tour", "e2_tour", "held_out")
 
 
