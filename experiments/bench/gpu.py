@@ -38,10 +38,9 @@ from experiments.bench.timing import print_table
 
 DEFAULT_ENVS = "grid30,e1:kinematic,e1:dynamic"
 DEFAULT_SIZES = "1024,4096,16384,65536"
-# The greedy evaluation and stop rule the stop-rule row adds to experiments.e1's
-# defaults: every 5 chunks (20 000 env steps at E1's defaults), 16 tours, stop once the
-# greedy tour succeeded in two evaluations in a row.
-DEFAULT_STOP_ARGS = "--eval-every 5 --eval-batch 16 --stop-when success=1,consecutive=2"
+# The options the stop-rule row adds to `python -m experiments.e1`: none, since E1's
+# defaults stop on their own greedy evaluations (experiments/defaults.py, E1_STOP).
+DEFAULT_STOP_ARGS = ""
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -63,7 +62,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--stop-args",
         default=DEFAULT_STOP_ARGS,
-        help="options added to `python -m experiments.e1` for the stop-rule row ('none': skip it)",
+        help="options added to `python -m experiments.e1` for the stop-rule row (default: none, "
+        "E1's own stop rule; 'none': skip the row)",
     )
     parser.add_argument(
         "--budget-s", type=float, default=480.0, help="wall-clock budget of the whole run (s)"
