@@ -86,7 +86,7 @@ def agent_config(
 
 
 # -- greedy evaluation during training, and its stop rule (nddqn_jax.greedy) ----------
-GREEDY_OPTIONS = ("eval_every", "eval_batch", "stop_when")
+GREEDY_OPTIONS = ("eval_every", "eval_batch", "stop_when", "eval_jitter")
 RUN_OPTIONS += GREEDY_OPTIONS  # read back by --resume like the others
 STOP_NONE = "none"  # --stop-when none: no stop rule (the whole budget)
 STOP_KEYS = {
@@ -112,6 +112,13 @@ def add_greedy_options(p: argparse.ArgumentParser) -> None:
         type=int,
         default=None,
         help="episodes of each of those evaluations (one fixed batch; default 16)",
+    )
+    p.add_argument(
+        "--eval-jitter",
+        action=argparse.BooleanOptionalAction,
+        default=None,
+        help="start those evaluations' tours from a pose jittered by up to 0.3 m and 0.5 rad "
+        "(the final evaluation's start jitter; MJX scenes; default: the experiment's)",
     )
     p.add_argument(
         "--stop-when",
@@ -550,5 +557,6 @@ def run_spec(defaults: ExperimentDefaults, args):
             for s in defaults.sections
         ),
         train_only_overrides=robot_options.train_overrides(args, args.env),
+        greedy_jitter=bool(getattr(args, "eval_jitter", None)) and bool(args.eval_every),
     )
     return spec

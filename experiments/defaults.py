@@ -93,13 +93,17 @@ class Section:
 # held-out pairs 0.99 -> 0.999 (6 seeds).
 SCENE_ROBOT = (("rays", 17),)
 # E1 stops when its policy is trusted, the budget a cap: a greedy evaluation every 5
-# chunks (20 000 env steps) of 32 tours and 32 random 7-goal episodes, stopping once every
-# seed completes the tour on all 32 and reaches >= 98 % of its random goals, twice in a
-# row (`nddqn_jax.greedy`; docs/training.md). `--stop-when none` trains the whole budget.
+# chunks (20 000 env steps) of 32 tours from start poses jittered by up to 0.3 m and 0.5
+# rad, and 32 random 7-goal episodes, stopping once every seed completes >= 95 % of those
+# tours and reaches >= 98 % of its random goals, twice in a row (`nddqn_jax.greedy`;
+# docs/training.md). Measured (RESULTS.md, 6 seeds): with the tour from its fixed start
+# instead, runs stopped at 40k-120k steps with random goals 0.932 but start jitter 0.75.
+# `--stop-when none` trains the whole budget.
 E1_STOP = (
     ("eval_every", 5),
     ("eval_batch", 32),
-    ("stop_when", "success=1,goals_per_leg=0.98,consecutive=2"),
+    ("eval_jitter", True),
+    ("stop_when", "success=0.95,goals_per_leg=0.98,consecutive=2"),
 )
 E1 = ExperimentDefaults(
     name="e1",

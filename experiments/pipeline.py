@@ -65,6 +65,9 @@ class RunSpec:
     eval_env: str | None = None
     sections: tuple[Any, ...] = ()
     train_only_overrides: dict[str, Any] = dataclasses.field(default_factory=dict)
+    # The greedy evaluations during training start the main batch's episodes from a
+    # jittered pose (`experiments.report.JITTER`; the MJX scenes only).
+    greedy_jitter: bool = False
 
     @property
     def eval_env_name(self) -> str:
@@ -85,6 +88,7 @@ class RunSpec:
             "run": dataclasses.asdict(self.run),
             "eval_episodes": self.eval_episodes,
             "quick": self.quick,
+            "greedy_jitter": self.greedy_jitter,
         }
         if self.eval_env is not None:
             config["eval_env"] = self.eval_env
@@ -190,9 +194,18 @@ def train_and_evaluate(
                             **spec.train_env_overrides,
                         )  # fmt: skip
                     goals = (goals_env, spec.run.eval_batch, reports.episode_limit(goals_env) + 1)
+                reset_fn = None
+                if spec.greedy_jitter:
+                    reset_fn = reports.jittered_reset(eval_env, *reports.JITTER)
+                    if reset_fn is None:
+                        raise ValueError(
+                            f"--eval-jitter needs an MJX scene (a start pose to move), got "
+                            f"{spec.eval_env_name}"
+                        )
                 hooks["greedy_eval"] = greedy.make_greedy_eval(
-                    agent, eval_env, spec.run.eval_batch, max_steps, goals=goals
-                )
+                    agent, eval_env, spec.run.eval_batch, max_steps, goals=goals,
+                    reset_fn=reset_fn,
+                )  # fmt: skip
                 if on_chunk is not None:
                     hooks["on_greedy"] = on_chunk.greedy
             result = train.run(

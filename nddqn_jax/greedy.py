@@ -218,15 +218,19 @@ def make_greedy_eval(
     max_steps: int,
     key: jax.Array | None = None,
     goals: tuple[Any, int, int] | None = None,
+    reset_fn: Callable[[jax.Array], Any] | None = None,
 ) -> Callable[[Any], dict[str, jax.Array]]:
     """`evaluate(params [S, ...]) -> {name: [S]}` (`COUNT_FIELDS`): the greedy policy of
     `agent` on `num_episodes` envs of `env` from the fixed `key` (default
     `PRNGKey(GREEDY_KEY)`), at most `max_steps` steps, jitted once, vmapped over seeds.
     `goals=(env, num_episodes, max_steps)` adds a second batch (module docstring), its
-    counts as `goals_<name>`. `hook.fields` is the header of its greedy.csv.
+    counts as `goals_<name>`. `reset_fn(key) -> State` starts the main batch's episodes
+    (`make_evaluate`'s; e.g. the tour from a jittered start pose). `hook.fields` is the
+    header of its greedy.csv.
 
     The arrays stay on device; `train.run` gathers them to the host."""
-    batches = [("", make_evaluate(env, agent.greedy_action, num_episodes, max_steps))]
+    main = make_evaluate(env, agent.greedy_action, num_episodes, max_steps, reset_fn=reset_fn)
+    batches = [("", main)]
     if goals is not None:
         goals_env, goals_episodes, goals_steps = goals
         batches.append(

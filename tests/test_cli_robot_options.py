@@ -205,10 +205,12 @@ def test_e1_stops_on_its_greedy_evaluations_unless_told():
     from experiments.defaults import E1, E2
     from nddqn_jax.greedy import GreedyStop
 
-    rule = GreedyStop(min_success=1.0, min_goals_per_leg=0.98, consecutive=2)
+    rule = GreedyStop(min_success=0.95, min_goals_per_leg=0.98, consecutive=2)
     _, spec = _spec(E1, [])
     assert (spec.run.eval_every, spec.run.eval_batch, spec.run.greedy_stop) == (5, 32, rule)
-    assert spec.cli["stop_when"] == "success=1,goals_per_leg=0.98,consecutive=2"
+    assert spec.cli["stop_when"] == "success=0.95,goals_per_leg=0.98,consecutive=2"
+    assert spec.greedy_jitter and spec.config_json()["greedy_jitter"]
+    assert not _spec(E1, ["--no-eval-jitter"])[1].greedy_jitter
     _, spec = _spec(E1, ["--eval-every", "2"])  # the rule kept, evaluated more often
     assert (spec.run.eval_every, spec.run.greedy_stop) == (2, rule)
     for off in (["--eval-every", "0"], ["--stop-when", "none"], ["--quick"]):
@@ -220,3 +222,4 @@ def test_e1_stops_on_its_greedy_evaluations_unless_told():
     for defaults, argv in ((E2, []), (E1, ["--env", "grid10"]), (E1, ["--resume", "--out", "x"])):
         _, spec = _spec(defaults, argv)
         assert (spec.run.eval_every, spec.run.greedy_stop) == (0, None), argv
+        assert not spec.greedy_jitter

@@ -464,3 +464,13 @@ def test_eval_json_section_and_greedy_curves(grid, tmp_path):
     np.testing.assert_array_equal(success, np.array(SCRIPT[:5]).T)
     (tmp_path / "greedy.csv").unlink()
     assert outputs.greedy_curves(outputs.Run(tmp_path)) is None
+
+
+def test_jittered_tours_need_an_mjx_scene(tmp_path, capsys):
+    from experiments import grid as grid_cli
+
+    argv = ["--quick", "--no-progress", "--out", str(tmp_path / "run"), "--eval-every", "1",
+            "--eval-jitter", "--devices", str(jax.local_device_count())]  # fmt: skip
+    assert grid_cli.cli(argv) == 2
+    err = capsys.readouterr().err.strip()
+    assert "--eval-jitter needs an MJX scene" in err and "\n" not in err
