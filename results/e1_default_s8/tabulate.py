@@ -1,10 +1,13 @@
 """RESULTS.md's "E1 main job on its defaults, 6 seeds", from the files beside this script.
 
-    python results/e1_default_s8/tabulate.py
+    python results/e1_default_s8/tabulate.py jitter_rule        # today's defaults
+    python results/e1_default_s8/tabulate.py fixed_start_rule   # the first rule tried
 
-`seed<k>_eval.json` is the eval.json of `python -m experiments.e1 --seed k` (one seed per
-run, as a user runs the main job; k = 0..5) and `seed<k>_time.txt` the end-to-end
-seconds of that command. Per evaluation: the mean over the six runs' success rates with
+In each folder, `seed<k>_eval.json` is the eval.json of `python -m experiments.e1 --seed
+k` (one seed per run, as a user runs the main job; k = 0..5) and `seed<k>_time.txt` the
+end-to-end seconds of that command. `jitter_rule`: E1's defaults (the stop rule's tours
+from jittered starts); `fixed_start_rule`: the same with the rule's tours from the fixed
+start (`--no-eval-jitter --stop-when success=1,goals_per_leg=0.98,consecutive=2`). Per evaluation: the mean over the six runs' success rates with
 its 95 % Student-t half width, then the rate pooled over every episode with its 95 %
 Wilson interval; then where each run stopped and what it cost.
 """
@@ -27,9 +30,9 @@ SECTIONS = (
 )
 
 
-def runs() -> list[dict]:
+def runs(folder: Path) -> list[dict]:
     out = []
-    for path in sorted(HERE.glob("seed*_eval.json")):
+    for path in sorted(folder.glob("seed*_eval.json")):
         e = json.loads(path.read_text())
         time_file = path.with_name(path.name.replace("_eval.json", "_time.txt"))
         e["_time_s"] = float(time_file.read_text()) if time_file.is_file() else float("nan")
@@ -38,7 +41,7 @@ def runs() -> list[dict]:
 
 
 if __name__ == "__main__":
-    evals = runs()
+    evals = runs(HERE / (sys.argv[1] if len(sys.argv) > 1 else "jitter_rule"))
     print(f"| evaluation ({len(evals)} runs) | success, mean over runs | pooled [95 % Wilson] "
           "| per leg, pooled |")  # fmt: skip
     print("|---|---|---|---|")
