@@ -186,6 +186,7 @@ def build_parser(
         "total_steps": f"default {defaults.total_steps}",
         "eval_episodes": f"default {defaults.eval_episodes}",
         "env": f"default {defaults.env}",
+        "threshold": f"default {defaults.threshold}",
         **(help_defaults or {}),
     }
     from nddqn_jax.presets import PRESETS
@@ -226,7 +227,7 @@ def build_parser(
         type=float,
         default=None,
         help="moving success rate (last 100 episodes) that counts as converged "
-        f"(default {defaults.threshold}"
+        f"({shown['threshold']}"
         + ("; training stops there)" if defaults.stop_at_threshold else "; training goes on)"),
     )
     p.add_argument(

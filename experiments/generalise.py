@@ -75,6 +75,8 @@ HELP_DEFAULTS = {
     + ", ".join(f"{steps} on grid{n}-random" for n, steps in GRID_BUDGETS.items()),
     "eval_episodes": f"default {DEFAULTS.eval_episodes} on the scenes, "
     f"{generalise_defaults('grid10-random').eval_episodes} on the grids",
+    "threshold": f"default {DEFAULTS.threshold} on the scenes, "
+    f"{generalise_defaults('grid10-random').threshold} on the grids",
 }
 
 
