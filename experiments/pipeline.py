@@ -187,12 +187,7 @@ def train_and_evaluate(
                 if rule is not None and rule.needs_goals:
                     # The training task's episodes (E1/E2: 7 random goals), with the
                     # scene's own movers, as the final evaluation's random goals.
-                    goals_env = env
-                    if spec.train_only_overrides:
-                        goals_env = make_env(
-                            session, spec.env, **gamma, **spec.env_overrides,
-                            **spec.train_env_overrides,
-                        )  # fmt: skip
+                    goals_env = training_task_env(session, spec, env)
                     goals = (goals_env, spec.run.eval_batch, reports.episode_limit(goals_env) + 1)
                 reset_fn = None
                 if spec.greedy_jitter:
@@ -228,6 +223,15 @@ def train_and_evaluate(
     return result, evaluate_and_report(session, spec, out, agent, env, eval_env, result, report)
 
 
+def training_task_env(session: cli.Session, spec: RunSpec, env):
+    """The training task evaluated with the scene's own movers: the training env `env`
+    itself, or rebuilt without `spec.train_only_overrides` (`--train-movers`)."""
+    if not spec.train_only_overrides:
+        return env
+    gamma = {"reward": spec.reward, "shaping_gamma": spec.agent.gamma}
+    return make_env(session, spec.env, **gamma, **spec.env_overrides, **spec.train_env_overrides)
+
+
 def evaluate_and_report(
     session: cli.Session, spec: RunSpec, out: Path, agent, env, eval_env, result, report=True
 ):
@@ -256,10 +260,7 @@ def evaluate_and_report(
         random_pairs_env = make_env(session, spec.eval_env_name, **gamma, **pairs_overrides)
     random_goals_env = None
     if tour_from_random_goals and spec.extra_evaluations:
-        random_goals_env = env  # the training task, with the scene's own movers
-        if spec.train_only_overrides:
-            goals = {**spec.env_overrides, **spec.train_env_overrides}
-            random_goals_env = make_env(session, spec.env, **gamma, **goals)
+        random_goals_env = training_task_env(session, spec, env)
     evaluation = reports.evaluate_and_write(
         out,
         agent,

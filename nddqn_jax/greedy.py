@@ -60,7 +60,7 @@ GREEDY_FIELDS = (
 GOALS_FIELDS = ("goals_episodes", "goals_success_rate", "goals_per_leg_success")
 # The metrics a row carries (and TensorBoard shows as greedy/<name>).
 RATE_FIELDS = ("success_rate", "per_leg_success", "collision_rate", "timeout_rate", "mean_return")
-GOALS_RATE_FIELDS = ("goals_success_rate", "goals_per_leg_success")
+GOALS_RATE_FIELDS = GOALS_FIELDS[1:]
 # The counts the hook returns, [S] each.
 COUNT_FIELDS = (
     "episodes",
