@@ -13,6 +13,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import math
 import sys
 import time
 from collections.abc import Callable
@@ -37,10 +38,19 @@ RUN_OPTIONS = (
     "algo", "env", "seeds", "seed", "num_envs", "total_steps", "threshold",
     "eval_episodes", "map", "mode", "quick", "reward", *robot_options.OPTIONS,
 )  # fmt: skip
+# The DQN family's learner options (argparse dests, named as `DQNConfig`'s fields): None
+# keeps `agent_config`'s value. PPO trains with `PPOConfig`'s own and refuses them.
+LEARNER_OPTIONS = ("learning_rate", "batch_size", "updates_per_iteration")
+RUN_OPTIONS += LEARNER_OPTIONS
 
 
 def agent_config(
-    defaults: ExperimentDefaults, algo: str, total_steps: int, num_envs: int, quick: bool = False
+    defaults: ExperimentDefaults,
+    algo: str,
+    total_steps: int,
+    num_envs: int,
+    quick: bool = False,
+    learner: dict[str, Any] | None = None,
 ):
     """The experiments' agent: the paper's NDDQN (or `algo`) with run-length schedules.
 
@@ -56,9 +66,15 @@ def agent_config(
     6 seeds at 0.95 (five time-outs) and on 4 of 6 at 0.99. With GAE advantages
     normalised per minibatch, a goal worth `100 gamma^T` barely stands out from a
     time-out when the path is 40+ steps long and gamma = 0.95.
+
+    `learner` (`LEARNER_OPTIONS` -> value; None entries ignored) overrides the DQN
+    family's learning rate, batch size and updates per iteration last; PPO refuses it.
     """
     from nddqn_jax.agents import dqn, ppo
 
+    learner = {k: v for k, v in (learner or {}).items() if v is not None}
+    if algo == "ppo" and learner:
+        raise ValueError(learner_refusal(learner))
     if algo == "ppo":
         rollout = ppo.PPOConfig.rollout_length
         per_chunk = (QUICK["iterations_per_chunk"] if quick else 512) // rollout
@@ -82,7 +98,31 @@ def agent_config(
     }
     if quick:
         fields.update(learning_starts=256, capacity=4_096, hidden_sizes=(64, 64))
+    fields.update(learner)
     return dqn.preset(algo, **fields)
+
+
+def learner_refusal(learner: dict[str, Any]) -> str:
+    """The one-line refusal of learner options for a run that trains PPO."""
+    names = " ".join(cli.option_name(name) for name in learner)
+    return (
+        f"{names}: the DQN family's learner options; PPO (also in --algo all) trains with "
+        "PPOConfig's own (docs/training.md)"
+    )
+
+
+def learner_options(args) -> dict[str, Any]:
+    """The learner options given on the command line (`LEARNER_OPTIONS`), checked."""
+    given = {name: getattr(args, name, None) for name in LEARNER_OPTIONS}
+    given = {name: value for name, value in given.items() if value is not None}
+    for name in ("batch_size", "updates_per_iteration"):
+        low = 1 if name == "batch_size" else 0
+        if name in given and given[name] < low:
+            raise ValueError(f"{cli.option_name(name)} must be >= {low}, got {given[name]}")
+    rate = given.get("learning_rate")
+    if rate is not None and not (math.isfinite(rate) and rate > 0):
+        raise ValueError(f"--learning-rate must be a finite number > 0, got {rate}")
+    return given
 
 
 # -- greedy evaluation during training, and its stop rule (nddqn_jax.greedy) ----------
@@ -296,6 +336,7 @@ def build_parser(
         "<run dir>/tensorboard/ (needs tensorboardX; metrics.csv is written either way)",
     )
     add_greedy_options(p)
+    add_learner_options(p)
     p.add_argument(
         "--sweep",
         action="append",
@@ -307,6 +348,28 @@ def build_parser(
         "under --reward shaped); one sub-directory per combination, sweep.md and sweep.csv",
     )
     return p
+
+
+def add_learner_options(p: argparse.ArgumentParser) -> None:
+    """--learning-rate, --batch-size, --updates-per-iteration (DQN family)."""
+    p.add_argument(
+        "--learning-rate",
+        type=float,
+        default=None,
+        help="Adam's learning rate of the DQN family (default 5e-4, the paper's)",
+    )
+    p.add_argument(
+        "--batch-size",
+        type=int,
+        default=None,
+        help="replay batch of each gradient update, DQN family (default 64, the paper's)",
+    )
+    p.add_argument(
+        "--updates-per-iteration",
+        type=int,
+        default=None,
+        help="gradient updates per iteration of --num-envs env steps, DQN family (default 4)",
+    )
 
 
 def main(
@@ -337,8 +400,13 @@ def saved_options(saved: dict[str, Any]) -> dict[str, Any]:
     from nddqn_jax.presets import canonical
 
     if "cli" in saved:
-        # Runs written before the robot options trained with the env's own robot.
-        return {**dict.fromkeys(robot_options.OPTIONS), **saved["cli"]}
+        # Runs written before the robot options trained with the env's own robot; runs
+        # written before the learner options keep the learner their config.json records.
+        return {
+            **dict.fromkeys(robot_options.OPTIONS),
+            **saved_learner(saved),
+            **saved["cli"],
+        }
     run, agent = saved.get("run", {}), saved.get("agent", {})
     overrides = saved.get("env_overrides", {})
     return {
@@ -356,7 +424,17 @@ def saved_options(saved: dict[str, Any]) -> dict[str, Any]:
         # Runs written before --reward trained with what is now the "progress" preset.
         "reward": saved.get("reward", "progress"),
         **dict.fromkeys(robot_options.OPTIONS),
+        **saved_learner(saved),
     }
+
+
+def saved_learner(saved: dict[str, Any]) -> dict[str, Any]:
+    """The learner options of a DQN-family run's config.json (its "agent"); None for PPO
+    and for the files that record no agent (study.json, sweep.json)."""
+    agent = saved.get("agent", {})
+    if saved.get("algo") == "ppo" or "updates_per_iteration" not in agent:
+        return dict.fromkeys(LEARNER_OPTIONS)
+    return {name: agent[name] for name in LEARNER_OPTIONS}
 
 
 def _main(session: cli.Session, defaults, args, given: set[str], resolve) -> int:
@@ -397,6 +475,9 @@ def _main(session: cli.Session, defaults, args, given: set[str], resolve) -> int
     fill_defaults(defaults, args)
     if args.env not in envs.list_envs():
         raise ValueError(f"unknown env {args.env!r}; registered: {', '.join(envs.list_envs())}")
+    learner = learner_options(args)
+    if learner and args.algo in ("ppo", "all"):
+        raise ValueError(learner_refusal(learner))
     if getattr(args, "sweep", None):
         from experiments import sweeps
 
@@ -536,7 +617,9 @@ def run_spec(defaults: ExperimentDefaults, args):
         train_env_overrides=dict(defaults.train_env_overrides) if same_env else {},
         eval_env_overrides=dict(defaults.eval_env_overrides) if same_env else {},
         algo=args.algo,
-        agent=agent_config(defaults, args.algo, total, sizes["num_envs"], args.quick),
+        agent=agent_config(
+            defaults, args.algo, total, sizes["num_envs"], args.quick, learner_options(args)
+        ),
         run=train.RunConfig(
             total_env_steps=total,
             num_seeds=args.seeds,

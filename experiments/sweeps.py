@@ -63,6 +63,11 @@ def check_options(args) -> dict[str, tuple[float, ...]]:
     if getattr(args, "tensorboard", False):
         raise ValueError("--tensorboard is not supported with --sweep (metrics.csv is written)")
     grid = sweep.parse(args.sweep)
+    if "learning_rate" in grid and getattr(args, "learning_rate", None) is not None:
+        raise ValueError(
+            "--learning-rate and --sweep learning_rate=... both set the learning rate; "
+            "give one of them"
+        )
     if "gamma" in grid and args.reward == "shaped":
         raise ValueError(sweep.gamma_refusal())
     return grid

@@ -144,3 +144,21 @@ def test_help_has_size_and_no_none_defaults(capsys):
 def test_unknown_env_is_named(capsys):
     assert ablation.main(["--env", "nonexistent", *DEVICES]) == 2
     assert capsys.readouterr().err.startswith("error: unknown env 'nonexistent'")
+
+
+def test_a_run_from_before_the_learner_options_resumes_with_its_own_learner():
+    from experiments import common
+
+    agent = {"learning_rate": 2e-4, "batch_size": 32, "updates_per_iteration": 3}
+    cli_entry = {"algo": "dqn", "env": "grid10"}  # no learner keys: written before them
+    saved = {"algo": "dqn", "agent": {**agent, "gamma": 0.95}, "cli": cli_entry}
+    options = common.saved_options(saved)
+    assert {name: options[name] for name in common.LEARNER_OPTIONS} == agent
+    # PPO, and a study.json (no agent), keep None: the options do not apply there.
+    ppo = {"algo": "ppo", "agent": {"learning_rate": 3e-4}, "cli": {"algo": "ppo"}}
+    assert all(common.saved_options(ppo)[name] is None for name in common.LEARNER_OPTIONS)
+    study = {"cli": {"algo": "all"}}
+    assert all(common.saved_options(study)[name] is None for name in common.LEARNER_OPTIONS)
+    # What the cli entry recorded wins over the agent (both agree in a real run).
+    given = {**saved, "cli": {**cli_entry, "batch_size": 32}}
+    assert common.saved_options(given)["batch_size"] == 32

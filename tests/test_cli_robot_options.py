@@ -1,13 +1,16 @@
 """The experiments' robot options (experiments/robot_options.py) and the movers' tracks
 in eval_paths.npz and paths.png (experiments/report.py, envs/render.py).
 
-A `--quick` grid run with `--range-frames 2 --rays 9` is checked through what it
-wrote (config.json, the checkpoint's first layer, the export); the angles against
-values written out by hand; the mover tracks on a scripted E2 episode's figure.
+A `--quick` grid run with `--range-frames 2 --rays 9` (and the learner options
+`--updates-per-iteration 2 --batch-size 16 --learning-rate 1e-3`) is checked through what
+it wrote (config.json, metrics.csv's update count, the checkpoint's first layer, the
+export); the angles against values written out by hand; the mover tracks on a scripted
+E2 episode's figure.
 """
 
 from __future__ import annotations
 
+import csv
 import json
 import math
 from types import SimpleNamespace
@@ -27,6 +30,7 @@ from nddqn_jax import checkpoint
 def quick_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("robot-options") / "run"
     argv = ["--quick", "--no-progress", "--range-frames", "2", "--rays", "9",
+            "--updates-per-iteration", "2", "--batch-size", "16", "--learning-rate", "1e-3",
             "--out", str(out), "--devices", str(jax.local_device_count())]  # fmt: skip
     assert grid.cli(argv) == 0
     return out
@@ -46,6 +50,27 @@ def test_quick_run_records_and_trains_with_the_robot_options(quick_run):
     policy = export_cli.policy_from_run(quick_run)
     assert policy.metadata["observation"]["size"] == 23
     assert policy.q_values(np.zeros((1, 23), np.float32)).shape == (1, 5)
+
+
+def test_quick_run_trains_with_the_learner_options(quick_run):
+    config = json.loads((quick_run / "config.json").read_text())
+    agent = config["agent"]
+    assert (agent["updates_per_iteration"], agent["batch_size"]) == (2, 16)
+    assert agent["learning_rate"] == 1e-3 and config["cli"]["batch_size"] == 16
+    # By hand: --quick's chunk is 64 iterations of 8 envs; a 3-step transition is stored
+    # from the third iteration on, 8 an iteration, so the 256 that learning waits for
+    # are there after iteration 34, and iterations 34..64 (31 of them) update twice each.
+    with open(quick_run / "metrics.csv") as f:
+        first = next(csv.DictReader(f))
+    assert int(first["num_updates"]) == 31 * 2
+
+
+def test_resume_refuses_a_changed_learner_option(quick_run, capsys):
+    argv = ["--resume", "--out", str(quick_run), "--batch-size", "64", "--no-progress",
+            "--devices", str(jax.local_device_count())]  # fmt: skip
+    assert grid.cli(argv) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("error: --batch-size 64 contradicts the run") and "\n" not in err
 
 
 def test_resume_refuses_a_changed_robot_option(quick_run, capsys):

@@ -134,6 +134,19 @@ def bad_options(cli: str, paths: dict):
             st.tuples(st.just("--fan"), st.sampled_from(["180", "back", ""])),
             st.tuples(st.just("--action-set"), st.sampled_from(["stop", "Paper", ""])),
             st.tuples(st.just("--mover-speed"), st.sampled_from(["0.2", "-1", "nan", "x"])),
+            # The DQN family's learner options (experiments.common.LEARNER_OPTIONS).
+            st.tuples(st.just("--batch-size"), st.one_of(NON_POSITIVE, NOT_AN_INT)),
+            st.tuples(
+                st.just("--updates-per-iteration"),
+                st.one_of(st.integers(max_value=-1).map(str), NOT_AN_INT),
+            ),
+            st.tuples(st.just("--learning-rate"), st.sampled_from(["0", "-1e-3", "nan", "inf"])),
+            st.tuples(
+                st.just("--algo"),
+                st.sampled_from(["ppo", "all"]),
+                st.sampled_from(["--batch-size", "--updates-per-iteration"]),
+                st.just("8"),
+            ),
         ]
     if cli != "ablation":  # the ablation's --threshold is a return, any number
         options.append(st.tuples(st.just("--threshold"), BAD_THRESHOLD))
@@ -211,6 +224,11 @@ def test_invalid_command_lines_are_rejected(data, paths, tripwires, capsys):
         (["--mover-speed", "0.2", "--env", "e1"], "got --env e1"),
         (["--mover-speed", "0.2", "--env", "e2-static"], "e2-static's stand still"),
         (["--mover-speed", "-1", "--env", "e2"], "--mover-speed must be a speed >= 0"),
+        (["--batch-size", "0"], "--batch-size must be >= 1, got 0"),
+        (["--updates-per-iteration", "-1"], "--updates-per-iteration must be >= 0"),
+        (["--learning-rate", "inf"], "--learning-rate must be a finite number > 0"),
+        (["--algo", "ppo", "--learning-rate", "1e-3"], "--learning-rate: the DQN family's"),
+        (["--sweep", "learning_rate=1e-4,1e-3", "--learning-rate", "1e-3"], "give one of them"),
     ],
 )
 def test_examples_name_the_reason(argv, reason, paths, tripwires, capsys):
