@@ -334,6 +334,36 @@ def load_params(path: str | Path, like: Any) -> tuple[Any, dict[str, Any]]:
     return jax.tree_util.tree_unflatten(treedef, leaves), meta
 
 
+def run_agent_config(config: dict[str, Any]):
+    """(algorithm name, its `DQNConfig` or `PPOConfig`) as the run's config.json records."""
+    from nddqn_jax.agents import dqn, ppo
+    from nddqn_jax.presets import canonical
+
+    algo = canonical(str(config.get("algo", "nddqn")))
+    fields = {k: tuple(v) if isinstance(v, list) else v for k, v in config["agent"].items()}
+    return algo, (ppo.PPOConfig if algo == "ppo" else dqn.DQNConfig)(**fields)
+
+
+def load_agent(run_dir: Path, config: dict[str, Any], env):
+    """(agent built for `env`, the params [S, ...] of every seed in the run's newest
+    checkpoint, that checkpoint's path, its metadata). FileNotFoundError without one."""
+    import jax
+
+    from nddqn_jax import checkpoint, train
+    from nddqn_jax.agents import dqn, ppo
+
+    path = checkpoint.latest(run_dir / "checkpoints")
+    if path is None:
+        raise FileNotFoundError(f"{run_dir} has no checkpoint yet")
+    algo, agent_config = run_agent_config(config)
+    agent = (ppo if algo == "ppo" else dqn).make_train(agent_config, env)
+    seeds = run_seeds(config)
+    keys = train.seed_keys(seeds[0], len(seeds))
+    like = jax.eval_shape(train.over_seeds(agent.init, len(seeds)), keys).params
+    params, meta = load_params(path, like)  # the params only: the env state is the run's
+    return agent, params, path, meta
+
+
 def policy_from_run(run_dir: str | Path, seed: int | None = None) -> Policy:
     """The greedy policy of seed `seed` (default: the run's first) in its newest checkpoint."""
     from nddqn_jax import checkpoint

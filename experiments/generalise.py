@@ -156,15 +156,12 @@ def _section_overrides(config: dict, args, env_name: str) -> dict:
 def evaluate_policy(session: cli_tools.Session, args, given: set[str]) -> int:
     """`--policy-from`: the run's greedy policy on the sections of its env's family
     (`policy_defaults`); eval.json, summary.md, held_out_paths.png."""
-    import jax
-
     import envs
     from envs.registry import apply_overrides
     from experiments import pipeline, report
-    from experiments.export import load_params, read_run, run_robot, run_seeds
-    from nddqn_jax import checkpoint, train
-    from nddqn_jax.agents import dqn, ppo
-    from nddqn_jax.presets import canonical, label
+    from experiments.export import load_agent, read_run, run_agent_config, run_robot, run_seeds
+    from nddqn_jax import checkpoint
+    from nddqn_jax.presets import label
     from nddqn_jax.runtime import enable_compilation_cache, set_host_device_count
 
     extra = sorted(given - POLICY_OPTIONS)
@@ -178,8 +175,7 @@ def evaluate_policy(session: cli_tools.Session, args, given: set[str]) -> int:
     enable_compilation_cache()
     run_dir, config = read_run(args.policy_from)
     defaults = policy_defaults(config["env"], args.env)
-    path = checkpoint.latest(run_dir / "checkpoints")
-    if path is None:
+    if checkpoint.latest(run_dir / "checkpoints") is None:
         raise FileNotFoundError(f"--policy-from: {run_dir} has no checkpoint yet")
     inputs = run_robot(config).observation_size  # what the run's network takes
     train_env = defaults.env
@@ -196,17 +192,12 @@ def evaluate_policy(session: cli_tools.Session, args, given: set[str]) -> int:
                 f"--policy-from: the policy of {run_dir} takes {inputs} observations but "
                 f"{name} here gives {size}; evaluate it with the run's own robot options"
             )
-    algo = canonical(str(config.get("algo", "nddqn")))
-    fields = {k: tuple(v) if isinstance(v, list) else v for k, v in config["agent"].items()}
-    agent_config = (ppo.PPOConfig if algo == "ppo" else dqn.DQNConfig)(**fields)
+    algo, agent_config = run_agent_config(config)
     gamma = {"reward": config.get("reward", "shaped"), "shaping_gamma": agent_config.gamma}
     envs_by_name = pipeline.section_envs(session, sections, train_env, {**gamma, **overrides})
     main_env = envs_by_name[sections[0].name][0]
-    agent = (ppo if algo == "ppo" else dqn).make_train(agent_config, main_env)
+    agent, params, path, meta = load_agent(run_dir, config, main_env)
     seeds = run_seeds(config)
-    keys = train.seed_keys(seeds[0], len(seeds))
-    like = jax.eval_shape(train.over_seeds(agent.init, len(seeds)), keys).params
-    params, meta = load_params(path, like)  # the params only: the env state is the run's
     session.check("before the evaluation (nothing written yet)")
     out = Path(args.out) if args.out else Path("runs/generalise") / time.strftime("%Y%m%d-%H%M%S")
     out.mkdir(parents=True, exist_ok=True)

@@ -3,7 +3,8 @@
 `make_evaluate(env, policy_fn, num_episodes, max_steps)` returns a pure
 `evaluate(params, key) -> EvalResult` that resets `num_episodes` fresh envs, runs the
 greedy policy until every one of them has finished its first episode (at most
-`max_steps` steps; the env's own time-out ends an episode earlier) and reports, per
+`max_steps` steps; the env's own time-out ends an episode earlier; the loop stops as
+soon as the last one ends) and reports, per
 episode, the return, the outcome and the path metrics the env accumulated
 (`info["path"]`, a `PathMetrics`; defined in docs/metrics.md), plus the trajectory
 of robot poses for figures.
@@ -72,6 +73,7 @@ def make_evaluate(
     *,
     reset_fn: Callable[[jax.Array], Any] | None = None,
     sees_state: bool = False,
+    stop_early: bool = True,
 ) -> Callable[..., EvalResult]:
     """Bind the evaluation of `policy_fn(params, obs [N, O]) -> [N] i32` on `env`.
 
@@ -83,6 +85,8 @@ def make_evaluate(
     `reset_fn(key) -> State` replaces `env.reset` for the first episode (e.g. a start
     pose with jitter). `sees_state=True` passes the policy the batched env state
     instead of the observation (a privileged planner, `envs.lookahead`).
+    `stop_early=False` steps all `max_steps` even after the last episode has ended (the
+    same results, slower: the baseline of `python -m experiments.bench eval`).
     """
     if num_episodes < 1:
         raise ValueError(f"num_episodes must be >= 1, got {num_episodes}")
@@ -141,7 +145,7 @@ def make_evaluate(
         if target is None and "task" in state.info:
             target = state.info["task"].target
 
-        def body(carry, step_key):
+        def step(carry, step_key):
             state, finished, ret, length, outcome, path, legs = carry
             movers_tm1 = movers_of(state)
             seen = state if sees_state else observe(state.obs, step_key, range_noise_std)
@@ -155,22 +159,41 @@ def make_evaluate(
             path = jax.tree_util.tree_map(
                 lambda new, old: jnp.where(ends, new, old), state.info["path"], path
             )
-            recorded = jnp.where(running[:, None], pose_after_step(state), jnp.nan)
+            pose = jnp.where(running[:, None], pose_after_step(state), jnp.nan)
+            movers = None
             if movers0 is not None:
                 movers = jnp.where(ends[:, None, None], movers_tm1, movers_of(state))
-                recorded = (recorded, jnp.where(running[:, None, None], movers, jnp.nan))
-            return (state, finished | ends, ret, length, outcome, path, legs), recorded
+                movers = jnp.where(running[:, None, None], movers, jnp.nan)
+            return (state, finished | ends, ret, length, outcome, path, legs), pose, movers
 
-        first = pose_of(state)[None]
+        # The loop ends once every episode has finished (or after max_steps): the steps
+        # after that would change nothing that is reported, only cost time. Step t uses
+        # the t-th of max_steps keys drawn up front, and the pose (and movers) after it
+        # go into row t + 1 of buffers that start as NaN.
         step_keys = jax.random.split(noise_key, max_steps)
-        (state, finished, ret, length, outcome, path, legs), recorded = jax.lax.scan(
-            body, carry0, step_keys
-        )
-        movers = None
+        poses0 = jnp.full((max_steps + 1, num_episodes, 3), jnp.nan, jnp.float32)
+        poses0 = poses0.at[0].set(pose_of(state))
+        movers_buf0 = None
         if movers0 is not None:
-            recorded, movers = recorded
-            movers = jnp.concatenate([movers0[None], movers], axis=0)
-        poses = jnp.concatenate([first, recorded], axis=0)
+            movers_buf0 = jnp.full((max_steps + 1, *movers0.shape), jnp.nan, jnp.float32)
+            movers_buf0 = movers_buf0.at[0].set(movers0)
+
+        def unfinished(loop):
+            t, carry, _, _ = loop
+            more = t < max_steps
+            return more & ~jnp.all(carry[1]) if stop_early else more
+
+        def body(loop):
+            t, carry, poses, movers_buf = loop
+            carry, pose, movers = step(carry, step_keys[t])
+            poses = jax.lax.dynamic_update_index_in_dim(poses, pose, t + 1, 0)
+            if movers_buf is not None:
+                movers_buf = jax.lax.dynamic_update_index_in_dim(movers_buf, movers, t + 1, 0)
+            return t + 1, carry, poses, movers_buf
+
+        loop0 = (jnp.zeros((), jnp.int32), carry0, poses0, movers_buf0)
+        _, carry, poses, movers = jax.lax.while_loop(unfinished, body, loop0)
+        state, finished, ret, length, outcome, path, legs = carry
         return EvalResult(ret, length, outcome, path, poses, legs, movers, shortest, target, layout)
 
     return evaluate

@@ -307,3 +307,48 @@ def test_task_reward_drops_only_the_shaping_term():
     metrics = {"reward_shaping": jnp.asarray([1.5, -2.0]), "reward_goal": jnp.asarray([100.0, 0])}
     np.testing.assert_allclose(task_reward(reward, metrics), [100.0, -1.0])
     np.testing.assert_allclose(task_reward(reward, {"success": jnp.zeros(2)}), [101.5, -3.0])
+
+
+def test_evaluation_stops_once_every_first_episode_has_ended():
+    # The same episodes with room for 1 000 steps: every one ends by step 7 (the longest
+    # of FIRST), so the env steps 7 times, not 1 000, and the results are those of a
+    # budget just long enough (max_steps = 7), poses NaN from row 8 on. Two seeds under
+    # vmap: the loop runs as long as the longer seed needs (7), the other's rows stay NaN.
+    calls = []
+
+    class Counted(ScriptedEvalEnv):
+        def step(self, state, action):
+            jax.debug.callback(lambda: calls.append(1))
+            return super().step(state, action)
+
+    params = jnp.asarray([action_for(*ep) for ep in FIRST], jnp.int32)
+    long_budget = jax.jit(make_evaluate(Counted(), policy, len(FIRST), 1_000))
+    result = jax.device_get(long_budget(params, jax.random.PRNGKey(0)))
+    assert len(calls) == 7
+    exact = jax.device_get(
+        jax.jit(make_evaluate(ScriptedEvalEnv(), policy, len(FIRST), 7))(
+            params, jax.random.PRNGKey(0)
+        )
+    )
+    np.testing.assert_array_equal(result.length, [3, 3, 4, 1, 7])
+    np.testing.assert_array_equal(result.outcome, exact.outcome)
+    np.testing.assert_array_equal(result.episode_return, exact.episode_return)
+    assert result.poses.shape == (1_001, len(FIRST), 3)
+    np.testing.assert_array_equal(result.poses[:8], exact.poses)
+    assert np.all(np.isnan(result.poses[8:]))
+    # The baseline that steps the whole budget: 1 000 steps, the same results.
+    calls.clear()
+    every = jax.jit(make_evaluate(Counted(), policy, len(FIRST), 1_000, stop_early=False))
+    full = jax.device_get(every(params, jax.random.PRNGKey(0)))
+    assert len(calls) == 1_000
+    for got, want in zip(full, result, strict=True):
+        if got is not None:
+            jax.tree_util.tree_map(np.testing.assert_array_equal, got, want)
+
+    calls.clear()
+    short = jnp.asarray([action_for(2, 0)] * len(FIRST), jnp.int32)
+    both = jax.jit(jax.vmap(make_evaluate(Counted(), policy, len(FIRST), 1_000), (0, 0)))
+    two = jax.device_get(both(jnp.stack([params, short]), jax.random.split(jax.random.PRNGKey(0))))
+    assert len(calls) == 7
+    np.testing.assert_array_equal(two.length, [[3, 3, 4, 1, 7], [2] * 5])
+    assert np.all(np.isnan(two.poses[1, 3:])) and not np.any(np.isnan(two.poses[1, :3]))

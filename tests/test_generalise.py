@@ -326,3 +326,28 @@ def test_the_held_out_figure_draws_one_panel_per_distinct_layout(held_out, tmp_p
     drawn = write_held_out_paths(tmp_path / "b.png", env, batched(repeated))
     assert drawn.episodes == [0, 2, 4, 6] and len(drawn.figure.axes) == 4
     assert (tmp_path / "b.png").stat().st_size > 10_000
+
+
+def test_bench_eval_times_both_loops_on_a_runs_policy(quick_runs, tmp_path, capsys):
+    # `python -m experiments.bench eval` on the quick E1 run: every final evaluation gives
+    # the same outcomes and lengths whether the loop stops at the last episode's end or
+    # steps the whole limit (801 steps on E1), and no episode is longer than the limit.
+    from experiments.bench.__main__ import main as bench
+
+    out = tmp_path / "eval.json"
+    run = str(quick_runs[1])
+    assert (
+        bench(["eval", "--run", run, "--repeats", "1", "--episodes", "3", "--json", str(out)]) == 0
+    )
+    result = json.loads(out.read_text())
+    assert [r["section"] for r in result["rows"]] == [
+        "tour",
+        "tour, range noise 0.05 m",
+        "tour, start jitter",
+        "random 7-goal episodes",
+        "random start/goal pairs",
+    ]
+    for row in result["rows"]:
+        assert row["identical"] and row["episodes"] == 3 and row["step_limit"] == 801
+        assert 1 <= row["longest_episode"] <= 801
+    assert "| all of them " in capsys.readouterr().out

@@ -12,4 +12,5 @@ SUBCOMMANDS = {
     "scale": "experiments.bench.scale",
     "gpu": "experiments.bench.gpu",
     "learner": "experiments.bench.learner",
+    "eval": "experiments.bench.evaluation",
 }

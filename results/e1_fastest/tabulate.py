@@ -1,0 +1,82 @@
+"""RESULTS.md's "E1: the fastest configuration to the stop rule", from the files here.
+
+    python results/e1_fastest/tabulate.py
+
+Each configuration ran as `python -m experiments.e1 --seed k FLAGS` for k = 0, 1, 2, one
+command at a time on the 2-core box (the chain is `run` below, as in the session's
+script). For each run, `<config>_s<k>_eval.json` is its eval.json, `<config>_s<k>_config.json`
+its config.json and `<config>_s<k>_time.txt` the command's end-to-end seconds. A row: the
+configuration, its replayed samples per env step (updates per iteration x batch / envs),
+how many runs the stop rule stopped before the 400k cap, the mean env steps and training
+seconds at the end, the end-to-end seconds (mean with its 95 % Student-t half width over
+the runs), and the final evaluation pooled over the runs' episodes: random 7-goal
+episodes, the tour from jittered starts, and the tour under range noise sigma = 0.05 m.
+"""
+
+import json
+import sys
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
+from experiments.stats import format_ci, mean_ci  # noqa: E402
+
+HERE = Path(__file__).resolve().parent
+# name -> the flags it adds to `python -m experiments.e1 --seed k` (E1's defaults before
+# this search: 16 envs, 4 updates per iteration, batch 64, learning rate 5e-4).
+CONFIGS = {
+    "base": "",
+    "u2": "--updates-per-iteration 2",
+    "u2b128": "--updates-per-iteration 2 --batch-size 128",
+    "lr1e3": "--learning-rate 1e-3",
+    "u2lr1e3": "--updates-per-iteration 2 --learning-rate 1e-3",
+    "u1b256": "--updates-per-iteration 1 --batch-size 256",
+    "n32b128": "--num-envs 32 --batch-size 128 --eval-every 3",
+    "n64b256": "--num-envs 64 --batch-size 256 --eval-every 1",
+}
+
+
+def pooled(evals, pick) -> str:
+    wins = sum(pick(e)["pooled"]["successes"] for e in evals)
+    total = sum(pick(e)["pooled"]["episodes"] for e in evals)
+    return f"{wins / total:.3f}"
+
+
+def row(name: str, flags: str) -> str | None:
+    evals, configs, times = [], [], []
+    for path in sorted(HERE.glob(f"{name}_s*_eval.json")):
+        stem = path.name[: -len("_eval.json")]
+        evals.append(json.loads(path.read_text()))
+        configs.append(json.loads((HERE / f"{stem}_config.json").read_text()))
+        times.append(float((HERE / f"{stem}_time.txt").read_text()))
+    if not evals:
+        return None
+    agent = configs[0]["agent"]
+    ratio = agent["updates_per_iteration"] * agent["batch_size"] / agent["num_envs"]
+    stopped = sum(e.get("stopped_by") == "greedy_stop" for e in evals)
+    steps = sum(e["train_env_steps"] for e in evals) / len(evals)
+    train_s = sum(e["train_wall_s"] for e in evals) / len(evals)
+    mean, half, n = mean_ci(times)
+    cells = [
+        f"`{name}` {flags or '(E1 before: 16 envs, 4 updates, batch 64, lr 5e-4)'}",
+        f"{ratio:g}",
+        f"{stopped}/{len(evals)}",
+        f"{steps / 1000:.0f}k",
+        f"{train_s:.0f}",
+        format_ci(mean, half, n, decimals=0),
+        pooled(evals, lambda e: e["random_goals"]),
+        pooled(evals, lambda e: e["robustness"]["start_jitter"]),
+        pooled(evals, lambda e: e["robustness"]["noise_0.05"]),
+    ]
+    return "| " + " | ".join(cells) + " |"
+
+
+if __name__ == "__main__":
+    print(
+        "| configuration | samples / env step | stopped | env steps | training s "
+        "| end to end s | random goals | tour, start jitter | tour, σ = 0.05 m |"
+    )
+    print("|" + "---|" * 9)
+    for name, flags in CONFIGS.items():
+        line = row(name, flags)
+        if line is not None:
+            print(line)
