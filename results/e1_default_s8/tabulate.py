@@ -7,9 +7,10 @@ In each folder, `seed<k>_eval.json` is the eval.json of `python -m experiments.e
 k` (one seed per run, as a user runs the main job; k = 0..5) and `seed<k>_time.txt` the
 end-to-end seconds of that command. `jitter_rule`: E1's defaults (the stop rule's tours
 from jittered starts); `fixed_start_rule`: the same with the rule's tours from the fixed
-start (`--no-eval-jitter --stop-when success=1,goals_per_leg=0.98,consecutive=2`). Per evaluation: the mean over the six runs' success rates with
-its 95 % Student-t half width, then the rate pooled over every episode with its 95 %
-Wilson interval; then where each run stopped and what it cost.
+start (`--no-eval-jitter --stop-when success=1,goals_per_leg=0.98,consecutive=2`). Per
+evaluation: the mean over the six runs' success rates with its 95 % Student-t half
+width, then the rate pooled over every episode with its 95 % Wilson interval; then where
+each run stopped and what it cost.
 """
 
 import json
