@@ -32,7 +32,7 @@ TRAINED = {
 GRID_TRAINED = {"grid{n}": "grid{n} (the committed map)", "grid{n}-random": "grid{n}-random pool"}
 GRID_SECTIONS = ("fixed_map", "held_out")
 # Probes run for NDDQN only: their other algorithms are not rows.
-NDDQN_ONLY = {"e2-train6", "scene-random-rays17"}
+NDDQN_ONLY = {"e2-train6"}
 SECTIONS = ("e1_tour", "e2_tour", "held_out")
 
 
