@@ -492,7 +492,8 @@ def fill_defaults(defaults: ExperimentDefaults, args) -> None:
     threshold, and on the experiment's scenes only (`same_experiment_env`; another `--env`
     keeps its env's robot and trains the whole budget) its robot options
     (`ExperimentDefaults.robot_options`: 17 rays) and its greedy evaluation and stop rule
-    (`ExperimentDefaults.greedy`: E1's). `--eval-every 0` or `--stop-when none` turn the
+    (`ExperimentDefaults.greedy`: E1's) and, for the DQN family, its learner options
+    (`ExperimentDefaults.learner`: E1's). `--eval-every 0` or `--stop-when none` turn the
     default rule off, and a sweep or a `--quick` run never gets it. A resumed run keeps
     what it was started with: its options were read back from its cli entry, where None
     means the env's robot and no evaluations. Filled values go into config.json's `cli`
@@ -515,6 +516,16 @@ def fill_defaults(defaults: ExperimentDefaults, args) -> None:
     if not own:
         return
     for name, value in defaults.robot_options:
+        if getattr(args, name, None) is None:
+            setattr(args, name, value)
+    if args.algo not in ("ppo", "all"):  # --algo all: per algorithm (`_run_all`)
+        fill_learner(defaults, args)
+
+
+def fill_learner(defaults: ExperimentDefaults, args) -> None:
+    """The experiment's learner options (`ExperimentDefaults.learner`: E1's 2 updates
+    per iteration) where `args` leaves them out; for the DQN family only."""
+    for name, value in defaults.learner:
         if getattr(args, name, None) is None:
             setattr(args, name, value)
 
@@ -552,6 +563,12 @@ def _run_all(session: cli.Session, defaults: ExperimentDefaults, args) -> int:
         sub_args = argparse.Namespace(
             **{**vars(args), "algo": algo, "out": str(sub), "resume": args.resume}
         )
+        if algo != "ppo" and same_experiment_env(args.env, defaults.env):
+            # A resumed algorithm keeps the learner its own config.json records.
+            saved = sub / "config.json"
+            if args.resume and saved.is_file():
+                vars(sub_args).update(saved_learner(json.loads(saved.read_text())))
+            fill_learner(defaults, sub_args)
         code = _run(session, equal_budget, sub_args)
         if code != 0:
             return code

@@ -70,6 +70,9 @@ class ExperimentDefaults:
     # `eval_batch`, `stop_when`, as the command line spells them) on its own scenes when
     # the command line leaves them out (`experiments.common.fill_defaults`).
     greedy: tuple[tuple[str, Any], ...] = ()
+    # The DQN family's learner options (`experiments.common.LEARNER_OPTIONS`) on its own
+    # scenes when the command line leaves them out (`fill_defaults`; PPO keeps its own).
+    learner: tuple[tuple[str, Any], ...] = ()
 
 
 @dataclasses.dataclass(frozen=True)
@@ -105,6 +108,14 @@ E1_STOP = (
     ("eval_jitter", True),
     ("stop_when", "success=0.95,goals_per_leg=0.98,consecutive=2"),
 )
+# E1's learner: 2 gradient updates per iteration of 16 env steps (8 replayed samples per
+# env step) instead of the experiments' 4. Measured (RESULTS.md, "E1: the fastest
+# configuration to the stop rule"; 3 seeds per configuration, one command at a time):
+# the stop rule fired at 207k env steps on average instead of 247k, after 36 s of
+# training instead of 69 s, 48 s end to end instead of 80 s, with random goals 0.970 and
+# jittered tours 0.990 (4 updates: 0.955, 0.980). `--updates-per-iteration 4` gives the
+# learner of every other experiment back.
+E1_LEARNER = (("updates_per_iteration", 2),)
 E1 = ExperimentDefaults(
     name="e1",
     env="e1",
@@ -120,10 +131,12 @@ E1 = ExperimentDefaults(
     eval_env_overrides=(("task", "tour"),),
     robot_options=SCENE_ROBOT,
     greedy=E1_STOP,
+    learner=E1_LEARNER,
 )
 # E2 keeps E1's robot (17 rays) but trains its whole budget: at its tours' 0.47 the E1
 # rule would never fire (a tour passing on all 32 batches) and would cost ~10 % more time.
-E2 = dataclasses.replace(E1, name="e2", env="e2", greedy=())
+# Nor does it take E1's learner, which was measured on E1's stop rule only.
+E2 = dataclasses.replace(E1, name="e2", env="e2", greedy=(), learner=())
 
 # `python -m experiments.generalise`: train on generated layouts (`scene-random`, E1's
 # training task), evaluate zero-shot. The main evaluation is E1's tour, so that its
@@ -138,6 +151,7 @@ GENERALISE = dataclasses.replace(
     E1,
     name="generalise",
     greedy=(),  # its budget trained whole: the stop rule is E1's, on E1's own tasks
+    learner=(),  # E1's learner was chosen on E1's stop rule
     env="scene-random",
     # E1's budget (400k env steps, 16 envs): not yet chosen by measurement on the
     # generated layouts, which may need more.

@@ -248,3 +248,48 @@ def test_e1_stops_on_its_greedy_evaluations_unless_told():
         _, spec = _spec(defaults, argv)
         assert (spec.run.eval_every, spec.run.greedy_stop) == (0, None), argv
         assert not spec.greedy_jitter
+
+
+def test_e1_learns_with_2_updates_per_iteration_unless_told():
+    from experiments.defaults import E1, E2, generalise_defaults
+
+    args, spec = _spec(E1, [])
+    assert spec.agent.updates_per_iteration == 2 and spec.cli["updates_per_iteration"] == 2
+    assert (spec.agent.batch_size, spec.agent.learning_rate) == (64, 5e-4)  # the paper's
+    assert _spec(E1, ["--algo", "dqn"])[1].agent.updates_per_iteration == 2
+    assert _spec(E1, ["--updates-per-iteration", "4"])[1].agent.updates_per_iteration == 4
+    # PPO keeps its own learner; every other experiment, env and a resumed run keep 4
+    # (a resumed run's value comes from its config.json).
+    args, _ = _spec(E1, ["--algo", "ppo"])
+    assert args.updates_per_iteration is None
+    others = [(E2, []), (generalise_defaults("scene-random"), []), (E1, ["--env", "grid10"])]
+    for defaults, argv in others:
+        assert _spec(defaults, argv)[1].agent.updates_per_iteration == 4, defaults.name
+    args, _ = _spec(E1, ["--resume", "--out", "x"])
+    assert args.updates_per_iteration is None
+
+
+def test_algo_all_gives_e1s_learner_to_the_dqn_family_only(tmp_path, monkeypatch):
+    from experiments import cli, common, report
+    from experiments.defaults import E1
+
+    seen = {}
+
+    def run(session, defaults, args):
+        seen[args.algo] = args.updates_per_iteration
+        return 0
+
+    monkeypatch.setattr(common, "_run", run)
+    monkeypatch.setattr(report, "write_comparison", lambda *a, **k: "")
+    args = common.build_parser(E1, "test").parse_args(["--algo", "all", "--out", str(tmp_path)])
+    common.fill_defaults(E1, args)
+    common._run_all(cli.Session("test"), E1, args)
+    assert seen == {"nddqn": 2, "dqn": 2, "ppo": None}
+    # A resumed study: each algorithm keeps what its own config.json records.
+    (tmp_path / "dqn").mkdir()
+    saved = {"algo": "dqn", "agent": {"learning_rate": 5e-4, "batch_size": 64,
+             "updates_per_iteration": 4}, "cli": {}}  # fmt: skip
+    (tmp_path / "dqn" / "config.json").write_text(json.dumps(saved))
+    args.resume = True
+    common._run_all(cli.Session("test"), E1, args)
+    assert seen == {"nddqn": 2, "dqn": 4, "ppo": None}
