@@ -32,6 +32,9 @@ CONFIGS = {
     "u1b256": "--updates-per-iteration 1 --batch-size 256",
     "n32b128": "--num-envs 32 --batch-size 128 --eval-every 3",
     "n64b256": "--num-envs 64 --batch-size 256 --eval-every 1",
+    "u1": "--updates-per-iteration 1",
+    "u2e3": "--updates-per-iteration 2 --eval-every 3",
+    "n32u4": "--num-envs 32 --updates-per-iteration 4 --eval-every 3",
 }
 
 
