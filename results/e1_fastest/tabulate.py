@@ -21,10 +21,11 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
 from experiments.stats import format_ci, mean_ci  # noqa: E402
 
 HERE = Path(__file__).resolve().parent
-# name -> the flags it adds to `python -m experiments.e1 --seed k` (E1's defaults before
-# this search: 16 envs, 4 updates per iteration, batch 64, learning rate 5e-4).
+# name -> the flags it adds to `python -m experiments.e1 --seed k` today. `base` is E1's
+# learner before this search (16 envs, 4 updates per iteration, batch 64, learning rate
+# 5e-4), run then without flags; `u2` is E1's default since.
 CONFIGS = {
-    "base": "",
+    "base": "--updates-per-iteration 4",
     "u2": "--updates-per-iteration 2",
     "u2b128": "--updates-per-iteration 2 --batch-size 128",
     "lr1e3": "--learning-rate 1e-3",
@@ -60,7 +61,7 @@ def row(name: str, flags: str) -> str | None:
     train_s = sum(e["train_wall_s"] for e in evals) / len(evals)
     mean, half, n = mean_ci(times)
     cells = [
-        f"`{name}` {flags or '(E1 before: 16 envs, 4 updates, batch 64, lr 5e-4)'}",
+        f"`{name}` {flags}",
         f"{ratio:g}",
         f"{stopped}/{len(evals)}",
         f"{steps / 1000:.0f}k",
