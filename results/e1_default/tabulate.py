@@ -1,12 +1,15 @@
 """RESULTS.md's "E1 main job on its defaults, 6 seeds", from the files beside this script.
 
-    python results/e1_default_s8/tabulate.py jitter_rule        # today's defaults
-    python results/e1_default_s8/tabulate.py fixed_start_rule   # the first rule tried
+    python results/e1_default/tabulate.py updates2           # today's defaults (session 9)
+    python results/e1_default/tabulate.py jitter_rule        # session 8's defaults
+    python results/e1_default/tabulate.py fixed_start_rule   # the first rule tried
 
 In each folder, `seed<k>_eval.json` is the eval.json of `python -m experiments.e1 --seed
 k` (one seed per run, as a user runs the main job; k = 0..5) and `seed<k>_time.txt` the
-end-to-end seconds of that command. `jitter_rule`: E1's defaults (the stop rule's tours
-from jittered starts); `fixed_start_rule`: the same with the rule's tours from the fixed
+end-to-end seconds of that command. `updates2`: E1's defaults since session 9 (2
+gradient updates per iteration, the evaluation loops stopping at their last episode's
+end); `jitter_rule`: session 8's defaults (4 updates; the stop rule's tours from
+jittered starts); `fixed_start_rule`: the same with the rule's tours from the fixed
 start (`--no-eval-jitter --stop-when success=1,goals_per_leg=0.98,consecutive=2`). Per
 evaluation: the mean over the six runs' success rates with its 95 % Student-t half
 width, then the rate pooled over every episode with its 95 % Wilson interval; then where
@@ -42,7 +45,7 @@ def runs(folder: Path) -> list[dict]:
 
 
 if __name__ == "__main__":
-    evals = runs(HERE / (sys.argv[1] if len(sys.argv) > 1 else "jitter_rule"))
+    evals = runs(HERE / (sys.argv[1] if len(sys.argv) > 1 else "updates2"))
     print(f"| evaluation ({len(evals)} runs) | success, mean over runs | pooled [95 % Wilson] "
           "| per leg, pooled |")  # fmt: skip
     print("|---|---|---|---|")
