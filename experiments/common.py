@@ -39,7 +39,8 @@ RUN_OPTIONS = (
     "eval_episodes", "map", "mode", "quick", "reward", *robot_options.OPTIONS,
 )  # fmt: skip
 # The DQN family's learner options (argparse dests, named as `DQNConfig`'s fields): None
-# keeps `agent_config`'s value. PPO trains with `PPOConfig`'s own and refuses them.
+# keeps `agent_config`'s value. PPO trains with `PPOConfig`'s own and refuses them;
+# `--algo all` gives them to its DQN-family algorithms only.
 LEARNER_OPTIONS = ("learning_rate", "batch_size", "updates_per_iteration")
 RUN_OPTIONS += LEARNER_OPTIONS
 
@@ -106,8 +107,8 @@ def learner_refusal(learner: dict[str, Any]) -> str:
     """The one-line refusal of learner options for a run that trains PPO."""
     names = " ".join(cli.option_name(name) for name in learner)
     return (
-        f"{names}: the DQN family's learner options; PPO (also in --algo all) trains with "
-        "PPOConfig's own (docs/training.md)"
+        f"{names}: the DQN family's learner options; PPO trains with PPOConfig's own "
+        "(docs/training.md; --algo all gives them to NDDQN and DQN only)"
     )
 
 
@@ -476,7 +477,7 @@ def _main(session: cli.Session, defaults, args, given: set[str], resolve) -> int
     if args.env not in envs.list_envs():
         raise ValueError(f"unknown env {args.env!r}; registered: {', '.join(envs.list_envs())}")
     learner = learner_options(args)
-    if learner and args.algo in ("ppo", "all"):
+    if learner and args.algo == "ppo":
         raise ValueError(learner_refusal(learner))
     if getattr(args, "sweep", None):
         from experiments import sweeps
@@ -563,11 +564,12 @@ def _run_all(session: cli.Session, defaults: ExperimentDefaults, args) -> int:
         sub_args = argparse.Namespace(
             **{**vars(args), "algo": algo, "out": str(sub), "resume": args.resume}
         )
-        if algo != "ppo" and same_experiment_env(args.env, defaults.env):
-            # A resumed algorithm keeps the learner its own config.json records.
-            saved = sub / "config.json"
-            if args.resume and saved.is_file():
-                vars(sub_args).update(saved_learner(json.loads(saved.read_text())))
+        saved = sub / "config.json"
+        if algo == "ppo":  # the learner options are the DQN family's; PPO keeps its own
+            vars(sub_args).update(dict.fromkeys(LEARNER_OPTIONS))
+        elif args.resume and saved.is_file():  # what the algorithm was started with
+            vars(sub_args).update(saved_learner(json.loads(saved.read_text())))
+        elif same_experiment_env(args.env, defaults.env):
             fill_learner(defaults, sub_args)
         code = _run(session, equal_budget, sub_args)
         if code != 0:

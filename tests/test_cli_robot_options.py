@@ -293,3 +293,9 @@ def test_algo_all_gives_e1s_learner_to_the_dqn_family_only(tmp_path, monkeypatch
     args.resume = True
     common._run_all(cli.Session("test"), E1, args)
     assert seen == {"nddqn": 2, "dqn": 4, "ppo": None}
+    # Given on the command line: the DQN family trains with it, PPO with its own.
+    argv = ["--algo", "all", "--updates-per-iteration", "3", "--out", str(tmp_path / "new")]
+    args = common.build_parser(E1, "test").parse_args(argv)
+    common.fill_defaults(E1, args)
+    common._run_all(cli.Session("test"), E1, args)
+    assert seen == {"nddqn": 3, "dqn": 3, "ppo": None}

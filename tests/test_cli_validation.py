@@ -143,7 +143,7 @@ def bad_options(cli: str, paths: dict):
             st.tuples(st.just("--learning-rate"), st.sampled_from(["0", "-1e-3", "nan", "inf"])),
             st.tuples(
                 st.just("--algo"),
-                st.sampled_from(["ppo", "all"]),
+                st.just("ppo"),
                 st.sampled_from(["--batch-size", "--updates-per-iteration"]),
                 st.just("8"),
             ),
