@@ -68,7 +68,7 @@ if __name__ == "__main__":
     print("| trained on | algorithm | seeds | the committed map | held-out pool, random pairs "
           "| held-out SPL |")  # fmt: skip
     print("|" + "---|" * 6)
-    for n in (10, 20):
+    for n in (10, 20, 30):
         for trained, name in GRID_TRAINED.items():
             for algo in ALGOS:
                 print(row(trained.format(n=n), name.format(n=n), algo, GRID_SECTIONS))
