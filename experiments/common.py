@@ -116,8 +116,7 @@ def learner_options(args) -> dict[str, Any]:
     """The learner options given on the command line (`LEARNER_OPTIONS`), checked."""
     given = {name: getattr(args, name, None) for name in LEARNER_OPTIONS}
     given = {name: value for name, value in given.items() if value is not None}
-    for name in ("batch_size", "updates_per_iteration"):
-        low = 1 if name == "batch_size" else 0
+    for name, low in (("batch_size", 1), ("updates_per_iteration", 0)):
         if name in given and given[name] < low:
             raise ValueError(f"{cli.option_name(name)} must be >= {low}, got {given[name]}")
     rate = given.get("learning_rate")
@@ -476,9 +475,8 @@ def _main(session: cli.Session, defaults, args, given: set[str], resolve) -> int
     fill_defaults(defaults, args)
     if args.env not in envs.list_envs():
         raise ValueError(f"unknown env {args.env!r}; registered: {', '.join(envs.list_envs())}")
-    learner = learner_options(args)
-    if learner and args.algo == "ppo":
-        raise ValueError(learner_refusal(learner))
+    # Checked before `--algo all` writes its study.json (PPO's refusal: `agent_config`).
+    learner_options(args)
     if getattr(args, "sweep", None):
         from experiments import sweeps
 

@@ -193,7 +193,7 @@ def make_evaluate(
 
         loop0 = (jnp.zeros((), jnp.int32), carry0, poses0, movers_buf0)
         _, carry, poses, movers = jax.lax.while_loop(unfinished, body, loop0)
-        state, finished, ret, length, outcome, path, legs = carry
+        _, _, ret, length, outcome, path, legs = carry
         return EvalResult(ret, length, outcome, path, poses, legs, movers, shortest, target, layout)
 
     return evaluate

@@ -65,20 +65,13 @@ def test_quick_run_trains_with_the_learner_options(quick_run):
     assert int(first["num_updates"]) == 31 * 2
 
 
-def test_resume_refuses_a_changed_learner_option(quick_run, capsys):
-    argv = ["--resume", "--out", str(quick_run), "--batch-size", "64", "--no-progress",
+@pytest.mark.parametrize("option", [["--rays", "5"], ["--batch-size", "64"]])
+def test_resume_refuses_a_changed_robot_or_learner_option(quick_run, option, capsys):
+    argv = ["--resume", "--out", str(quick_run), *option, "--no-progress",
             "--devices", str(jax.local_device_count())]  # fmt: skip
     assert grid.cli(argv) == 2
     err = capsys.readouterr().err.strip()
-    assert err.startswith("error: --batch-size 64 contradicts the run") and "\n" not in err
-
-
-def test_resume_refuses_a_changed_robot_option(quick_run, capsys):
-    argv = ["--resume", "--out", str(quick_run), "--rays", "5", "--no-progress",
-            "--devices", str(jax.local_device_count())]  # fmt: skip
-    assert grid.cli(argv) == 2
-    err = capsys.readouterr().err.strip()
-    assert err.startswith("error: --rays 5 contradicts the run") and "\n" not in err
+    assert err.startswith(f"error: {' '.join(option)} contradicts the run") and "\n" not in err
 
 
 def test_sensor_angles_by_hand():
