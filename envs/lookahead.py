@@ -37,14 +37,8 @@ COLLISION_SCORE = -10_000.0  # score of a colliding sequence (plus the steps it 
 def tour_fields(env, resolution: float = planning.FIELD_RESOLUTION) -> np.ndarray:
     """``[L, NY, NX]`` f32: the static layout's geodesic field to each tour target."""
     layout, radius = env.config.layout, env.config.robot.radius
-    return np.stack(
-        [
-            planning.scene_distance_field(
-                layout, np.asarray(t), radius=radius, resolution=resolution
-            )
-            for t in layout.tour
-        ]
-    )
+    targets = np.asarray(layout.tour, dtype=float)
+    return planning.scene_distance_fields(layout, targets, radius=radius, resolution=resolution)
 
 
 def make_lookahead(

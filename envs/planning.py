@@ -427,15 +427,35 @@ def scene_distance_field(
     the geodesic distance to ``target [2]`` over the lattice nodes where the robot
     disc of ``radius`` fits (``layout.clearance >= radius``), ``[NY, NX]`` f32 with
     nodes at ``((a + ½) res, (b + ½) res)``. The movers are not in it."""
+    return scene_distance_fields(layout, np.asarray(target)[None], radius=radius,
+                                 resolution=resolution)[0]  # fmt: skip
+
+
+def scene_distance_fields(
+    layout, targets: np.ndarray, *, radius: float, resolution: float = FIELD_RESOLUTION
+) -> np.ndarray:
+    """``scene_distance_field`` to each of ``targets [U, 2]``: ``[U, NY, NX]`` f32, the
+    free lattice and its graph built once for all of them."""
     n = int(round(layout.arena_size / resolution))
     ticks = (np.arange(n) + 0.5) * resolution
     grid = np.stack(np.meshgrid(ticks, ticks, indexing="xy"), axis=-1)  # [NY, NX, 2]
     free = layout.clearance(grid) >= radius
-    return free_distance_field(free, target, resolution)
+    return free_distance_fields(free, targets, resolution)
 
 
 def free_distance_field(free: np.ndarray, target: np.ndarray, resolution: float) -> np.ndarray:
     """The Dijkstra of ``distance_field`` over a given ``free [NY, NX]`` lattice mask."""
+    return free_distance_fields(free, np.asarray(target)[None], resolution)[0]
+
+
+def free_distance_fields(free: np.ndarray, targets: np.ndarray, resolution: float) -> np.ndarray:
+    """``free_distance_field`` to each of ``targets [U, 2]``: ``[U, NY, NX]`` f32.
+
+    One graph: the lattice's edges, and one virtual source node per target (indices
+    ``count + u``, nothing leads into them) linked to that target's seed nodes; one
+    Dijkstra from each source. A source reaches only its own seeds, so each field is
+    the one a graph with that target alone gives."""
+    targets = np.asarray(targets, dtype=float).reshape(-1, 2)
     ny, nx = free.shape
     count = ny * nx
     index = np.arange(count).reshape(ny, nx)
@@ -455,25 +475,31 @@ def free_distance_field(free: np.ndarray, target: np.ndarray, resolution: float)
         weights.append(np.full(int(edge.sum()), resolution * math.hypot(db, da)))
     xs = (np.arange(nx) + 0.5) * resolution
     ys = (np.arange(ny) + 0.5) * resolution
-    straight = np.hypot(xs[None, :] - float(target[0]), ys[:, None] - float(target[1]))
-    seeds = free & (straight <= 2 * resolution + 1e-9)
-    if not seeds.any():  # a target off the lattice's free nodes: its nearest free node
-        masked = np.where(free, straight, np.inf)
-        if not np.isfinite(masked).any():
-            raise ValueError("distance_field: the map has no free node for the robot")
-        seeds = masked == masked.min()
-    # A virtual source node (index `count`) linked to the seeds by their distances.
-    rows.append(np.full(int(seeds.sum()), count))
-    cols.append(index[seeds])
-    weights.append(np.maximum(straight[seeds], 1e-12))  # csgraph drops explicit zeros
+    for u, target in enumerate(targets):
+        straight = np.hypot(xs[None, :] - float(target[0]), ys[:, None] - float(target[1]))
+        seeds = free & (straight <= 2 * resolution + 1e-9)
+        if not seeds.any():  # a target off the lattice's free nodes: its nearest free node
+            masked = np.where(free, straight, np.inf)
+            if not np.isfinite(masked).any():
+                raise ValueError("distance_field: the map has no free node for the robot")
+            seeds = masked == masked.min()
+        # The target's virtual source node (index `count + u`) linked to its seeds.
+        rows.append(np.full(int(seeds.sum()), count + u))
+        cols.append(index[seeds])
+        weights.append(np.maximum(straight[seeds], 1e-12))  # csgraph drops explicit zeros
+    size = count + len(targets)
     graph = csr_matrix(
         (np.concatenate(weights), (np.concatenate(rows), np.concatenate(cols))),
-        shape=(count + 1, count + 1),
+        shape=(size, size),
     )
-    dist = dijkstra(graph, directed=True, indices=count)[:count].reshape(ny, nx)
+    sources = count + np.arange(len(targets))
+    dist = dijkstra(graph, directed=True, indices=sources)[:, :count].reshape(-1, ny, nx)
     finite = np.isfinite(dist)
-    cap = dist[finite].max() if finite.any() else 0.0
-    return np.where(finite, dist, cap).astype(np.float32)
+    fields = np.empty(dist.shape, np.float32)
+    for u in range(len(targets)):  # unreachable nodes: each field's own largest value
+        cap = dist[u][finite[u]].max() if finite[u].any() else 0.0
+        fields[u] = np.where(finite[u], dist[u], cap)
+    return fields
 
 
 def field_at(field: np.ndarray, xy: np.ndarray, resolution: float = FIELD_RESOLUTION):

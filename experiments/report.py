@@ -161,7 +161,7 @@ def _evaluator(agent, env, num_episodes: int, **options):
 def scene_shortest(env, results):
     """`results` with `shortest` [S, N] filled in for an MJX scene's single-goal
     episodes: the geodesic length from each episode's start to its target over the
-    static layout (`envs.planning.scene_distance_field`; the movers are not in it)."""
+    static layout (`envs.planning.scene_distance_fields`; the movers are not in it)."""
     from envs import planning
     from envs.grid_geometry import field_lookup
 
@@ -171,9 +171,7 @@ def scene_shortest(env, results):
     # One field per distinct target (the fixed evaluation key gives every seed the same
     # episodes), then one batched lookup of every start in its own target's field.
     unique, which = np.unique(targets.reshape(-1, 2), axis=0, return_inverse=True)
-    fields = np.stack(
-        [planning.scene_distance_field(layout, t, radius=radius) for t in unique]
-    )  # [U, NY, NX]
+    fields = planning.scene_distance_fields(layout, unique, radius=radius)  # [U, NY, NX]
     shortest = field_lookup(
         jnp.asarray(fields),
         jnp.asarray(starts.reshape(-1, 2), jnp.float32),

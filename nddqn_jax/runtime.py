@@ -10,6 +10,7 @@ import os
 from pathlib import Path
 
 CACHE_ENV_VAR = "NDDQN_JAX_CACHE_DIR"
+CACHE_MIN_COMPILE_S = 0.1  # compilations at least this long go into the persistent cache
 COORDINATOR_ENV_VAR = "NDDQN_COORDINATOR"
 NUM_PROCESSES_ENV_VAR = "NDDQN_NUM_PROCESSES"
 PROCESS_ID_ENV_VAR = "NDDQN_PROCESS_ID"
@@ -28,8 +29,11 @@ def enable_compilation_cache(cache_dir: str | os.PathLike | None = None) -> Path
     """Turn on JAX's persistent compilation cache; returns the directory used.
 
     Setting `NDDQN_JAX_CACHE_DIR` to an empty string disables the cache (returns None).
-    Compilations taking longer than 0.5 s are cached, which covers every jitted
-    training or environment step while keeping tiny kernels out of the cache.
+    Compilations taking longer than `CACHE_MIN_COMPILE_S` are cached: every jitted
+    training, evaluation or environment step, and the few small programs each run
+    compiles again otherwise (an MJX scene's start ranges, 0.2-0.3 s each, are built
+    for every env), while the tiny eager kernels (about 0.01 s each, as fast to
+    compile as to read back) stay out of the cache.
     """
     import jax
 
@@ -38,7 +42,7 @@ def enable_compilation_cache(cache_dir: str | os.PathLike | None = None) -> Path
         return None
     path.mkdir(parents=True, exist_ok=True)
     jax.config.update("jax_compilation_cache_dir", str(path))
-    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", CACHE_MIN_COMPILE_S)
     jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
     return path
 

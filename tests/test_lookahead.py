@@ -34,6 +34,26 @@ def test_scene_field_goes_around_a_box():
     assert lookup([8.0, 7.0]) == pytest.approx(2.0, abs=0.05)  # open line of sight
 
 
+def test_scene_fields_of_several_targets_are_each_targets_own():
+    # One graph for three targets: each field is zero at its own target, reads the
+    # straight line across open floor, and is the one-target field to the bit.
+    layout = SceneLayout(name="one-box", arena_size=10.0, boxes=((5.0, 5.0, 2.0, 2.0),),
+                         start=(2.0, 5.0), waypoints=((8.0, 5.0),))  # fmt: skip
+    targets = np.asarray([[8.0, 5.0], [2.0, 2.0], [5.0, 8.5]])
+    fields = planning.scene_distance_fields(layout, targets, radius=0.2)
+    assert fields.shape == (3, 100, 100) and fields.dtype == np.float32
+    for target, field in zip(targets, fields, strict=True):
+        lookup = lambda xy, f=field: float(
+            field_lookup(jnp.asarray(f), jnp.asarray(xy, jnp.float32), 0.1)
+        )
+        assert lookup(target) == pytest.approx(0.0, abs=0.08)  # nodes 0.05 m off
+        assert lookup(target + [0.0, 1.0]) == pytest.approx(1.0, abs=0.05)  # open floor
+        np.testing.assert_array_equal(
+            field, planning.scene_distance_field(layout, target, radius=0.2)
+        )
+    assert not np.array_equal(fields[0], fields[1])
+
+
 def test_the_planner_refuses_tasks_it_cannot_plan():
     with pytest.raises(ValueError, match="tour task"):
         lookahead.make_lookahead(envs.make("e1", task="random-goals"))
