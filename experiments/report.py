@@ -145,15 +145,17 @@ def _seed_keys(seed: int, num_seeds: int) -> np.ndarray:
 
 
 def _evaluator(agent, env, num_episodes: int, **options):
-    """`run(params [S, ...], keys [S, 2], noise_std=0.0)`: the evaluation of every seed,
-    jitted once (the noise level is traced, so every level reuses the compilation)."""
+    """`run(params [S, ...], keys [S, 2], noise_std=0.0, alt_reset=False)`: the
+    evaluation of every seed, jitted once (the noise level and the choice of start are
+    traced, so each reuses the compilation; `alt_reset=True` starts from the
+    `alt_reset_fn` of `options`)."""
     evaluate = make_evaluate(
         env, agent.greedy_action, num_episodes, episode_limit(env) + 1, **options
     )
-    batched = jax.jit(jax.vmap(evaluate, in_axes=(0, 0, None)))
+    batched = jax.jit(jax.vmap(evaluate, in_axes=(0, 0, None, None)))
 
-    def run(params, keys, noise_std: float = 0.0):
-        return jax.device_get(batched(params, keys, np.float32(noise_std)))
+    def run(params, keys, noise_std: float = 0.0, alt_reset: bool = False):
+        return jax.device_get(batched(params, keys, np.float32(noise_std), np.bool_(alt_reset)))
 
     return run
 
@@ -362,7 +364,9 @@ def evaluate_and_write(
     params = result.state.params
     num_seeds = run_config.num_seeds
     shortest = single_shortest(env)
-    run_main = _evaluator(agent, env, num_episodes)
+    # The jittered start shares the main task's compilation (a traced choice of reset).
+    jitter_reset = jittered_reset(env, *JITTER) if robustness else None
+    run_main = _evaluator(agent, env, num_episodes, alt_reset_fn=jitter_reset)
     results = run_main(params, _seed_keys(10_000 + run_config.seed, num_seeds))
     seconds = _action_duration(env)
     per_seed = _per_seed_metrics(results, num_seeds, shortest, seconds)
@@ -402,9 +406,8 @@ def evaluate_and_write(
         for std in NOISE_STDS:
             noisy = run_main(params, fixed_keys, std)
             rows[f"noise_{std:g}"] = _section(noisy, num_seeds, shortest, num_episodes, seconds)
-        reset_fn = jittered_reset(env, *JITTER)
-        if reset_fn is not None:
-            jittered = _evaluator(agent, env, num_episodes, reset_fn=reset_fn)(params, fixed_keys)
+        if jitter_reset is not None:
+            jittered = run_main(params, fixed_keys, alt_reset=True)
             rows["start_jitter"] = _section(jittered, num_seeds, shortest, num_episodes, seconds)
         evaluation["robustness"] = {
             "noise_stds_m": list(NOISE_STDS),

@@ -72,18 +72,23 @@ def make_evaluate(
     max_steps: int,
     *,
     reset_fn: Callable[[jax.Array], Any] | None = None,
+    alt_reset_fn: Callable[[jax.Array], Any] | None = None,
     sees_state: bool = False,
     stop_early: bool = True,
 ) -> Callable[..., EvalResult]:
     """Bind the evaluation of `policy_fn(params, obs [N, O]) -> [N] i32` on `env`.
 
-    Returns `evaluate(params, key, range_noise_std=0.0)`. `range_noise_std` ([] f32,
+    Returns `evaluate(params, key, range_noise_std=0.0, alt_reset=False)`.
+    `range_noise_std` ([] f32,
     metres; a traced value, so every level shares one compilation) adds Gaussian
     noise to the range part of every observation the policy sees, clipped to [0, max
     range], as the env's own `RobotConfig.range_noise_std` does (the env's dynamics,
     safety and reward still see the true ranges); it needs an env with `config.robot`.
     `reset_fn(key) -> State` replaces `env.reset` for the first episode (e.g. a start
-    pose with jitter). `sees_state=True` passes the policy the batched env state
+    pose with jitter). `alt_reset_fn(key) -> State`: a second start for the same
+    evaluation, taken when `alt_reset` ([] bool, traced: one compilation serves both
+    starts) is true; the episodes are then those of `reset_fn=alt_reset_fn`, and with
+    `alt_reset` false those without it. `sees_state=True` passes the policy the batched env state
     instead of the observation (a privileged planner, `envs.lookahead`).
     `stop_early=False` steps all `max_steps` even after the last episode has ended (the
     same results, slower: the baseline of `python -m experiments.bench eval`).
@@ -93,6 +98,7 @@ def make_evaluate(
     if max_steps < 1:
         raise ValueError(f"max_steps must be >= 1, got {max_steps}")
     env_reset = jax.vmap(env.reset if reset_fn is None else reset_fn)
+    alt_env_reset = None if alt_reset_fn is None else jax.vmap(alt_reset_fn)
     env_step = jax.vmap(env.step)
     robot = getattr(getattr(env, "config", None), "robot", None)
 
@@ -122,9 +128,13 @@ def make_evaluate(
         pose = state.info.get("last_pose", state.info["robot"].pose)
         return pose.astype(jnp.float32)
 
-    def evaluate(params, key: jax.Array, range_noise_std=0.0) -> EvalResult:
+    def evaluate(params, key: jax.Array, range_noise_std=0.0, alt_reset=False) -> EvalResult:
         noise_key = jax.random.fold_in(key, 1)  # the reset keys stay those of `key`
-        state = env_reset(jax.random.split(key, num_episodes))
+        reset_keys = jax.random.split(key, num_episodes)
+        if alt_env_reset is None:
+            state = env_reset(reset_keys)
+        else:
+            state = jax.lax.cond(alt_reset, alt_env_reset, env_reset, reset_keys)
         path0 = jax.tree_util.tree_map(jnp.zeros_like, state.info["path"])
         zeros = jnp.zeros((num_episodes,), jnp.float32)
         carry0 = (

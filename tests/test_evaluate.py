@@ -19,6 +19,7 @@ import numpy as np
 import pytest
 from brax.envs.base import State
 
+from envs.outcomes import Outcome
 from envs.robot import PathMetrics
 from experiments.report import aggregate, episode_metrics
 from nddqn_jax.evaluate import EvalResult, make_evaluate
@@ -352,3 +353,40 @@ def test_evaluation_stops_once_every_first_episode_has_ended():
     assert len(calls) == 7
     np.testing.assert_array_equal(two.length, [[3, 3, 4, 1, 7], [2] * 5])
     assert np.all(np.isnan(two.poses[1, 3:])) and not np.any(np.isnan(two.poses[1, :3]))
+
+
+def test_an_alternate_start_shares_the_evaluation_and_changes_only_the_start():
+    # `alt_reset_fn` starts every env in its 5th episode (so the policy plays LATER:
+    # one-step collisions); `alt_reset` picks it inside one compiled evaluation. Each
+    # start gives what an evaluation built with that start alone gives, to the bit.
+    def later_start(key):
+        state = ScriptedEvalEnv().reset(key)
+        episode = jnp.asarray(5, jnp.int32)
+        pose = ScriptedEvalEnv._pose(jnp.zeros((), jnp.int32), episode)
+        info = {**state.info, "episode": episode, "robot": Robot(pose), "last_pose": pose}
+        return state.replace(obs=jnp.asarray([0.0, 5.0]), info=info)
+
+    params = jnp.asarray([action_for(*ep) for ep in FIRST], jnp.int32)
+    key = jax.random.PRNGKey(3)
+    both = make_evaluate(ScriptedEvalEnv(), policy, len(FIRST), MAX_STEPS, alt_reset_fn=later_start)
+    # As the final evaluation runs it: vmapped over seeds, the choice not batched.
+    batched = jax.jit(jax.vmap(both, in_axes=(0, 0, None, None)))
+    run = lambda alt: jax.device_get(batched(params[None], key[None], 0.0, alt))  # noqa: E731
+    plain = jax.device_get(
+        make_evaluate(ScriptedEvalEnv(), policy, len(FIRST), MAX_STEPS)(params, key)
+    )
+    alone = jax.device_get(
+        make_evaluate(ScriptedEvalEnv(), policy, len(FIRST), MAX_STEPS, reset_fn=later_start)(
+            params, key
+        )
+    )
+    for alt, want in ((False, plain), (True, alone)):
+        got = run(alt)
+        for field, value in zip(got, want, strict=True):
+            if value is not None:
+                jax.tree_util.tree_map(
+                    lambda g, w: np.testing.assert_array_equal(g[0], w), field, value
+                )
+    np.testing.assert_array_equal(run(True).length[0], [1] * len(FIRST))
+    np.testing.assert_array_equal(run(True).outcome[0], [Outcome.COLLISION] * len(FIRST))
+    np.testing.assert_array_equal(run(False).length[0], [3, 3, 4, 1, 5])

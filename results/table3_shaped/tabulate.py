@@ -33,8 +33,9 @@ def history(path: Path) -> list[dict]:
     ]
 
 
-def row(size: int, algo: str) -> str:
-    e = json.loads((HERE / f"grid{size}" / f"{algo}_eval.json").read_text())
+def row(size: int, algo: str, root: Path = HERE) -> str:
+    """One table row from `root / gridN / <algo>_eval.json` and its `_metrics.csv`."""
+    e = json.loads((root / f"grid{size}" / f"{algo}_eval.json").read_text())
     per = e["per_seed"]
     code = "".join(
         "S" if m["success_rate"] > 0.5 else "C" if m["collision_rate"] > 0.5 else "T" for m in per
@@ -44,7 +45,7 @@ def row(size: int, algo: str) -> str:
     pairs = e["random_pairs"]
     pair_low, pair_high = pairs["pooled"]["success_wilson95"]
     noise = e["robustness"]["noise_0.05"]["per_seed"]
-    hist = history(HERE / f"grid{size}" / f"{algo}_metrics.csv")
+    hist = history(root / f"grid{size}" / f"{algo}_metrics.csv")
     steps = [c["env_steps"] for s in e["seeds"] if (c := converged_at(hist, s, GRID_THRESHOLD))]
     cells = [
         f"{size}×{size}",
@@ -63,13 +64,15 @@ def row(size: int, algo: str) -> str:
     return "| " + " | ".join(cells) + " |"
 
 
-if __name__ == "__main__":
-    print(
+def table(root: Path = HERE, sizes=(10, 20, 30)) -> list[str]:
+    """The table's lines for the maps of `sizes` whose runs are in `root`."""
+    head = (
         "| map | algorithm | reach | success [95 % Wilson] | SPL | length ÷ A* (reaching seeds) "
         "| random pairs success [95 %] | pairs SPL | σ = 0.05 m success "
         f"| converged (≥ {GRID_THRESHOLD} held), mean steps | env steps per seed |"
     )
-    print("|" + "---|" * 11)
-    for size in (10, 20, 30):
-        for algo in NAMES:
-            print(row(size, algo))
+    return [head, "|" + "---|" * 11] + [row(n, a, root) for n in sizes for a in NAMES]
+
+
+if __name__ == "__main__":
+    print("\n".join(table()))

@@ -30,8 +30,9 @@ LABELS = {
 }
 
 
-def table(name: str) -> list[str]:
-    where = HERE / name
+def table(name: str, root: Path = HERE) -> list[str]:
+    """The table of the study in `root / name` (a grid's when `name` starts with "grid")."""
+    where = root / name
     threshold = json.loads((where / "ablation.json").read_text())["return_threshold"]
     grid = name.startswith("grid")
     head = ["configuration", "final return", f"env steps to return ≥ {threshold:g}",
