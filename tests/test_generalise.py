@@ -351,3 +351,5 @@ def test_bench_eval_times_both_loops_on_a_runs_policy(quick_runs, tmp_path, caps
         assert row["identical"] and row["episodes"] == 3 and row["step_limit"] == 801
         assert 1 <= row["longest_episode"] <= 801
     assert "| all of them " in capsys.readouterr().out
+    # The random pairs' fields: one graph for all targets gives each target's own field.
+    assert result["fields"]["identical"] and result["fields"]["targets"] >= 1

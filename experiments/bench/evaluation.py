@@ -13,6 +13,11 @@ sigma = 0.05 m, the tour from jittered starts, random 7-goal episodes and random
 start/goal pairs (200 each). A row: the seconds of each loop (median over `--repeats`
 rounds, after one untimed call each that compiles), their ratio, the steps the longest
 episode took against the limit, and whether both gave the same outcomes and lengths.
+Then the host's part of the random pairs' SPL: the geodesic distance field to each
+pair's target, built one graph per target (`planning.scene_distance_field` in a loop,
+what the evaluation did before) against one graph for all of them
+(`planning.scene_distance_fields`, what it does now), with whether both give the same
+fields to the bit.
 """
 
 from __future__ import annotations
@@ -110,6 +115,8 @@ def run(args) -> dict:
             call = lambda b=batched, s=std: jax.device_get(b(params, keys, s))  # noqa: E731
             loops[stop_early] = (call, call())  # the untimed call compiles
         (_, early), (_, full) = loops[True], loops[False]
+        if title == sections[-1][0]:  # the random pairs: their targets, for the fields
+            pairs_targets = early.target
         same = np.array_equal(early.outcome, full.outcome)
         same = bool(same and np.array_equal(early.length, full.length))
         samples = {True: [], False: []}
@@ -160,5 +167,45 @@ def run(args) -> dict:
         ],  # fmt: skip
         table,
     )
+    fields = _fields_row(sections[-1][1], pairs_targets, args.repeats)
+    print_table(
+        ["random pairs' distance fields", "targets", "a graph each s", "one graph s", "ratio",
+         "same fields"],
+        [["host work of the SPL", fields["targets"], fields["a_graph_each"]["median_s"],
+          fields["one_graph"]["median_s"], fields["ratio"], fields["identical"]]],
+    )  # fmt: skip
     return {"run": str(run_dir), "checkpoint": path.name, "seeds": seeds, "rows": rows,
-            "total_s": total, "ratio": ratio}  # fmt: skip
+            "total_s": total, "ratio": ratio, "fields": fields}  # fmt: skip
+
+
+def _fields_row(env, targets, repeats: int) -> dict[str, Any]:
+    """The distance fields to the distinct `targets [..., 2]` of the random pairs: one
+    graph per target against one for all, timed in interleaved rounds."""
+    import time
+
+    import numpy as np
+
+    from envs import planning
+
+    layout, radius = env.config.layout, env.config.robot.radius
+    unique = np.unique(np.asarray(targets).reshape(-1, 2), axis=0)
+    ways = {
+        "a_graph_each": lambda: np.stack(
+            [planning.scene_distance_field(layout, t, radius=radius) for t in unique]
+        ),
+        "one_graph": lambda: planning.scene_distance_fields(layout, unique, radius=radius),
+    }
+    results = {name: way() for name, way in ways.items()}
+    samples = {name: [] for name in ways}
+    for _ in range(repeats):
+        for name, way in ways.items():
+            start = time.perf_counter()
+            way()
+            samples[name].append(time.perf_counter() - start)
+    stats = {name: summarize(v) for name, v in samples.items()}
+    return {
+        "targets": len(unique),
+        **stats,
+        "ratio": stats["a_graph_each"]["median_s"] / stats["one_graph"]["median_s"],
+        "identical": bool(np.array_equal(results["a_graph_each"], results["one_graph"])),
+    }

@@ -3,6 +3,7 @@
     python results/e1_default/tabulate.py updates2           # today's defaults (session 9)
     python results/e1_default/tabulate.py jitter_rule        # session 8's defaults
     python results/e1_default/tabulate.py fixed_start_rule   # the first rule tried
+    python results/e1_default/tabulate.py session10          # session 10 (and session10_baseline)
 
 In each folder, `seed<k>_eval.json` is the eval.json of `python -m experiments.e1 --seed
 k` (one seed per run, as a user runs the main job; k = 0..5) and `seed<k>_time.txt` the
@@ -10,7 +11,9 @@ end-to-end seconds of that command. `updates2`: E1's defaults since session 9 (2
 gradient updates per iteration, the evaluation loops stopping at their last episode's
 end); `jitter_rule`: session 8's defaults (4 updates; the stop rule's tours from
 jittered starts); `fixed_start_rule`: the same with the rule's tours from the fixed
-start (`--no-eval-jitter --stop-when success=1,goals_per_leg=0.98,consecutive=2`). Per
+start (`--no-eval-jitter --stop-when success=1,goals_per_leg=0.98,consecutive=2`);
+`session10`: the updates2 commands again at 9d3cac7, and `session10_baseline` the
+previous version d1f0feb interleaved with them (seeds 0-3). Per
 evaluation: the mean over the six runs' success rates with its 95 % Student-t half
 width, then the rate pooled over every episode with its 95 % Wilson interval; then where
 each run stopped and what it cost.
