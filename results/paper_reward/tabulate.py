@@ -2,7 +2,7 @@
 
     python results/paper_reward/tabulate.py table3          # every gridN/ folder here
     python results/paper_reward/tabulate.py table4 e1
-    python results/paper_reward/tabulate.py table5 grid10_ablation
+    python results/paper_reward/tabulate.py table5 grid10_ablation [THRESHOLD]
 
 The tables are the shaped-reward ones' (`results/table3_shaped`, `table4_shaped`,
 `table5_shaped`: the same columns, made by the same functions) on the files beside
@@ -46,8 +46,38 @@ def table4(name: str) -> list[str]:
     return lines
 
 
-def table5(name: str) -> list[str]:
-    return _tabulator("table5_shaped").table(name, HERE)
+def table5(name: str, threshold: str | None = None) -> list[str]:
+    """The study's table; with `threshold`, the steps to that moving mean return
+    instead, from each configuration's `<config>_metrics.csv` (the runner's own
+    `experiments.stats` definitions)."""
+    lines = _tabulator("table5_shaped").table(name, HERE)
+    if threshold is None:
+        return lines
+    import csv
+
+    sys.path.insert(0, str(HERE.parents[1]))
+    from experiments.stats import steps_to_threshold, summarize_steps
+
+    out = [
+        lines[0].replace(lines[0].split(" | ")[2], f"env steps to return ≥ {float(threshold):g}"),
+        lines[1],
+    ]
+    t5 = _tabulator("table5_shaped")
+    configs = {label: config for config, label in t5.LABELS.items()}
+    for line in lines[2:]:
+        cells = line.split(" | ")
+        config = configs[cells[0].removeprefix("| ")]
+        with (HERE / name / f"{config}_metrics.csv").open() as f:
+            history = [{k: float(v) for k, v in row.items()} for row in csv.DictReader(f)]
+        seeds = sorted({int(r["seed"]) for r in history})
+        steps = summarize_steps(steps_to_threshold(history, s, float(threshold)) for s in seeds)
+        cells[2] = (
+            f"{steps.mean:,.0f} ± {steps.half_width:,.0f} ({steps.num_reached}/{steps.num_seeds})"
+            if steps.num_reached
+            else f"not reached (0/{steps.num_seeds})"
+        ).replace(",", " ")
+        out.append(" | ".join(cells))
+    return out
 
 
 if __name__ == "__main__":
