@@ -30,8 +30,16 @@ def _tabulator(name: str):
 
 
 def table3() -> list[str]:
-    sizes = [n for n in (10, 20, 30) if (HERE / f"grid{n}").is_dir()]
-    return _tabulator("table3_shaped").table(HERE, sizes)
+    """The rows of every `gridN/<algo>_eval.json` here (grid30: PPO only so far)."""
+    t3 = _tabulator("table3_shaped")
+    head = t3.table(HERE, sizes=())
+    rows = [
+        t3.row(n, algo, HERE)
+        for n in (10, 20, 30)
+        for algo in t3.NAMES
+        if (HERE / f"grid{n}" / f"{algo}_eval.json").is_file()
+    ]
+    return head + rows
 
 
 def table4(name: str) -> list[str]:
