@@ -30,7 +30,7 @@ def _tabulator(name: str):
 
 
 def table3() -> list[str]:
-    """The rows of every `gridN/<algo>_eval.json` here (grid30: PPO only so far)."""
+    """The rows of every `gridN/<algo>_eval.json` here (grid30 has no DQN run yet)."""
     t3 = _tabulator("table3_shaped")
     head = t3.table(HERE, sizes=())
     rows = [
