@@ -79,8 +79,8 @@ def make_evaluate(
     """Bind the evaluation of `policy_fn(params, obs [N, O]) -> [N] i32` on `env`.
 
     Returns `evaluate(params, key, range_noise_std=0.0, alt_reset=False)`.
-    `range_noise_std` ([] f32,
-    metres; a traced value, so every level shares one compilation) adds Gaussian
+    `range_noise_std` ([] f32, metres; a traced value, so every level shares one
+    compilation) adds Gaussian
     noise to the range part of every observation the policy sees, clipped to [0, max
     range], as the env's own `RobotConfig.range_noise_std` does (the env's dynamics,
     safety and reward still see the true ranges); it needs an env with `config.robot`.
@@ -88,8 +88,9 @@ def make_evaluate(
     pose with jitter). `alt_reset_fn(key) -> State`: a second start for the same
     evaluation, taken when `alt_reset` ([] bool, traced: one compilation serves both
     starts) is true; the episodes are then those of `reset_fn=alt_reset_fn`, and with
-    `alt_reset` false those without it. `sees_state=True` passes the policy the batched env state
-    instead of the observation (a privileged planner, `envs.lookahead`).
+    `alt_reset` false those without it. `sees_state=True` passes the policy the
+    batched env state instead of the observation (a privileged planner,
+    `envs.lookahead`).
     `stop_early=False` steps all `max_steps` even after the last episode has ended (the
     same results, slower: the baseline of `python -m experiments.bench eval`).
     """

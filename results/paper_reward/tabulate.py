@@ -14,7 +14,6 @@ experiments.ablation --env grid10 --seeds 10 --reward paper`.
 """
 
 import importlib.util
-import json
 import sys
 from pathlib import Path
 
@@ -46,46 +45,13 @@ def table4(name: str) -> list[str]:
     t4 = _tabulator("table4_shaped")
     where = HERE / name
     present = {n: where / f"{a}_eval.json" for a, n in t4.ALGOS.items()}
-    present = {n: p for n, p in present.items() if p.is_file()}
-    columns = {n: t4.column(json.loads(p.read_text())) for n, p in present.items()}
-    lines = ["| evaluation | " + " | ".join(present) + " |", "|---|" + "---|" * len(present)]
-    for i, row in enumerate(t4.ROWS):
-        lines.append(f"| {row} | " + " | ".join(columns[n][i] for n in present) + " |")
-    return lines
+    return t4.table({n: p for n, p in present.items() if p.is_file()})
 
 
 def table5(name: str, threshold: str | None = None) -> list[str]:
-    """The study's table; with `threshold`, the steps to that moving mean return
-    instead, from each configuration's `<config>_metrics.csv` (the runner's own
-    `experiments.stats` definitions)."""
-    lines = _tabulator("table5_shaped").table(name, HERE)
-    if threshold is None:
-        return lines
-    import csv
-
-    sys.path.insert(0, str(HERE.parents[1]))
-    from experiments.stats import steps_to_threshold, summarize_steps
-
-    out = [
-        lines[0].replace(lines[0].split(" | ")[2], f"env steps to return ≥ {float(threshold):g}"),
-        lines[1],
-    ]
+    """The study's table; with `threshold`, the steps to that moving mean return."""
     t5 = _tabulator("table5_shaped")
-    configs = {label: config for config, label in t5.LABELS.items()}
-    for line in lines[2:]:
-        cells = line.split(" | ")
-        config = configs[cells[0].removeprefix("| ")]
-        with (HERE / name / f"{config}_metrics.csv").open() as f:
-            history = [{k: float(v) for k, v in row.items()} for row in csv.DictReader(f)]
-        seeds = sorted({int(r["seed"]) for r in history})
-        steps = summarize_steps(steps_to_threshold(history, s, float(threshold)) for s in seeds)
-        cells[2] = (
-            f"{steps.mean:,.0f} ± {steps.half_width:,.0f} ({steps.num_reached}/{steps.num_seeds})"
-            if steps.num_reached
-            else f"not reached (0/{steps.num_seeds})"
-        ).replace(",", " ")
-        out.append(" | ".join(cells))
-    return out
+    return t5.table(name, HERE, None if threshold is None else float(threshold))
 
 
 if __name__ == "__main__":

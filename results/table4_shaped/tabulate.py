@@ -81,10 +81,14 @@ def columns_of(argv: list[str]) -> dict[str, Path]:
     return out
 
 
-if __name__ == "__main__":
-    present = columns_of(sys.argv[1:] or ["e2"])
+def table(present: dict[str, Path]) -> list[str]:
+    """The table's lines, one column per `{label: eval.json}` of `present`."""
     columns = {label: column(json.loads(path.read_text())) for label, path in present.items()}
-    print("| evaluation | " + " | ".join(present) + " |")
-    print("|---|" + "---|" * len(present))
+    lines = ["| evaluation | " + " | ".join(present) + " |", "|---|" + "---|" * len(present)]
     for i, name in enumerate(ROWS):
-        print(f"| {name} | " + " | ".join(columns[label][i] for label in present) + " |")
+        lines.append(f"| {name} | " + " | ".join(columns[label][i] for label in present) + " |")
+    return lines
+
+
+if __name__ == "__main__":
+    print("\n".join(table(columns_of(sys.argv[1:] or ["e2"]))))

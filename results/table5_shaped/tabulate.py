@@ -18,7 +18,7 @@ import sys
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
-from experiments.stats import format_ci  # noqa: E402
+from experiments.stats import format_ci, steps_to_threshold, summarize_steps  # noqa: E402
 
 HERE = Path(__file__).resolve().parent
 LABELS = {
@@ -30,10 +30,27 @@ LABELS = {
 }
 
 
-def table(name: str, root: Path = HERE) -> list[str]:
-    """The table of the study in `root / name` (a grid's when `name` starts with "grid")."""
+def steps_cell(where: Path, config: str, threshold: float) -> str:
+    """Steps to `threshold` over the seeds of `where / <config>_metrics.csv`, by the
+    runner's own definition (`experiments.stats.steps_to_threshold`)."""
+    with (where / f"{config}_metrics.csv").open() as f:
+        history = [{k: float(v) for k, v in row.items()} for row in csv.DictReader(f)]
+    seeds = sorted({int(r["seed"]) for r in history})
+    steps = summarize_steps(steps_to_threshold(history, s, threshold) for s in seeds)
+    if not steps.num_reached:
+        return f"not reached (0/{steps.num_seeds})"
+    text = f"{steps.mean:,.0f} ± {steps.half_width:,.0f} ({steps.num_reached}/{steps.num_seeds})"
+    return text.replace(",", " ")
+
+
+def table(name: str, root: Path = HERE, threshold: float | None = None) -> list[str]:
+    """The table of the study in `root / name` (a grid's when `name` starts with "grid");
+    with `threshold`, the steps to that moving mean return instead of the study's own,
+    from each configuration's `<config>_metrics.csv`."""
     where = root / name
-    threshold = json.loads((where / "ablation.json").read_text())["return_threshold"]
+    own = threshold is None
+    if own:
+        threshold = json.loads((where / "ablation.json").read_text())["return_threshold"]
     grid = name.startswith("grid")
     head = ["configuration", "final return", f"env steps to return ≥ {threshold:g}",
             "greedy success", "seeds completing the main task"]  # fmt: skip
@@ -58,8 +75,10 @@ def table(name: str, root: Path = HERE) -> list[str]:
                     f"{float(row['steps_to_threshold_ci95'] or 0):,.0f} "
                     f"({row['reached']}/{row['seeds']})"
                 ).replace(",", " ")
-                if row["steps_to_threshold_mean"]
-                else f"not reached (0/{row['seeds']})",
+                if own and row["steps_to_threshold_mean"]
+                else f"not reached (0/{row['seeds']})"
+                if own
+                else steps_cell(where, row["config"], threshold),
                 format_ci(
                     float(row["success_rate_mean"]),
                     float(row["success_rate_ci95"]),
