@@ -104,7 +104,10 @@ def bad_options(cli: str, paths: dict):
             st.just("--eval-every"), st.one_of(st.integers(max_value=-1).map(str), NOT_AN_INT)
         ),
         st.tuples(st.just("--eval-every"), st.just("2"), st.just("--eval-batch"), NON_POSITIVE),
-        st.tuples(st.just("--stop-when"), st.just("success=0.9")),  # without --eval-every
+        # A stop rule with no evaluations to stop on (E1/E2 evaluate by default: turn it off).
+        st.tuples(
+            st.just("--eval-every"), st.just("0"), st.just("--stop-when"), st.just("success=0.9")
+        ),
         st.tuples(
             st.just("--eval-every"),
             st.just("1"),
