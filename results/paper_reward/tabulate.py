@@ -29,7 +29,7 @@ def _tabulator(name: str):
 
 
 def table3() -> list[str]:
-    """The rows of every `gridN/<algo>_eval.json` here (grid30 has no DQN run yet)."""
+    """The rows of every `gridN/<algo>_eval.json` here."""
     t3 = _tabulator("table3_shaped")
     head = t3.table(HERE, sizes=())
     rows = [
