@@ -1,7 +1,7 @@
 """RESULTS.md's tables under `--reward paper` (eq. 19-20 exactly), from the runs here.
 
     python results/paper_reward/tabulate.py table3          # every gridN/ folder here
-    python results/paper_reward/tabulate.py table4 e1
+    python results/paper_reward/tabulate.py table4 e1      # or e2
     python results/paper_reward/tabulate.py table5 grid10_ablation [THRESHOLD]
 
 The tables are the shaped-reward ones' (`results/table3_shaped`, `table4_shaped`,
@@ -9,7 +9,8 @@ The tables are the shaped-reward ones' (`results/table3_shaped`, `table4_shaped`
 this script: `gridN/<algo>_eval.json` and `_metrics.csv` of `python -m experiments.grid
 --size N --algo all --seeds 6 --reward paper`; `e1/<algo>_eval.json` of `python -m
 experiments.e1 --algo all --seeds 6 --rays 5 --stop-when none --updates-per-iteration 4
---reward paper`; `grid10_ablation/`, the study folder of `python -m
+--reward paper`; `e2/<algo>_eval.json` of `python -m experiments.e2 --algo all --seeds 6
+--rays 5 --reward paper`; `grid10_ablation/`, the study folder of `python -m
 experiments.ablation --env grid10 --seeds 10 --reward paper`.
 """
 
