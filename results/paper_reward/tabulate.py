@@ -3,6 +3,8 @@
     python results/paper_reward/tabulate.py table3          # every gridN/ folder here
     python results/paper_reward/tabulate.py table4 e1      # or e2
     python results/paper_reward/tabulate.py table5 grid10_ablation [THRESHOLD]
+    python results/paper_reward/tabulate.py table5 e1_ablation
+    python results/paper_reward/tabulate.py merge e1_ablation STUDY_DIR [STUDY_DIR ...]
 
 The tables are the shaped-reward ones' (`results/table3_shaped`, `table4_shaped`,
 `table5_shaped`: the same columns, made by the same functions) on the files beside
@@ -11,10 +13,18 @@ this script: `gridN/<algo>_eval.json` and `_metrics.csv` of `python -m experimen
 experiments.e1 --algo all --seeds 6 --rays 5 --stop-when none --updates-per-iteration 4
 --reward paper`; `e2/<algo>_eval.json` of `python -m experiments.e2 --algo all --seeds 6
 --rays 5 --reward paper`; `grid10_ablation/`, the study folder of `python -m
-experiments.ablation --env grid10 --seeds 10 --reward paper`.
+experiments.ablation --env grid10 --seeds 10 --reward paper`; `e1_ablation/`, the
+configurations of `python -m experiments.ablation --env e1 --seeds 10 --total-steps
+400000 --reward paper`, each run as its own study (`--configs C --out DIR`, one at a
+time, so that a session's finished configurations are kept) and gathered by `merge`.
+A configuration trains and evaluates the same whichever others share its study (the
+same seeds, its own agent), so the gathered folder is the one study's.
 """
 
+import csv
 import importlib.util
+import json
+import shutil
 import sys
 from pathlib import Path
 
@@ -55,9 +65,59 @@ def table5(name: str, threshold: str | None = None) -> list[str]:
     return t5.table(name, HERE, None if threshold is None else float(threshold))
 
 
+def merge(name: str, *studies: str) -> list[str]:
+    """Gathers one-configuration studies (`experiments.ablation --configs C --out DIR`)
+    into `HERE / name`, in the form `table5` reads: the rows of their `ablation.csv` and
+    `ablation_seeds.csv` (in the presets' order, a configuration's newest study winning),
+    `<config>_eval.json` and `<config>_metrics.csv`, and an `ablation.json` naming every
+    configuration. The studies must agree on everything but the configurations."""
+    order = ["nddqn", "no-nstep", "no-per", "no-double", "dqn"]
+    where = HERE / name
+    where.mkdir(exist_ok=True)
+    sources = [where] if (where / "ablation.json").is_file() else []
+    sources += [Path(s) for s in studies]
+    rows: dict[str, dict] = {}
+    seed_rows: dict[str, list[dict]] = {}
+    study: dict | None = None
+    for src in sources:
+        saved = json.loads((src / "ablation.json").read_text())
+        cli = {k: v for k, v in saved["cli"].items() if k != "configs"}
+        if study is None:
+            study = saved
+        elif cli != {k: v for k, v in study["cli"].items() if k != "configs"}:
+            raise SystemExit(f"{src}: its study options differ from the others'")
+        with (src / "ablation.csv").open() as f:
+            for row in csv.DictReader(f):
+                rows[row["config"]] = row
+        with (src / "ablation_seeds.csv").open() as f:
+            fresh = list(csv.DictReader(f))
+        for config in {r["config"] for r in fresh}:
+            seed_rows[config] = [r for r in fresh if r["config"] == config]
+        for config in saved["cli"]["configs"]:
+            if src != where:
+                shutil.copy(src / config / "eval.json", where / f"{config}_eval.json")
+                shutil.copy(src / config / "metrics.csv", where / f"{config}_metrics.csv")
+            study["agents"][config] = saved["agents"][config]
+    configs = [c for c in order if c in rows]
+    study["cli"]["configs"] = configs
+    study["agents"] = {c: study["agents"][c] for c in configs}
+    (where / "ablation.json").write_text(json.dumps(study, indent=2))
+    for file, lines in (
+        ("ablation.csv", [rows[c] for c in configs]),
+        ("ablation_seeds.csv", [r for c in configs for r in seed_rows[c]]),
+    ):
+        with (where / file).open("w", newline="") as f:
+            writer = csv.DictWriter(f, fieldnames=list(lines[0]))
+            writer.writeheader()
+            writer.writerows(lines)
+    return [f"{where}: {', '.join(configs)}"]
+
+
 if __name__ == "__main__":
     what, *rest = sys.argv[1:] or ["table3"]
-    tables = {"table3": table3, "table4": table4, "table5": table5}
+    tables = {"table3": table3, "table4": table4, "table5": table5, "merge": merge}
     if what not in tables:
-        raise SystemExit(f"usage: {sys.argv[0]} table3 | table4 DIR | table5 DIR")
+        raise SystemExit(
+            f"usage: {sys.argv[0]} table3 | table4 DIR | table5 DIR | merge DIR STUDY..."
+        )
     print("\n".join(tables[what](*rest)))
