@@ -29,6 +29,8 @@ import sys
 from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
+sys.path.insert(0, str(HERE.parents[1]))
+from nddqn_jax.presets import PRESETS  # noqa: E402
 
 
 def _tabulator(name: str):
@@ -71,7 +73,6 @@ def merge(name: str, *studies: str) -> list[str]:
     `ablation_seeds.csv` (in the presets' order, a configuration's newest study winning),
     `<config>_eval.json` and `<config>_metrics.csv`, and an `ablation.json` naming every
     configuration. The studies must agree on everything but the configurations."""
-    order = ["nddqn", "no-nstep", "no-per", "no-double", "dqn"]
     where = HERE / name
     where.mkdir(exist_ok=True)
     sources = [where] if (where / "ablation.json").is_file() else []
@@ -98,7 +99,7 @@ def merge(name: str, *studies: str) -> list[str]:
                 shutil.copy(src / config / "eval.json", where / f"{config}_eval.json")
                 shutil.copy(src / config / "metrics.csv", where / f"{config}_metrics.csv")
             study["agents"][config] = saved["agents"][config]
-    configs = [c for c in order if c in rows]
+    configs = [c for c in PRESETS if c in rows]
     study["cli"]["configs"] = configs
     study["agents"] = {c: study["agents"][c] for c in configs}
     (where / "ablation.json").write_text(json.dumps(study, indent=2))
