@@ -79,6 +79,44 @@ def test_importing_the_bench_does_not_import_torch():
     assert proc.stdout.strip() == "False"
 
 
+def _threshold_run(reached_s, wall_s, stopped_by, cap=3000.0):
+    reached = None if reached_s is None else {"env_steps": 1, "episodes": 1, "wall_s": reached_s}
+    return {"reached": reached, "wall_s": wall_s, "stopped_by": stopped_by,
+            "time_cap_s": cap, "env_steps": 400_000}  # fmt: skip
+
+
+def test_unreached_peer_counts_at_the_time_it_ran_not_at_the_cap():
+    ours = bench_train._threshold_summary(
+        [_threshold_run(40.0, 40.0, "threshold"), _threshold_run(50.0, 50.0, "threshold")]
+    )
+    assert ours["all_reached"] and ours["median_wall_s"] == 45.0
+    # One peer seed stopped by its env-step budget after 900 s, one by the cap at 3000 s:
+    # their times to the threshold are > 900 and > 3000, so the median bound is 1950 s.
+    peer = bench_train._threshold_summary(
+        [_threshold_run(None, 900.0, "budget"), _threshold_run(None, 3000.0, "cap")]
+    )
+    assert peer["reached"] == "0/2" and not peer["all_reached"]
+    assert peer["median_wall_s"] == 1950.0
+    assert peer["unreached_stopped_by"] == ["budget", "cap"]
+    ratio = bench_train._threshold_ratio(ours, peer)
+    assert ratio["peer_over_ours_wall"] == pytest.approx(1950.0 / 45.0)
+    assert ratio["ratio_kind"].startswith("lower bound")
+    assert "budget" in ratio["ratio_kind"] and "cap" in ratio["ratio_kind"]
+    # Both stopped by the budget, well before the cap: the bound is theirs, not 3000 s.
+    budget_only = bench_train._threshold_summary(
+        [_threshold_run(None, 875.0, "budget"), _threshold_run(None, 968.0, "budget")]
+    )
+    assert budget_only["median_wall_s"] == 921.5
+    assert "cap" not in bench_train._threshold_ratio(ours, budget_only)["ratio_kind"]
+    # A peer that reached it on one seed: that seed counts at its time to the threshold.
+    mixed = bench_train._threshold_summary(
+        [_threshold_run(300.0, 300.0, "threshold"), _threshold_run(None, 900.0, "budget")]
+    )
+    assert mixed["median_wall_s"] == 600.0 and mixed["min_wall_s"] == mixed["max_wall_s"] == 300.0
+    ours_unreached = bench_train._threshold_summary([_threshold_run(None, 60.0, "budget")])
+    assert bench_train._threshold_ratio(ours_unreached, mixed)["peer_over_ours_wall"] is None
+
+
 class _FakeEnv:
     def __init__(self):
         self.outcomes: list[tuple[int, bool]] = []

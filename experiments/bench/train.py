@@ -20,8 +20,10 @@ in this one process and side by side:
   training episodes reaches the experiment's threshold (grid: 0.9, E1: 0.6), each side
   capped at `--peer-time-cap` seconds. Ours: the experiment's defaults (16 envs, 4
   updates per iteration, `nddqn_jax.train.run`); peers: the same hyperparameters on one
-  env with the same update-to-data ratio (one update every 4 env steps). A side that
-  does not reach the threshold is reported as such and the ratio as a lower bound.
+  env with the same update-to-data ratio (one update every 4 env steps) and the same
+  env-step budget (the experiment's `total_steps`), so a side can stop on its budget
+  before the cap. A side that does not reach the threshold is reported as such, at
+  the wall-clock it ran for, and the ratio as a lower bound.
 - `--peer-mode both`: the two in turn.
 
 `--torch-threads 1,2` gives one throughput row per peer and thread count (the
@@ -378,16 +380,23 @@ def _median(values: list[float]) -> float:
 
 
 def _threshold_summary(runs: list[dict]) -> dict:
-    """Median (and min-max) wall-clock to threshold over seeds; cap when not reached."""
+    """Median (and min-max) wall-clock to threshold over seeds.
+
+    A seed that did not reach the threshold counts at the wall-clock it ran for
+    (`wall_s`): its time to the threshold is longer than that, whether the cap or the
+    env-step budget stopped it. (Counting it at the cap would overstate the bound for a
+    run that its budget stopped early.) `unreached_stopped_by` lists why the unreached
+    seeds stopped.
+    """
     times = [r["reached"]["wall_s"] if r["reached"] else None for r in runs]
     reached = [t for t in times if t is not None]
     return {
         "reached": f"{len(reached)}/{len(runs)}",
         "all_reached": len(reached) == len(runs),
-        # Unreached seeds count at the cap: a lower bound on their time.
         "median_wall_s": _median(
-            [t if t is not None else r["time_cap_s"] for t, r in zip(times, runs, strict=True)]
+            [t if t is not None else r["wall_s"] for t, r in zip(times, runs, strict=True)]
         ),  # fmt: skip
+        "unreached_stopped_by": sorted({r["stopped_by"] for r in runs if not r["reached"]}),
         "min_wall_s": min(reached) if reached else None,
         "max_wall_s": max(reached) if reached else None,
         "median_env_steps": _median(
@@ -447,10 +456,14 @@ def _threshold_ratio(ours: dict, peer: dict) -> dict:
     """peer time / our time, with how far it can be trusted."""
     ratio = peer["median_wall_s"] / ours["median_wall_s"]
     if not ours["all_reached"]:
-        kind = "undefined (ours did not reach the threshold within the cap)"
+        kind = "undefined (ours did not reach the threshold)"
         ratio = None
     elif not peer["all_reached"]:
-        kind = "lower bound (peer did not reach the threshold within the cap)"
+        why = " and ".join(
+            {"cap": "the time cap", "budget": "its env-step budget"}.get(w, w)
+            for w in peer["unreached_stopped_by"]
+        )
+        kind = f"lower bound (peer did not reach the threshold before {why} stopped it)"
     else:
         kind = "measured"
     return {"peer_over_ours_wall": ratio, "ratio_kind": kind}
@@ -484,7 +497,8 @@ def _print_threshold(rows: list[dict], args) -> None:
     def time_cell(row):
         if row["all_reached"]:
             return f"{row['median_wall_s']:.4g}"
-        return f">= {row['median_wall_s']:.4g} (reached {row['reached']})"
+        why = ", ".join(row["unreached_stopped_by"])
+        return f">= {row['median_wall_s']:.4g} (reached {row['reached']}; stopped by {why})"
 
     def ratio_cell(row):
         if row["agent"] == "ours":
