@@ -117,6 +117,44 @@ def test_unreached_peer_counts_at_the_time_it_ran_not_at_the_cap():
     assert bench_train._threshold_ratio(ours_unreached, mixed)["peer_over_ours_wall"] is None
 
 
+def _probe(seconds: float) -> dict:
+    """What a pinned call sees: its process, its cores, when it ran."""
+    import os
+    import time
+
+    start = time.time()
+    time.sleep(seconds)
+    return {"pid": os.getpid(), "cores": sorted(os.sched_getaffinity(0)), "start": start,
+            "end": time.time(), "seconds": seconds}  # fmt: skip
+
+
+def test_run_pinned_gives_each_call_a_core_of_its_own_in_a_fresh_process():
+    import os
+
+    if len(os.sched_getaffinity(0)) < 2:
+        pytest.skip("needs 2 cores")
+    calls = [(_probe, {"seconds": s}) for s in (0.6, 0.2, 0.2)]
+    out = bench_train.run_pinned(calls, jobs=2)
+    assert [r["seconds"] for r in out] == [0.6, 0.2, 0.2]  # the order of the calls
+    assert len({r["pid"] for r in out} | {os.getpid()}) == 4  # a fresh process each
+    for r in out:
+        assert r["cores"] == [r["core"]]
+    # Calls that overlapped in time ran on different cores; never more than 2 at once.
+    for i, a in enumerate(out):
+        for b in out[i + 1 :]:
+            if a["start"] < b["end"] and b["start"] < a["end"]:
+                assert a["core"] != b["core"]
+    assert not all(
+        a["start"] < b["end"] and b["start"] < a["end"]
+        for i, a in enumerate(out) for b in out[i + 1 :]
+    )  # fmt: skip
+    # One job: in this process, unpinned.
+    alone = bench_train.run_pinned(calls[:1], jobs=1)
+    assert alone[0]["pid"] == os.getpid() and alone[0]["core"] is None
+    with pytest.raises(ValueError, match="core"):
+        bench_train.run_pinned(calls, jobs=len(os.sched_getaffinity(0)) + 1)
+
+
 class _FakeEnv:
     def __init__(self):
         self.outcomes: list[tuple[int, bool]] = []

@@ -26,6 +26,13 @@ in this one process and side by side:
   the wall-clock it ran for, and the ratio as a lower bound.
 - `--peer-mode both`: the two in turn.
 
+`--peer-jobs N` (threshold runs only) runs the peers' (peer, seed) runs N at a time,
+each in a fresh process pinned to a CPU core of its own (`os.sched_setaffinity`), after
+our side has run alone on the whole machine. A peer with one torch thread is a
+single-threaded Python loop, so on a machine with N idle cores this costs it little and
+divides the peers' wall-clock by up to N; the result records each run's core and
+`peer_jobs`, and the time it cost a peer is measured in BENCHMARKS.md.
+
 `--torch-threads 1,2` gives one throughput row per peer and thread count (the
 threshold runs use the first); on an oversubscribed machine torch's OpenMP threads
 spin-wait, and 2 threads can be much slower than 1.
@@ -92,6 +99,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument(
         "--threshold-seeds", type=int, default=1, help="seeds (repetitions) per side, threshold"
+    )
+    parser.add_argument(
+        "--peer-jobs",
+        type=int,
+        default=1,
+        help="threshold: peer runs at once, each in its own process pinned to its own core "
+        "(at most the cores this process may use); ours always runs alone first",
     )
 
 
@@ -221,6 +235,12 @@ def _check_peer_args(args) -> tuple[tuple[str, ...], list[str]]:
                         ("--threshold-seeds", args.threshold_seeds)):  # fmt: skip
         if value < 1:
             raise SystemExit(f"error: {name} must be >= 1, got {value}")
+    cores = len(os.sched_getaffinity(0))
+    if not 1 <= args.peer_jobs <= cores:
+        raise SystemExit(
+            f"error: --peer-jobs must be between 1 and the {cores} core(s) this process may "
+            f"use, got {args.peer_jobs}"
+        )
     if not args.peer_time_cap > 0:
         raise SystemExit(f"error: --peer-time-cap must be > 0, got {args.peer_time_cap}")
     try:
@@ -373,6 +393,47 @@ def _peer_threshold(name: str, env_name: str, seed: int, time_cap_s: float, thre
     ) | {"num_envs": 1, "torch_threads": threads}  # fmt: skip
 
 
+def _pinned_call(core: int | None, fn, kwargs: dict) -> dict:
+    if core is not None:
+        os.sched_setaffinity(0, {core})
+    return fn(**kwargs) | {"core": core}
+
+
+def run_pinned(calls: list[tuple], jobs: int) -> list[dict]:
+    """`fn(**kwargs) | {"core": c}` for each `(fn, kwargs)` of `calls`, in their order.
+
+    `jobs == 1`: one after the other in this process (`core` None). Otherwise at most
+    `jobs` at once, each in a fresh spawned process (nothing imported before it is
+    pinned, so JAX's and torch's thread pools see one core) pinned to a core no other
+    running call has; `fn` must be importable (module level).
+    """
+    if jobs == 1:
+        return [_pinned_call(None, fn, kwargs) for fn, kwargs in calls]
+    import concurrent.futures as cf
+    import multiprocessing
+
+    free = sorted(os.sched_getaffinity(0))
+    if jobs > len(free):
+        raise ValueError(f"{jobs} jobs but only {len(free)} core(s) to pin them to")
+    free = free[:jobs]
+    queue = list(enumerate(calls))
+    results: list = [None] * len(calls)
+    pending: dict = {}
+    context = multiprocessing.get_context("spawn")
+    with cf.ProcessPoolExecutor(jobs, mp_context=context, max_tasks_per_child=1) as pool:
+        while queue or pending:
+            while queue and free:
+                index, (fn, kwargs) = queue.pop(0)
+                core = free.pop(0)
+                pending[pool.submit(_pinned_call, core, fn, kwargs)] = (index, core)
+            done, _ = cf.wait(pending, return_when=cf.FIRST_COMPLETED)
+            for future in done:
+                index, core = pending.pop(future)
+                results[index] = future.result()
+                free.append(core)
+    return results
+
+
 def _median(values: list[float]) -> float:
     import statistics
 
@@ -437,10 +498,13 @@ def _run_peers(args) -> dict:
         for env_name in env_names:
             sides = {"ours": [_ours_threshold(env_name, s, args.peer_time_cap)
                               for s in range(args.threshold_seeds)]}  # fmt: skip
+            calls = [(_peer_threshold, {"name": name, "env_name": env_name, "seed": s,
+                                        "time_cap_s": args.peer_time_cap,
+                                        "threads": thread_counts[0]})
+                     for name in names for s in range(args.threshold_seeds)]  # fmt: skip
+            peer_runs = iter(run_pinned(calls, args.peer_jobs))
             for name in names:
-                sides[name] = [_peer_threshold(name, env_name, s, args.peer_time_cap,
-                                               thread_counts[0])
-                               for s in range(args.threshold_seeds)]  # fmt: skip
+                sides[name] = [next(peer_runs) for _ in range(args.threshold_seeds)]
             ours = _threshold_summary(sides["ours"])
             for side, runs in sides.items():
                 row = {"env": env_name, "agent": side, **_threshold_summary(runs), "runs": runs}
@@ -448,6 +512,7 @@ def _run_peers(args) -> dict:
                     row.update(_threshold_ratio(ours, row))
                 rows.append(row)
         result["threshold"] = rows
+        result["peer_jobs"] = args.peer_jobs
         _print_threshold(rows, args)
     return result
 
@@ -491,7 +556,12 @@ def _print_throughput(rows: list[dict], args) -> None:
 def _print_threshold(rows: list[dict], args) -> None:
     print(
         f"wall-clock to the training success threshold (moving rate over 100 episodes), "
-        f"cap {args.peer_time_cap:g} s per side, {args.threshold_seeds} seed(s)"
+        f"cap {args.peer_time_cap:g} s per side, {args.threshold_seeds} seed(s), "
+        + (
+            "peers one at a time"
+            if args.peer_jobs == 1
+            else f"peers {args.peer_jobs} at a time, one core each"
+        )  # fmt: skip
     )
 
     def time_cell(row):
