@@ -13,4 +13,5 @@ SUBCOMMANDS = {
     "gpu": "experiments.bench.gpu",
     "learner": "experiments.bench.learner",
     "eval": "experiments.bench.evaluation",
+    "sweep": "experiments.bench.sweep",
 }
