@@ -17,10 +17,13 @@ in this one process and side by side:
   `--peer-steps` iterations; peers: `train_freq=1`, `gradient_steps=1`), median and
   min-max over `--peer-repeats` timed segments after a warm-up past `learning_starts`.
 - `--peer-mode threshold`: wall-clock until the moving success rate over the last 100
-  training episodes reaches the experiment's threshold (grid: 0.9, E1: 0.6), each side
-  capped at `--peer-time-cap` seconds. Ours: the experiment's defaults (16 envs, 4
-  updates per iteration, `nddqn_jax.train.run`); peers: the same hyperparameters on one
-  env with the same update-to-data ratio (one update every 4 env steps) and the same
+  training episodes reaches the experiment's threshold (`experiments.defaults`; grid:
+  0.75, E1: 0.6), each side capped at `--peer-time-cap` seconds. Ours: the experiment's
+  agent config (`experiments.common.agent_config`: 16 envs, 4 updates per iteration;
+  E1's experiment trains with 2 since `E1_LEARNER`, which this benchmark does not
+  apply, so its E1 rows are at 4), `nddqn_jax.train.run`; peers: the same
+  hyperparameters on one env with the same update-to-data ratio (one update every
+  num_envs / updates per iteration = 4 env steps) and the same
   env-step budget (the experiment's `total_steps`), so a side can stop on its budget
   before the cap. A side that does not reach the threshold is reported as such, at
   the wall-clock it ran for, and the ratio as a lower bound.
