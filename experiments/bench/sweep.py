@@ -78,12 +78,11 @@ def run(args) -> dict:
         defaults = experiment_defaults(args.env)
         env = envs.make(args.env, **dict(defaults.train_env_overrides))
         combos = sweep.combinations(grid)
-        sweep.check_gamma(env, combos)
+        config = agent_config(defaults, "nddqn", args.total_steps, defaults.num_envs)
+        swept, inputs = sweep.make_sweep(config, env, combos, args.seeds, 0)  # checks γ
     except ValueError as err:
         raise SystemExit(f"error: {err}") from None
-    config = agent_config(defaults, "nddqn", args.total_steps, defaults.num_envs)
     alone = dqn.make_train(config, env)
-    swept, inputs = sweep.make_sweep(config, env, combos, args.seeds, 0)
     base_run = train.RunConfig(
         total_env_steps=args.total_steps,
         num_seeds=args.seeds,
