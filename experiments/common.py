@@ -126,7 +126,7 @@ def learner_options(args) -> dict[str, Any]:
 
 
 # -- greedy evaluation during training, and its stop rule (nddqn_jax.greedy) ----------
-GREEDY_OPTIONS = ("eval_every", "eval_batch", "stop_when", "eval_jitter")
+GREEDY_OPTIONS = ("eval_every", "eval_batch", "stop_when", "eval_jitter", "eval_noise")
 RUN_OPTIONS += GREEDY_OPTIONS  # read back by --resume like the others
 STOP_NONE = "none"  # --stop-when none: no stop rule (the whole budget)
 STOP_KEYS = {
@@ -159,6 +159,15 @@ def add_greedy_options(p: argparse.ArgumentParser) -> None:
         default=None,
         help="start those evaluations' tours from a pose jittered by up to 0.3 m and 0.5 rad "
         "(the final evaluation's start jitter; MJX scenes; default: the experiment's)",
+    )
+    p.add_argument(
+        "--eval-noise",
+        type=float,
+        default=None,
+        metavar="STD",
+        help="add Gaussian range noise of STD metres to what the policy sees in those "
+        "evaluations' main batch (as the final evaluation's noise rows; default: the "
+        "experiment's, else 0)",
     )
     p.add_argument(
         "--stop-when",
@@ -209,6 +218,16 @@ def greedy_run_config(args) -> dict[str, Any]:
     except ValueError as err:
         raise ValueError(f"--stop-when {text}: {err}") from None
     return fields
+
+
+def greedy_noise(args) -> float:
+    """--eval-noise in metres (0 without greedy evaluations); ValueError on a bad value."""
+    noise = getattr(args, "eval_noise", None)
+    if noise is None:
+        return 0.0
+    if not (math.isfinite(noise) and noise >= 0):
+        raise ValueError(f"--eval-noise must be a finite number of metres >= 0, got {noise}")
+    return float(noise) if getattr(args, "eval_every", 0) else 0.0
 
 
 def build_parser(
@@ -659,5 +678,6 @@ def run_spec(defaults: ExperimentDefaults, args):
         ),
         train_only_overrides=robot_options.train_overrides(args, args.env),
         greedy_jitter=bool(getattr(args, "eval_jitter", None)) and bool(args.eval_every),
+        greedy_noise=greedy_noise(args),
     )
     return spec

@@ -68,6 +68,9 @@ class RunSpec:
     # The greedy evaluations during training start the main batch's episodes from a
     # jittered pose (`experiments.report.JITTER`; the MJX scenes only).
     greedy_jitter: bool = False
+    # ... and add range noise of this standard deviation (metres) to what the policy
+    # sees in them (`nddqn_jax.greedy.make_greedy_eval`'s `noise_std`).
+    greedy_noise: float = 0.0
 
     @property
     def eval_env_name(self) -> str:
@@ -89,6 +92,7 @@ class RunSpec:
             "eval_episodes": self.eval_episodes,
             "quick": self.quick,
             "greedy_jitter": self.greedy_jitter,
+            "greedy_noise": self.greedy_noise,
         }
         if self.eval_env is not None:
             config["eval_env"] = self.eval_env
@@ -132,7 +136,6 @@ def train_and_evaluate(
     On a multi-process run only process 0 evaluates; the others return
     `(result, None)`. A stop signal raises `train.TrainingInterrupted` naming `spec.algo`.
     """
-    from experiments import report as reports
     from nddqn_jax import checkpoint, train
     from nddqn_jax import tensorboard as tb
     from nddqn_jax.runtime import is_main_process
@@ -179,28 +182,7 @@ def train_and_evaluate(
         with tb.chunk_logger(out, tensorboard and main_process) as on_chunk:
             hooks = {} if on_chunk is None else {"on_chunk": on_chunk}
             if spec.run.eval_every:  # greedy evaluations during training (greedy.csv)
-                from nddqn_jax import greedy
-
-                max_steps = reports.episode_limit(eval_env) + 1  # as the final evaluation
-                goals = None
-                rule = spec.run.greedy_stop
-                if rule is not None and rule.needs_goals:
-                    # The training task's episodes (E1/E2: 7 random goals), with the
-                    # scene's own movers, as the final evaluation's random goals.
-                    goals_env = training_task_env(session, spec, env)
-                    goals = (goals_env, spec.run.eval_batch, reports.episode_limit(goals_env) + 1)
-                reset_fn = None
-                if spec.greedy_jitter:
-                    reset_fn = reports.jittered_reset(eval_env, *reports.JITTER)
-                    if reset_fn is None:
-                        raise ValueError(
-                            f"--eval-jitter needs an MJX scene (a start pose to move), got "
-                            f"{spec.eval_env_name}"
-                        )
-                hooks["greedy_eval"] = greedy.make_greedy_eval(
-                    agent, eval_env, spec.run.eval_batch, max_steps, goals=goals,
-                    reset_fn=reset_fn,
-                )  # fmt: skip
+                hooks["greedy_eval"] = greedy_hook(session, spec, agent, env, eval_env)
                 if on_chunk is not None:
                     hooks["on_greedy"] = on_chunk.greedy
             result = train.run(
@@ -221,6 +203,36 @@ def train_and_evaluate(
     if not main_process:
         return result, None
     return result, evaluate_and_report(session, spec, out, agent, env, eval_env, result, report)
+
+
+def greedy_hook(session: cli.Session, spec: RunSpec, agent, env, eval_env):
+    """The greedy evaluation during training of `spec` (`nddqn_jax.greedy.make_greedy_eval`):
+    `spec.run.eval_batch` episodes of `eval_env`, from jittered starts with
+    `spec.greedy_jitter` and under range noise `spec.greedy_noise`, and the training
+    task's batch when the stop rule reads it. ValueError (one line) when the eval env
+    cannot do what was asked."""
+    from experiments import report as reports
+    from nddqn_jax import greedy
+
+    max_steps = reports.episode_limit(eval_env) + 1  # as the final evaluation
+    goals = None
+    rule = spec.run.greedy_stop
+    if rule is not None and rule.needs_goals:
+        # The training task's episodes (E1/E2: 7 random goals), with the scene's own
+        # movers, as the final evaluation's random goals.
+        goals_env = training_task_env(session, spec, env)
+        goals = (goals_env, spec.run.eval_batch, reports.episode_limit(goals_env) + 1)
+    reset_fn = None
+    if spec.greedy_jitter:
+        reset_fn = reports.jittered_reset(eval_env, *reports.JITTER)
+        if reset_fn is None:
+            raise ValueError(
+                f"--eval-jitter needs an MJX scene (a start pose to move), got {spec.eval_env_name}"
+            )
+    return greedy.make_greedy_eval(
+        agent, eval_env, spec.run.eval_batch, max_steps, goals=goals, reset_fn=reset_fn,
+        noise_std=spec.greedy_noise,
+    )  # fmt: skip
 
 
 def training_task_env(session: cli.Session, spec: RunSpec, env):

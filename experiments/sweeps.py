@@ -110,9 +110,9 @@ def run(session: cli.Session, defaults, args) -> int:
     joint = dataclasses.replace(spec.run, num_seeds=len(combos) * num_seeds)
     train_dir = out / "train"
     from_checkpoint = args.resume and checkpoint.latest(train_dir / "checkpoints") is not None
+    joint_spec = dataclasses.replace(spec, run=joint, cli=None)
     if main_process:
         train_dir.mkdir(parents=True, exist_ok=True)
-        joint_spec = dataclasses.replace(spec, run=joint, cli=None)
         config = {**joint_spec.config_json(), "sweep": grid, "combinations": names}
         (train_dir / "config.json").write_text(json.dumps(config, indent=2))
         print(
@@ -123,12 +123,8 @@ def run(session: cli.Session, defaults, args) -> int:
             flush=True,
         )
     hooks = {}
-    if joint.eval_every:
-        from experiments import report as reports
-        from nddqn_jax import greedy
-
-        max_steps = reports.episode_limit(eval_env) + 1
-        hooks["greedy_eval"] = greedy.make_greedy_eval(agent, eval_env, joint.eval_batch, max_steps)
+    if joint.eval_every:  # as a single run's (no stop rule: a sweep refuses one)
+        hooks["greedy_eval"] = pipeline.greedy_hook(session, joint_spec, agent, env, eval_env)
     try:
         result = train.run(
             agent,

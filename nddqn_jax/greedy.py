@@ -219,29 +219,37 @@ def make_greedy_eval(
     key: jax.Array | None = None,
     goals: tuple[Any, int, int] | None = None,
     reset_fn: Callable[[jax.Array], Any] | None = None,
+    noise_std: float = 0.0,
 ) -> Callable[[Any], dict[str, jax.Array]]:
     """`evaluate(params [S, ...]) -> {name: [S]}` (`COUNT_FIELDS`): the greedy policy of
     `agent` on `num_episodes` envs of `env` from the fixed `key` (default
     `PRNGKey(GREEDY_KEY)`), at most `max_steps` steps, jitted once, vmapped over seeds.
     `goals=(env, num_episodes, max_steps)` adds a second batch (module docstring), its
     counts as `goals_<name>`. `reset_fn(key) -> State` starts the main batch's episodes
-    (`make_evaluate`'s; e.g. the tour from a jittered start pose). `hook.fields` is the
-    header of its greedy.csv.
+    (`make_evaluate`'s; e.g. the tour from a jittered start pose). `noise_std` (metres,
+    >= 0) adds Gaussian range noise to what the policy sees in the main batch, as the
+    final evaluation's robustness rows do (`make_evaluate`'s `range_noise_std`), so
+    that the episodes of a deterministic start differ. `hook.fields` is the header of
+    its greedy.csv.
 
     The arrays stay on device; `train.run` gathers them to the host."""
+    if not (math.isfinite(noise_std) and noise_std >= 0):
+        raise ValueError(f"noise_std must be a finite number >= 0 (metres), got {noise_std}")
+    if noise_std > 0 and getattr(getattr(env, "config", None), "robot", None) is None:
+        raise ValueError("noise_std needs an env with range sensors (config.robot)")
     main = make_evaluate(env, agent.greedy_action, num_episodes, max_steps, reset_fn=reset_fn)
-    batches = [("", main)]
+    batches = [("", main, noise_std)]
     if goals is not None:
         goals_env, goals_episodes, goals_steps = goals
-        batches.append(
-            ("goals_", make_evaluate(goals_env, agent.greedy_action, goals_episodes, goals_steps))
-        )
+        goals_eval = make_evaluate(goals_env, agent.greedy_action, goals_episodes, goals_steps)
+        batches.append(("goals_", goals_eval, 0.0))
     key = greedy_key() if key is None else key
 
     def one_seed(params, key):
         out = {}
-        for prefix, evaluate in batches:
-            out.update({prefix + k: v for k, v in counts_of(evaluate(params, key)).items()})
+        for prefix, evaluate, noise in batches:
+            counts = counts_of(evaluate(params, key, np.float32(noise)))
+            out.update({prefix + k: v for k, v in counts.items()})
         return out
 
     def over_seeds(params, key):

@@ -125,6 +125,63 @@ def test_greedy_csv_equals_a_direct_evaluation_of_the_checkpoints(grid, tmp_path
     assert result.stopped["by"] == "budget" and result.stopped["chunk"] == 3
 
 
+def test_greedy_eval_under_range_noise_is_the_final_evaluations_noise(grid):
+    # The main batch under noise equals make_evaluate's own noise (the final evaluation's
+    # robustness rows) on the same key; the training task's batch stays noiseless.
+    env, _ = grid
+
+    class Jumpy:  # an action that any change of the first range changes
+        @staticmethod
+        def greedy_action(params, obs):
+            del params
+            return (jnp.floor(obs[..., 0] * 997.0) % 5).astype(jnp.int32)
+
+    agent = Jumpy()
+    params = jnp.zeros((2,))  # two "seeds"
+    batch, max_steps, std = 8, report.episode_limit(env) + 1, 0.05
+    hook = greedy.make_greedy_eval(
+        agent, env, batch, max_steps, goals=(env, batch, max_steps), noise_std=std
+    )
+    counts = jax.device_get(hook(params))
+    evaluate = jax.jit(make_evaluate(env, agent.greedy_action, batch, max_steps))
+    key = jax.random.PRNGKey(greedy.GREEDY_KEY)
+    differs = False
+    for k in range(2):
+        noisy = report.episode_metrics(jax.device_get(evaluate(params[k], key, std)), None)
+        clean = report.episode_metrics(jax.device_get(evaluate(params[k], key, 0.0)), None)
+        row = greedy.rates(counts, k)
+        for name in RATES:
+            assert row[name] == noisy[name], (k, name)
+        assert row["mean_return"] == pytest.approx(noisy["mean_return"], 1e-6)
+        assert row["goals_success_rate"] == clean["success_rate"]
+        assert row["goals_per_leg_success"] == clean["per_leg_success"]
+        differs |= row["mean_return"] != pytest.approx(clean["mean_return"], 1e-6)
+    assert differs  # the noise reached the policy
+    for bad in (-0.1, float("nan")):
+        with pytest.raises(ValueError, match="noise_std must be"):
+            greedy.make_greedy_eval(agent, env, batch, max_steps, noise_std=bad)
+
+
+def test_eval_noise_option_reaches_the_run_spec(tmp_path, capsys):
+    from experiments import grid as grid_cli
+    from experiments.defaults import grid_defaults
+
+    parser = common.build_parser(grid_defaults(10), "", grid_cli._add_options)
+    args = parser.parse_args(["--eval-every", "2", "--eval-noise", "0.05"])
+    common.fill_defaults(grid_defaults(10), args)
+    spec = common.run_spec(grid_defaults(10), args)
+    assert spec.greedy_noise == 0.05 and spec.config_json()["greedy_noise"] == 0.05
+    assert spec.cli["eval_noise"] == 0.05  # read back by --resume
+    args = parser.parse_args(["--eval-noise", "0.05", "--eval-every", "0"])
+    common.fill_defaults(grid_defaults(10), args)
+    assert common.run_spec(grid_defaults(10), args).greedy_noise == 0.0  # no evaluations
+    argv = ["--quick", "--no-progress", "--out", str(tmp_path / "run"), "--eval-every", "1",
+            "--eval-noise", "-0.05", "--devices", str(jax.local_device_count())]  # fmt: skip
+    assert grid_cli.cli(argv) == 2
+    err = capsys.readouterr().err.strip()
+    assert "--eval-noise must be a finite number of metres >= 0" in err and "\n" not in err
+
+
 # -- the stop rule, on scripted evaluations ------------------------------------------
 
 
