@@ -3,11 +3,12 @@
     python results/grid30_fastest/tabulate.py
 
 Each configuration ran as `python -m experiments.grid --size 30 --seed k FLAGS RULE` for
-k = 0, 1, 2, one command at a time on the 2-core AMD EPYC box (session 15), where RULE is
-`--eval-batch 32 --stop-when success=1.0,goals_success=0.9,consecutive=2`: a greedy
-evaluation every `--eval-every` chunks of 32 episodes from the map's start and 32 from
-random starts (the training task), stopping once the first reach the target and at least
-90 % of the second do, twice in a row; the 1.2M-step budget is the cap. For each run,
+k = 0, 1, 2, one command at a time on the 2-core AMD EPYC box (session 15). RULE is one
+of two (`RULES`): a greedy evaluation every `--eval-every` chunks of 32 episodes from the
+map's start and 32 from random starts (the training task), stopping once, twice in a
+row, (A) the first reach the target and at least 90 % of the second do, or (B) the
+same with the first under range noise sigma = 0.05 m (`--eval-noise 0.05`), at least
+90 % of each. The 1.2M-step budget is the cap. For each run,
 `<config>_s<k>_eval.json` is its eval.json, `<config>_s<k>_config.json` its config.json,
 `<config>_s<k>_greedy.csv` its greedy evaluations and `<config>_s<k>_time.txt` the
 command's end-to-end seconds. A row: the configuration, its replayed samples per env step
@@ -26,8 +27,13 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
 from experiments.stats import format_ci, mean_ci  # noqa: E402
 
 HERE = Path(__file__).resolve().parent
-RULE = "--eval-batch 32 --stop-when success=1.0,goals_success=0.9,consecutive=2"
-# name -> the flags it adds to `python -m experiments.grid --size 30 --seed k RULE`.
+RULES = {
+    "A": "--eval-batch 32 --stop-when success=1.0,goals_success=0.9,consecutive=2",
+    "B": "--eval-batch 32 --eval-noise 0.05 "
+    "--stop-when success=0.9,goals_success=0.9,consecutive=2",
+}
+# name -> the flags it adds to `python -m experiments.grid --size 30 --seed k RULE`; the
+# names ending in `_n05` ran under rule B, the others under rule A.
 # `base` is the grid experiment's learner (16 envs, 4 updates per iteration, batch 64,
 # learning rate 5e-4). --eval-every is scaled with --num-envs so that the rule looks
 # about as often in env steps (every 20 000 at 16 envs, 24 000 at 32).
@@ -38,7 +44,15 @@ CONFIGS = {
     "lr1e3": "--eval-every 5 --learning-rate 1e-3",
     "u1": "--eval-every 5 --updates-per-iteration 1",
     "u2b128": "--eval-every 5 --updates-per-iteration 2 --batch-size 128",
+    "base_n05": "--eval-every 5",
+    "u2_n05": "--eval-every 5 --updates-per-iteration 2",
+    "n32u4_n05": "--eval-every 3 --num-envs 32",
+    "u1_n05": "--eval-every 5 --updates-per-iteration 1",
 }
+
+
+def rule_of(name: str) -> str:
+    return "B" if name.endswith("_n05") else "A"
 
 
 def pooled(sections) -> str:
@@ -65,6 +79,7 @@ def row(name: str, flags: str) -> str | None:
     spl = sum(e["per_seed"][0]["spl"] for e in evals) / len(evals)
     mean, half, n = mean_ci(times)
     cells = [
+        rule_of(name),
         f"`{name}` {flags}",
         f"{ratio:g}",
         f"{stopped}/{len(evals)}",
@@ -80,11 +95,14 @@ def row(name: str, flags: str) -> str | None:
 
 
 if __name__ == "__main__":
+    for rule, text in RULES.items():
+        print(f"- rule {rule}: `{text}`")
+    print()
     print(
-        "| configuration | samples / env step | stopped | env steps | training s "
+        "| rule | configuration | samples / env step | stopped | env steps | training s "
         "| end to end s | reach | SPL | σ = 0.05 m success | random pairs success |"
     )
-    print("|" + "---|" * 10)
+    print("|" + "---|" * 11)
     for name, flags in CONFIGS.items():
         line = row(name, flags)
         if line is not None:
