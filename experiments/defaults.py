@@ -173,6 +173,32 @@ GENERALISE_ENVS = ("scene-random", "scene-random-movers")
 # on 5 of 6 with SPL 0.45, against 6 of 6 with SPL 0.75 without (docs/reward.md).
 GRID_TRAIN_TASK = (("task", "random-starts"),)
 GRID_EVAL_TASK = (("task", "fixed"),)
+# grid30 stops when its policy is trusted, the 1.2M-step budget a cap: a greedy
+# evaluation every 5 chunks (20 000 env steps) of 32 episodes from the map's start under
+# range noise sigma = 0.05 m (the final evaluation's middle noise level), and 32 from
+# random starts to the map's target (the training task), stopping once every seed
+# reaches the target in >= 90 % of each, twice in a row. Measured (RESULTS.md, "grid30:
+# the fastest configuration to a stop rule", 3 seeds per row): without the noise (all
+# 32 map-start episodes the same, required to succeed), runs stopped as soon but at
+# policies with worse paths and noise robustness (2 updates per iteration: SPL 0.52,
+# sigma = 0.05 m success 0.873; with the noise 0.74 and 0.960). The other sizes train
+# their whole budget: the rule was measured on grid30 only. `--stop-when none` trains the
+# whole budget.
+GRID_STOPS = {
+    30: (
+        ("eval_every", 5),
+        ("eval_batch", 32),
+        ("eval_noise", 0.05),
+        ("stop_when", "success=0.9,goals_success=0.9,consecutive=2"),
+    ),
+}
+# grid30's learner: 2 gradient updates per iteration of 16 env steps instead of 4, as
+# E1's. Measured under the rule above (same search, 3 seeds): it stopped at about the
+# same env steps (887k against 893k) in about half the training time (111 s against 202
+# s; 121 s end to end against 212 s), with the same policies (reached from the map's
+# start 3/3, SPL 0.74 against 0.78, sigma = 0.05 m success 0.960 against 0.947).
+# `--updates-per-iteration 4` gives the learner of the other grids back.
+GRID_LEARNERS = {30: (("updates_per_iteration", 2),)}
 
 
 def grid_defaults(size: int) -> ExperimentDefaults:
@@ -187,6 +213,8 @@ def grid_defaults(size: int) -> ExperimentDefaults:
         stop_at_threshold=False,
         train_env_overrides=GRID_TRAIN_TASK,
         eval_env_overrides=GRID_EVAL_TASK,
+        greedy=GRID_STOPS.get(size, ()),
+        learner=GRID_LEARNERS.get(size, ()),
     )
 
 
@@ -237,6 +265,8 @@ def generalise_defaults(env_name: str) -> ExperimentDefaults:
             env=env_name,
             eval_env=f"grid{size}",
             sections=grid_generalise_sections(size),
+            greedy=(),  # the pools train their whole budget: the rule is grid30's own
+            learner=(),  # and so is its learner
         )
     names = (*GENERALISE_ENVS, *GENERALISE_GRID_ENVS)
     raise ValueError(

@@ -243,6 +243,30 @@ def test_e1_stops_on_its_greedy_evaluations_unless_told():
         assert not spec.greedy_jitter
 
 
+def test_grid30_stops_on_noisy_greedy_evaluations_with_2_updates_unless_told():
+    from experiments.defaults import generalise_defaults, grid_defaults
+    from nddqn_jax.greedy import GreedyStop
+
+    rule = GreedyStop(min_success=0.9, min_goals_success=0.9, consecutive=2)
+    _, spec = _spec(grid_defaults(30), [])
+    assert (spec.run.eval_every, spec.run.eval_batch, spec.run.greedy_stop) == (5, 32, rule)
+    assert spec.greedy_noise == 0.05 and not spec.greedy_jitter
+    assert spec.cli["stop_when"] == "success=0.9,goals_success=0.9,consecutive=2"
+    assert spec.agent.updates_per_iteration == 2 and spec.run.total_env_steps == 1_200_000
+    assert _spec(grid_defaults(30), ["--eval-noise", "0"])[1].greedy_noise == 0.0
+    for off in (["--eval-every", "0"], ["--stop-when", "none"], ["--quick"]):
+        assert _spec(grid_defaults(30), off)[1].run.greedy_stop is None, off
+    assert _spec(grid_defaults(30), ["--algo", "ppo"])[1].run.greedy_stop == rule
+    # The other sizes, the grid30 pool and another env through the grid experiment keep
+    # the whole budget and 4 updates.
+    others = [(grid_defaults(10), []), (grid_defaults(20), [])]
+    others += [(grid_defaults(30), ["--env", "grid10"]), (generalise_defaults("grid30-random"), [])]
+    for defaults, argv in others:
+        _, spec = _spec(defaults, argv)
+        assert (spec.run.eval_every, spec.run.greedy_stop, spec.greedy_noise) == (0, None, 0.0)
+        assert spec.agent.updates_per_iteration == 4, (defaults.name, argv)
+
+
 def test_e1_learns_with_2_updates_per_iteration_unless_told():
     from experiments.defaults import E1, E2, generalise_defaults
 
