@@ -13,12 +13,11 @@ the runs), and the final evaluation pooled over the runs' episodes: random 7-goa
 episodes, the tour from jittered starts, and the tour under range noise sigma = 0.05 m.
 """
 
-import json
 import sys
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
-from experiments.stats import format_ci, mean_ci  # noqa: E402
+from experiments.search_table import common_cells, pooled_success, read_runs  # noqa: E402
 
 HERE = Path(__file__).resolve().parent
 # name -> the flags it adds to `python -m experiments.e1 --seed k` today. `base` is E1's
@@ -39,37 +38,17 @@ CONFIGS = {
 }
 
 
-def pooled(evals, pick) -> str:
-    wins = sum(pick(e)["pooled"]["successes"] for e in evals)
-    total = sum(pick(e)["pooled"]["episodes"] for e in evals)
-    return f"{wins / total:.3f}"
-
-
 def row(name: str, flags: str) -> str | None:
-    evals, configs, times = [], [], []
-    for path in sorted(HERE.glob(f"{name}_s*_eval.json")):
-        stem = path.name[: -len("_eval.json")]
-        evals.append(json.loads(path.read_text()))
-        configs.append(json.loads((HERE / f"{stem}_config.json").read_text()))
-        times.append(float((HERE / f"{stem}_time.txt").read_text()))
-    if not evals:
+    runs = read_runs(HERE, name)
+    if not runs.evals:
         return None
-    agent = configs[0]["agent"]
-    ratio = agent["updates_per_iteration"] * agent["batch_size"] / agent["num_envs"]
-    stopped = sum(e.get("stopped_by") == "greedy_stop" for e in evals)
-    steps = sum(e["train_env_steps"] for e in evals) / len(evals)
-    train_s = sum(e["train_wall_s"] for e in evals) / len(evals)
-    mean, half, n = mean_ci(times)
+    evals = runs.evals
     cells = [
         f"`{name}` {flags}",
-        f"{ratio:g}",
-        f"{stopped}/{len(evals)}",
-        f"{steps / 1000:.0f}k",
-        f"{train_s:.0f}",
-        format_ci(mean, half, n, decimals=0),
-        pooled(evals, lambda e: e["random_goals"]),
-        pooled(evals, lambda e: e["robustness"]["start_jitter"]),
-        pooled(evals, lambda e: e["robustness"]["noise_0.05"]),
+        *common_cells(runs),
+        pooled_success(e["random_goals"] for e in evals),
+        pooled_success(e["robustness"]["start_jitter"] for e in evals),
+        pooled_success(e["robustness"]["noise_0.05"] for e in evals),
     ]
     return "| " + " | ".join(cells) + " |"
 

@@ -19,12 +19,11 @@ greedy policy reaches the target from the map's start, the mean SPL, and the poo
 success under range noise sigma = 0.05 m and on random start/goal pairs.
 """
 
-import json
 import sys
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
-from experiments.stats import format_ci, mean_ci  # noqa: E402
+from experiments.search_table import common_cells, pooled_success, read_runs  # noqa: E402
 
 HERE = Path(__file__).resolve().parent
 RULES = {
@@ -55,41 +54,21 @@ def rule_of(name: str) -> str:
     return "B" if name.endswith("_n05") else "A"
 
 
-def pooled(sections) -> str:
-    wins = sum(s["pooled"]["successes"] for s in sections)
-    total = sum(s["pooled"]["episodes"] for s in sections)
-    return f"{wins / total:.3f}"
-
-
 def row(name: str, flags: str) -> str | None:
-    evals, configs, times = [], [], []
-    for path in sorted(HERE.glob(f"{name}_s*_eval.json")):
-        stem = path.name[: -len("_eval.json")]
-        evals.append(json.loads(path.read_text()))
-        configs.append(json.loads((HERE / f"{stem}_config.json").read_text()))
-        times.append(float((HERE / f"{stem}_time.txt").read_text()))
-    if not evals:
+    runs = read_runs(HERE, name)
+    if not runs.evals:
         return None
-    agent = configs[0]["agent"]
-    ratio = agent["updates_per_iteration"] * agent["batch_size"] / agent["num_envs"]
-    stopped = sum(e.get("stopped_by") == "greedy_stop" for e in evals)
-    steps = sum(e["train_env_steps"] for e in evals) / len(evals)
-    train_s = sum(e["train_wall_s"] for e in evals) / len(evals)
+    evals = runs.evals
     reach = sum(e["per_seed"][0]["success_rate"] == 1.0 for e in evals)
     spl = sum(e["per_seed"][0]["spl"] for e in evals) / len(evals)
-    mean, half, n = mean_ci(times)
     cells = [
         rule_of(name),
         f"`{name}` {flags}",
-        f"{ratio:g}",
-        f"{stopped}/{len(evals)}",
-        f"{steps / 1000:.0f}k",
-        f"{train_s:.0f}",
-        format_ci(mean, half, n, decimals=0),
+        *common_cells(runs),
         f"{reach}/{len(evals)}",
         f"{spl:.2f}",
-        pooled([e["robustness"]["noise_0.05"] for e in evals]),
-        pooled([e["random_pairs"] for e in evals]),
+        pooled_success(e["robustness"]["noise_0.05"] for e in evals),
+        pooled_success(e["random_pairs"] for e in evals),
     ]
     return "| " + " | ".join(cells) + " |"
 
