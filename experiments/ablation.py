@@ -51,8 +51,8 @@ from experiments.common import (
     GREEDY_OPTIONS,
     add_greedy_options,
     agent_config,
-    greedy_noise,
     greedy_run_config,
+    greedy_spec_options,
 )
 from experiments.defaults import (  # noqa: F401  (re-exported: older imports)
     DEFAULT_RETURN_THRESHOLDS,
@@ -354,11 +354,7 @@ def run_ablation(args, session: cli.Session | None = None, given: set[str] = fro
         stop_at_threshold=False,
         **greedy_run_config(args),
     )
-    # The greedy evaluations' start jitter and range noise, as a single run's.
-    greedy_options = {
-        "greedy_jitter": bool(getattr(args, "eval_jitter", None)) and bool(run_config.eval_every),
-        "greedy_noise": greedy_noise(args),
-    }
+    greedy_options = greedy_spec_options(args)  # start jitter and noise, as a single run's
     configs = {name: agent_config(defaults, name, total, num_envs, quick) for name in args.configs}
     use_tensorboard = bool(getattr(args, "tensorboard", False))
     if use_tensorboard:

@@ -220,14 +220,17 @@ def greedy_run_config(args) -> dict[str, Any]:
     return fields
 
 
-def greedy_noise(args) -> float:
-    """--eval-noise in metres (0 without greedy evaluations); ValueError on a bad value."""
+def greedy_spec_options(args) -> dict[str, Any]:
+    """The RunSpec fields of --eval-jitter and --eval-noise (`greedy_jitter`, and
+    `greedy_noise` in metres; off without greedy evaluations); ValueError on a bad noise."""
     noise = getattr(args, "eval_noise", None)
-    if noise is None:
-        return 0.0
-    if not (math.isfinite(noise) and noise >= 0):
+    if noise is not None and not (math.isfinite(noise) and noise >= 0):
         raise ValueError(f"--eval-noise must be a finite number of metres >= 0, got {noise}")
-    return float(noise) if getattr(args, "eval_every", 0) else 0.0
+    evaluating = bool(getattr(args, "eval_every", 0))
+    return {
+        "greedy_jitter": bool(getattr(args, "eval_jitter", None)) and evaluating,
+        "greedy_noise": float(noise) if noise is not None and evaluating else 0.0,
+    }
 
 
 def build_parser(
@@ -677,7 +680,6 @@ def run_spec(defaults: ExperimentDefaults, args):
             for s in defaults.sections
         ),
         train_only_overrides=robot_options.train_overrides(args, args.env),
-        greedy_jitter=bool(getattr(args, "eval_jitter", None)) and bool(args.eval_every),
-        greedy_noise=greedy_noise(args),
+        **greedy_spec_options(args),
     )
     return spec
