@@ -275,3 +275,36 @@ def test_settings_from_our_config():
     assert (settings.gamma, settings.learning_rate, settings.tau) == (0.95, 5e-4, 0.001)
     assert (settings.beta_start, settings.n_step, settings.learning_starts) == (0.3, 5, 123)
     assert settings.train_freq == 4
+
+
+def _cli_agent(experiment: str, argv: list[str]):
+    """The agent config the experiment's own command line trains (its run spec)."""
+    from experiments import common
+    from experiments.defaults import experiment_defaults
+
+    defaults = experiment_defaults(experiment)
+    args = common.build_parser(defaults, "test").parse_args(argv)
+    common.fill_defaults(defaults, args)
+    return common.run_spec(defaults, args).agent
+
+
+@pytest.mark.parametrize("env_name", ["grid30", "grid10", "e1"])
+def test_threshold_runs_time_the_agent_the_experiments_command_line_trains(env_name):
+    config, _ = bench_train._threshold_config(env_name, None)
+    assert config == _cli_agent(env_name, [])
+    forced, _ = bench_train._threshold_config(env_name, 4)
+    assert forced == _cli_agent(env_name, ["--updates-per-iteration", "4"])
+    # The peers' update-to-data ratio: 16 envs per iteration, so one update every 8 env
+    # steps at 2 updates per iteration and every 4 at 4.
+    assert bench_train.peer_train_freq(forced) == 4
+    assert bench_train.peer_train_freq(config) == 16 // config.updates_per_iteration
+    assert (config.updates_per_iteration == 2) == (env_name != "grid10")
+
+
+def test_threshold_updates_per_iteration_must_be_positive():
+    with pytest.raises(SystemExit, match="--updates-per-iteration must be >= 1"):
+        bench_train._check_peer_args(
+            _bench_args(
+                ["--peers", "sb3", "--peer-mode", "threshold", "--updates-per-iteration", "0"]
+            )  # fmt: skip
+        )

@@ -19,11 +19,12 @@ in this one process and side by side:
 - `--peer-mode threshold`: wall-clock until the moving success rate over the last 100
   training episodes reaches the experiment's threshold (`experiments.defaults`; grid:
   0.75, E1: 0.6), each side capped at `--peer-time-cap` seconds. Ours: the experiment's
-  agent config (`experiments.common.agent_config`: 16 envs, 4 updates per iteration;
-  E1's experiment trains with 2 since `E1_LEARNER`, which this benchmark does not
-  apply, so its E1 rows are at 4), `nddqn_jax.train.run`; peers: the same
+  agent config with the experiment's own learner, as its command line trains it
+  (`experiments.common.agent_config` with `ExperimentDefaults.learner`: 16 envs, 2
+  updates per iteration on E1 and grid30, 4 on grid10 and grid20;
+  `--updates-per-iteration N` sets N instead), `nddqn_jax.train.run`; peers: the same
   hyperparameters on one env with the same update-to-data ratio (one update every
-  num_envs / updates per iteration = 4 env steps) and the same
+  num_envs / updates per iteration env steps: 8 at 2 updates, 4 at 4) and the same
   env-step budget (the experiment's `total_steps`), so a side can stop on its budget
   before the cap. A side that does not reach the threshold is reported as such, at
   the wall-clock it ran for, and the ratio as a lower bound.
@@ -102,6 +103,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument(
         "--threshold-seeds", type=int, default=1, help="seeds (repetitions) per side, threshold"
+    )
+    parser.add_argument(
+        "--updates-per-iteration",
+        type=int,
+        default=None,
+        help="threshold: our updates per iteration of num_envs env steps, and so the peers' "
+        "update-to-data ratio (default: the experiment's own learner, "
+        "experiments.defaults)",
     )
     parser.add_argument(
         "--peer-jobs",
@@ -228,6 +237,10 @@ def _experiment_defaults(env_name: str):
 def _check_peer_args(args) -> tuple[tuple[str, ...], list[str]]:
     from experiments.bench import peers
 
+    if args.updates_per_iteration is not None and args.updates_per_iteration < 1:
+        raise SystemExit(
+            f"error: --updates-per-iteration must be >= 1, got {args.updates_per_iteration}"
+        )
     try:
         names = peers.parse_peers(args.peers)
         peers.require(names)
@@ -263,6 +276,28 @@ def _our_config(env_name: str, **fields):
     defaults = _experiment_defaults(env_name)
     base = agent_config(defaults, "nddqn", defaults.total_steps, defaults.num_envs)
     return dataclasses.replace(base, **fields), defaults
+
+
+def _threshold_config(env_name: str, updates_per_iteration: int | None):
+    """The config the threshold runs time: the experiment's own learner
+    (`ExperimentDefaults.learner`, as its command line applies it), then
+    `updates_per_iteration` unless None."""
+    from experiments.common import agent_config
+
+    defaults = _experiment_defaults(env_name)
+    learner = dict(defaults.learner)
+    if updates_per_iteration is not None:
+        learner["updates_per_iteration"] = updates_per_iteration
+    config = agent_config(
+        defaults, "nddqn", defaults.total_steps, defaults.num_envs, learner=learner
+    )
+    return config, defaults
+
+
+def peer_train_freq(config) -> int:
+    """The peers' env steps per gradient update: ours' update-to-data ratio
+    (`updates_per_iteration` updates per `num_envs` env steps) on one env."""
+    return max(1, round(config.num_envs / config.updates_per_iteration))
 
 
 def _ours_throughput(env_name: str, steps: int, repeats: int) -> dict:
@@ -322,7 +357,9 @@ class _TimeCap(Exception):
     """Raised from `train.run`'s `on_chunk` when our side passed the time cap."""
 
 
-def _ours_threshold(env_name: str, seed: int, time_cap_s: float) -> dict:
+def _ours_threshold(
+    env_name: str, seed: int, time_cap_s: float, updates_per_iteration: int | None = None
+) -> dict:
     """Our wall-clock to the experiment's threshold (experiment defaults, stop there)."""
     import tempfile
 
@@ -330,7 +367,7 @@ def _ours_threshold(env_name: str, seed: int, time_cap_s: float) -> dict:
     from nddqn_jax import train
     from nddqn_jax.agents import dqn
 
-    config, defaults = _our_config(env_name)
+    config, defaults = _threshold_config(env_name, updates_per_iteration)
     env = envs.make(env_name, **dict(defaults.train_env_overrides))
     agent = dqn.make_train(config, env)
     run_config = train.RunConfig(
@@ -381,14 +418,15 @@ def _ours_threshold(env_name: str, seed: int, time_cap_s: float) -> dict:
     }
 
 
-def _peer_threshold(name: str, env_name: str, seed: int, time_cap_s: float, threads: int) -> dict:
+def _peer_threshold(
+    name: str, env_name: str, seed: int, time_cap_s: float, threads: int,
+    updates_per_iteration: int | None = None,
+) -> dict:  # fmt: skip
     from experiments.bench import peers
 
-    config, defaults = _our_config(env_name)
-    # The same update-to-data ratio as ours (updates_per_iteration per num_envs steps).
-    train_freq = max(1, round(config.num_envs / config.updates_per_iteration))
+    config, defaults = _threshold_config(env_name, updates_per_iteration)
     settings = peers.settings_from_config(
-        config, train_freq=train_freq, gradient_steps=1, torch_threads=threads
+        config, train_freq=peer_train_freq(config), gradient_steps=1, torch_threads=threads
     )
     return peers.time_to_threshold(
         name, env_name, settings, threshold=defaults.threshold, time_cap_s=time_cap_s,
@@ -499,11 +537,13 @@ def _run_peers(args) -> dict:
     if "threshold" in modes:
         rows = []
         for env_name in env_names:
-            sides = {"ours": [_ours_threshold(env_name, s, args.peer_time_cap)
+            updates = args.updates_per_iteration
+            sides = {"ours": [_ours_threshold(env_name, s, args.peer_time_cap, updates)
                               for s in range(args.threshold_seeds)]}  # fmt: skip
             calls = [(_peer_threshold, {"name": name, "env_name": env_name, "seed": s,
                                         "time_cap_s": args.peer_time_cap,
-                                        "threads": thread_counts[0]})
+                                        "threads": thread_counts[0],
+                                        "updates_per_iteration": updates})
                      for name in names for s in range(args.threshold_seeds)]  # fmt: skip
             peer_runs = iter(run_pinned(calls, args.peer_jobs))
             for name in names:
