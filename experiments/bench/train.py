@@ -269,12 +269,13 @@ def _check_peer_args(args) -> tuple[tuple[str, ...], list[str]]:
     return names, env_names
 
 
-def _our_config(env_name: str, **fields):
-    """Our experiment's NDDQN config for `env_name` with `fields` replaced."""
+def _our_config(env_name: str, learner: dict | None = None, **fields):
+    """Our experiment's NDDQN config for `env_name` with the learner options `learner`
+    (`agent_config`'s), then `fields` replaced."""
     from experiments.common import agent_config
 
     defaults = _experiment_defaults(env_name)
-    base = agent_config(defaults, "nddqn", defaults.total_steps, defaults.num_envs)
+    base = agent_config(defaults, "nddqn", defaults.total_steps, defaults.num_envs, learner=learner)
     return dataclasses.replace(base, **fields), defaults
 
 
@@ -282,16 +283,10 @@ def _threshold_config(env_name: str, updates_per_iteration: int | None):
     """The config the threshold runs time: the experiment's own learner
     (`ExperimentDefaults.learner`, as its command line applies it), then
     `updates_per_iteration` unless None."""
-    from experiments.common import agent_config
-
-    defaults = _experiment_defaults(env_name)
-    learner = dict(defaults.learner)
+    learner = dict(_experiment_defaults(env_name).learner)
     if updates_per_iteration is not None:
         learner["updates_per_iteration"] = updates_per_iteration
-    config = agent_config(
-        defaults, "nddqn", defaults.total_steps, defaults.num_envs, learner=learner
-    )
-    return config, defaults
+    return _our_config(env_name, learner=learner)
 
 
 def peer_train_freq(config) -> int:
