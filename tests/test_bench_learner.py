@@ -114,3 +114,24 @@ def test_pieces_from_hlo_metadata():
     assert learner.piece_of("x", ("", "/a/nddqn_jax/replay.py", "sample.<locals>.<lambda>")) == (
         "replay gather"
     )
+
+
+def test_autodiff_dw_traces_jax_own_backward_and_restores_the_custom_one():
+    # The paper network's 256 x 256 layer has the custom backward, whose copied x^T sits
+    # behind an optimization barrier in the gradient's jaxpr; under autodiff_dw the layer
+    # is a plain dot with JAX's own backward (no barrier), and afterwards the custom one
+    # is back, also when the block raises.
+    params = networks.init(jax.random.key(0), (4, 256, 256, 2))
+    x = jax.numpy.ones((3, 4))
+
+    def grad_jaxpr():
+        loss = lambda p: networks.apply(p, x).sum()  # noqa: E731
+        return str(jax.make_jaxpr(jax.grad(loss))(params))
+
+    assert "optimization_barrier" in grad_jaxpr()
+    with learner.autodiff_dw():
+        assert "optimization_barrier" not in grad_jaxpr()
+    assert "optimization_barrier" in grad_jaxpr()
+    with pytest.raises(RuntimeError), learner.autodiff_dw():
+        raise RuntimeError("inside")
+    assert "optimization_barrier" in grad_jaxpr()

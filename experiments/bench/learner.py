@@ -42,6 +42,7 @@ from __future__ import annotations
 
 import argparse
 import collections
+import contextlib
 import dataclasses
 import glob
 import json
@@ -194,25 +195,34 @@ def make_agent(env_name: str, batch_size: int, iterations: int, hidden=None):
     return dqn.make_train(dataclasses.replace(base, **fields), envs.make(env_name))
 
 
-def _autodiff_calls(args, box) -> dict:
-    """The learner and train_chunk calls of a second, identical agent traced with
-    `networks._matmul` as a plain `x @ w`: JAX's own backward, whose weight-gradient
-    dots XLA folds a transpose into (the network before its custom backward), on the
-    same state as the other rows. A fresh agent, so that no trace of the first is
-    reused (jit and scan cache traces by function)."""
-    import jax
-
+@contextlib.contextmanager
+def autodiff_dw():
+    """While active, `nddqn_jax.networks` traces every layer as a plain `x @ w`: JAX's
+    own backward, whose weight-gradient dots XLA folds a transpose into (the network
+    before its custom backward). Only what is traced (compiled) inside it is affected;
+    a jitted function must be compiled inside it, and an agent traced outside it (jit
+    and scan cache traces by function) must not be reused."""
     from nddqn_jax import networks
 
-    agent = make_agent(args.env, args.batch_size, args.updates, _hidden(args.hidden_sizes))
     own = networks._matmul
     networks._matmul = lambda x, w: x @ w
     try:
+        yield
+    finally:
+        networks._matmul = own
+
+
+def _autodiff_calls(args, box) -> dict:
+    """The learner and train_chunk calls of a second, identical agent compiled under
+    `autodiff_dw`, on the same state as the other rows (a fresh agent, so that no trace
+    of the first is reused)."""
+    import jax
+
+    agent = make_agent(args.env, args.batch_size, args.updates, _hidden(args.hidden_sizes))
+    with autodiff_dw():
         learn = jax.jit(agent.learn_only, static_argnums=1, donate_argnums=0)
         learn = learn.lower(box[0], args.updates).compile()
         chunk = jax.jit(agent.train_chunk, donate_argnums=0).lower(box[0]).compile()
-    finally:
-        networks._matmul = own
 
     def learner():
         box[0], stats = learn(box[0])
