@@ -31,6 +31,7 @@ from __future__ import annotations
 import collections
 import contextlib
 import dataclasses
+import functools
 import json
 import math
 import pickle
@@ -212,10 +213,36 @@ def over_seeds(fn: Callable, num_seeds: int, how: str | None = None) -> Callable
     return jax.vmap(fn)
 
 
+# XLA compile options of the training programs (`jit_over_seeds`) on the CPU backend.
+# Copy insertion with region analysis: without it, XLA copies loop-carried buffers at
+# the top of every gradient update before reading them (six of the eight online
+# parameter leaves and the 87 463-float sum tree of a 50 000-slot replay), with it they
+# are updated in place. Buffers only, so every value is the same
+# (tests/test_train.py); measured on the 2-core AMD EPYC (BENCHMARKS.md, "The learner
+# at its ceiling"): the learner alone 1.12x faster, whole training chunks 1-3 %.
+CPU_COMPILER_OPTIONS = {"xla_cpu_copy_insertion_use_region_analysis": True}
+
+
+@functools.cache
+def compiler_options() -> dict[str, Any]:
+    """`CPU_COMPILER_OPTIONS` on the CPU backend, if this jaxlib accepts them (a probe
+    compilation, once per process); else {} (other backends, or options unknown)."""
+    if jax.default_backend() != "cpu":
+        return {}
+    try:
+        jax.jit(lambda x: x + 1).lower(np.float32(0)).compile(CPU_COMPILER_OPTIONS)
+    except Exception as err:  # an option this jaxlib does not know
+        message = f"XLA refused {CPU_COMPILER_OPTIONS} ({err}); compiling without them"
+        warnings.warn(message, stacklevel=2)
+        return {}
+    return dict(CPU_COMPILER_OPTIONS)
+
+
 def jit_over_seeds(
     fn: Callable, num_seeds: int, shardings=None, donate: bool = False, how: str | None = None
 ):
-    """`jax.jit(over_seeds(fn, num_seeds))` for one argument, the stacked state.
+    """`jax.jit(over_seeds(fn, num_seeds))` for one argument, the stacked state, with
+    the training programs' `compiler_options()`.
 
     `shardings` (from `_shardings`; None: one device) splits the seed axis over the
     devices; then each device maps over its own seeds (`jax.shard_map`), because a
@@ -223,8 +250,11 @@ def jit_over_seeds(
     output keeps the seed axis, sharded the same way. `donate`: donate the state.
     """
     donate_argnums = (0,) if donate else ()
+    options = compiler_options()
     if shardings is None:
-        return jax.jit(over_seeds(fn, num_seeds, how), donate_argnums=donate_argnums)
+        return jax.jit(
+            over_seeds(fn, num_seeds, how), donate_argnums=donate_argnums, compiler_options=options
+        )
     sharding = jax.tree_util.tree_leaves(shardings)[0]
     mesh = sharding.mesh
     local = over_seeds(fn, num_seeds // mesh.size, how)
@@ -235,7 +265,7 @@ def jit_over_seeds(
     # No in_shardings: XLA may hand back a zero-size leaf (E1's empty mover arrays)
     # replicated rather than split, and a fixed input sharding would then refuse the
     # next chunk's state; shard_map lays every input out by `spec` itself.
-    return jax.jit(mapped, donate_argnums=donate_argnums)
+    return jax.jit(mapped, donate_argnums=donate_argnums, compiler_options=options)
 
 
 def _shardings(state_shape, num_seeds: int):

@@ -60,16 +60,18 @@ def test_rows_exist_with_positive_rates_and_ratio_measured_over_ceiling():
     args = _args(env="grid10", hidden_sizes="16,16", updates=16, repeats=2)
     result = learner.measure_rows(args)
     rows = {r["row"]: r for r in result["rows"]}
-    assert list(rows) == [
-        "ceiling", "learner", "train_chunk", "learner, autodiff dW", "train_chunk, autodiff dW"
+    timed = [
+        "learner", "train_chunk", "learner, autodiff dW", "train_chunk, autodiff dW",
+        "learner, default copies", "train_chunk, default copies",
     ]  # fmt: skip
+    assert list(rows) == ["ceiling", *timed]  # on the CPU, where the copy option is in use
     ceiling = rows["ceiling"]
     assert ceiling["ratio"] == 1.0 and ceiling["gflop_per_s"] > 0
     # The ceiling's updates/s is its FLOP/s over the update's FLOPs.
     assert ceiling["updates_per_s"] == pytest.approx(
         ceiling["gflop_per_s"] * 1e9 / result["flops"]["total"]
     )
-    for name in ("learner", "train_chunk", "learner, autodiff dW", "train_chunk, autodiff dW"):
+    for name in timed:
         row = rows[name]
         assert row["updates_per_call"] == 16  # counted from the state, K per call
         assert row["updates_per_s"] > 0 and row["cpu_ms_per_update"] > 0

@@ -343,3 +343,34 @@ def test_over_seeds_matches_vmap_for_one_and_several_seeds():
         assert got["y"].shape == (num_seeds, 2, 5) and got["s"].shape == (num_seeds,)
         np.testing.assert_allclose(got["y"], want["y"], rtol=1e-5, atol=1e-6)
         np.testing.assert_allclose(got["s"], want["s"], rtol=1e-5)
+
+
+def test_training_compile_options_move_buffers_not_values(agent):
+    # `compiler_options()` changes how XLA lays the loop-carried buffers out (fewer
+    # copies in the compiled chunk), never a value: four chunks, across learning_starts,
+    # bit for bit the same state and metrics with the options and without.
+    options = train.compiler_options()
+    assert options == train.CPU_COMPILER_OPTIONS  # this suite runs on the CPU
+    init = jax.jit(agent.init)(train.seed_keys(0, 1)[0])
+    lowered = jax.jit(agent.train_chunk).lower(init)
+    plain, tuned = lowered.compile(), lowered.compile(options)
+    assert tuned.as_text().count(" copy(") < plain.as_text().count(" copy(")
+    states = {"plain": init, "tuned": init}
+    for _ in range(4):
+        outs = {}
+        for name, chunk in (("plain", plain), ("tuned", tuned)):
+            states[name], metrics, records = chunk(states[name])
+            outs[name] = jax.tree.leaves((states[name], metrics, records))
+        for a, b in zip(outs["plain"], outs["tuned"], strict=True):
+            np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    assert int(states["tuned"].num_updates) > 0
+
+
+def test_compiler_options_fall_back_to_none_when_xla_refuses_them(monkeypatch):
+    train.compiler_options.cache_clear()
+    monkeypatch.setattr(train, "CPU_COMPILER_OPTIONS", {"xla_cpu_no_such_option": True})
+    try:
+        with pytest.warns(UserWarning, match="xla_cpu_no_such_option"):
+            assert train.compiler_options() == {}
+    finally:
+        train.compiler_options.cache_clear()

@@ -21,7 +21,12 @@ train_chunk, ceiling, ...) so that a changing load hits them alike:
   dW*: the same two on a second, identical agent traced with the network's layers as a
   plain `x @ w`, i.e. JAX's own backward, whose weight-gradient dots XLA's CPU backend
   runs outside its YNNPACK fusion (what `nddqn_jax.networks._copied_xt_bwd` fixes): the
-  before/after of that change, side by side.
+  before/after of that change, side by side; and *learner, default copies* and
+  *train_chunk, default copies*: the same two compiled without the training programs'
+  copy-insertion option (`nddqn_jax.train.CPU_COMPILER_OPTIONS`), i.e. with XLA's
+  default copies of the loop-carried buffers, where that option is in use.
+
+Every row but those compiles as training does (`nddqn_jax.train.compiler_options()`).
 
 Each row has updates/s (median over `--repeats` rounds), wall and CPU ms per update
 (CPU: the process's CPU time, all threads), the FLOP rate that means, measured /
@@ -220,9 +225,7 @@ def _autodiff_calls(args, box) -> dict:
 
     agent = make_agent(args.env, args.batch_size, args.updates, _hidden(args.hidden_sizes))
     with autodiff_dw():
-        learn = jax.jit(agent.learn_only, static_argnums=1, donate_argnums=0)
-        learn = learn.lower(box[0], args.updates).compile()
-        chunk = jax.jit(agent.train_chunk, donate_argnums=0).lower(box[0]).compile()
+        learn, chunk = _compiled(agent, box[0], args.updates, train_options())
 
     def learner():
         box[0], stats = learn(box[0])
@@ -233,6 +236,46 @@ def _autodiff_calls(args, box) -> dict:
         jax.block_until_ready(metrics)
 
     return {"learner, autodiff dW": learner, "train_chunk, autodiff dW": train_chunk}
+
+
+def train_options() -> dict:
+    """The compile options of the training programs (`nddqn_jax.train.compiler_options`)."""
+    from nddqn_jax import train
+
+    return train.compiler_options()
+
+
+def _compiled(agent, state, num_updates: int, options: dict):
+    """(learn_only over `num_updates`, train_chunk), each compiled with `options`."""
+    import jax
+
+    learn = jax.jit(agent.learn_only, static_argnums=1, donate_argnums=0)
+    learn = learn.lower(state, num_updates).compile(options)
+    chunk = jax.jit(agent.train_chunk, donate_argnums=0).lower(state).compile(options)
+    return learn, chunk
+
+
+def _plain_copy_calls(args, box, options: dict) -> dict:
+    """The learner and train_chunk calls compiled without the training programs' copy
+    insertion option (XLA's default copy insertion), on the same state: the before and
+    after of `nddqn_jax.train.CPU_COMPILER_OPTIONS`. {} where no option is set."""
+    import jax
+
+    if not options:
+        return {}
+    plain = {name: False for name in options if "copy_insertion" in name}
+    agent = make_agent(args.env, args.batch_size, args.updates, _hidden(args.hidden_sizes))
+    learn, chunk = _compiled(agent, box[0], args.updates, {**options, **plain})
+
+    def learner():
+        box[0], stats = learn(box[0])
+        jax.block_until_ready(stats)
+
+    def train_chunk():
+        box[0], metrics, _ = chunk(box[0])
+        jax.block_until_ready(metrics)
+
+    return {"learner, default copies": learner, "train_chunk, default copies": train_chunk}
 
 
 def _timed(fn) -> tuple[float, float]:
@@ -248,7 +291,7 @@ def _filled_state(agent):
 
     from nddqn_jax import train
 
-    chunk = jax.jit(agent.train_chunk, donate_argnums=0)
+    chunk = jax.jit(agent.train_chunk, donate_argnums=0, compiler_options=train.compiler_options())
     state = jax.jit(agent.init)(train.seed_keys(0, 1)[0])
     config = agent.config
     for _ in range(1 + -(-config.learning_starts // config.steps_per_chunk)):
@@ -273,11 +316,11 @@ def measure_rows(args) -> dict:
     # The ceiling call does about the FLOPs of K updates, so all three calls are alike long.
     iterations = max(1, round(K * flops["total"] / per_iter))
     ceiling, ceiling_flops = ceiling_loop(args.batch_size, shape, iterations)
-    learn = jax.jit(agent.learn_only, static_argnums=1, donate_argnums=0)
+    learn, _ = _compiled(agent, state, K, train_options())
     box = [state, None]
 
     def learner():
-        box[0], stats = learn(box[0], K)
+        box[0], stats = learn(box[0])
         jax.block_until_ready(stats)
 
     def train_chunk():
@@ -287,6 +330,7 @@ def measure_rows(args) -> dict:
     calls = {"ceiling": ceiling, "learner": learner, "train_chunk": train_chunk}
     if args.baseline:
         calls.update(_autodiff_calls(args, box))
+        calls.update(_plain_copy_calls(args, box, train_options()))
 
     for fn in calls.values():  # compile and warm every call
         fn()
@@ -453,7 +497,8 @@ def profile_pieces(args) -> dict:
     K = args.updates
     agent = make_agent(args.env, args.batch_size, K, _hidden(args.hidden_sizes))
     state, _ = _filled_state(agent)
-    compiled = jax.jit(agent.learn_only, static_argnums=1).lower(state, K).compile()
+    compiled = jax.jit(agent.learn_only, static_argnums=1).lower(state, K)
+    compiled = compiled.compile(train_options())
     hlo = compiled.as_text()
     sources = _hlo_sources(hlo)
     shapes = dict(re.findall(r"^\s*(?:ROOT )?%?([\w.\-]+) = (\S+) ", hlo, flags=re.M))
