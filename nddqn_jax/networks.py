@@ -112,46 +112,6 @@ def _init(key: jax.Array, sizes: tuple[int, ...], variance_scale: float) -> MLPP
     )
 
 
-# Layers whose weight has at least this many entries get `_matmul_copied_xt`'s backward;
-# smaller ones keep JAX's own, which was as fast at 64 x 64 and faster at 32 x 32.
-COPIED_XT_MIN_WEIGHT_SIZE = 128 * 128
-
-
-def _matmul(x: jax.Array, w: jax.Array) -> jax.Array:
-    """`x @ w` of one layer; the same values forward and backward for every layer."""
-    if w.shape[0] * w.shape[1] >= COPIED_XT_MIN_WEIGHT_SIZE:
-        return _matmul_copied_xt(x, w)
-    return x @ w
-
-
-@jax.custom_vjp
-def _matmul_copied_xt(x: jax.Array, w: jax.Array) -> jax.Array:
-    """`x @ w`, whose backward computes JAX's own cotangents in a form XLA's CPU backend
-    runs faster (`_copied_xt_bwd`)."""
-    return x @ w
-
-
-def _copied_xt_fwd(x: jax.Array, w: jax.Array):
-    return x @ w, (x, w)
-
-
-def _copied_xt_bwd(residuals, dy: jax.Array):
-    # dx = dy W^T, as JAX computes it. The weight gradient dW = x^T dy sums over the
-    # batch: left to XLA, the transpose folds into the dot as a contraction over the
-    # lhs's leading dimension, a form XLA's CPU backend does not hand to its YNNPACK
-    # fusion, so it ran as a plain Eigen dot at about half the rate of the forward.
-    # Materialising x^T (an [in, B] copy, behind an optimization barrier so that it is
-    # not folded back in) makes it an ordinary [in, B] x [B, out] dot: the same sum of
-    # the same products, 5-8 % less CPU time per NDDQN update of the paper network
-    # (`python -m experiments.bench learner`, BENCHMARKS.md).
-    x, w = residuals
-    x_t = jax.lax.optimization_barrier(x.reshape(-1, x.shape[-1]).T)
-    return dy @ w.T, x_t @ dy.reshape(-1, dy.shape[-1])
-
-
-_matmul_copied_xt.defvjp(_copied_xt_fwd, _copied_xt_bwd)
-
-
 def apply(
     params: MLPParams,
     x: jax.Array,
@@ -177,9 +137,9 @@ def apply(
     # matmul broadcasts over x's leading dimensions, so no vmap is needed for
     # (), [B] or [E, B] inputs.
     for layer in params[:-1]:
-        x = activation(_matmul(x, layer.w) + layer.b)
+        x = activation(x @ layer.w + layer.b)
     last = params[-1]
-    return _matmul(x, last.w) + last.b
+    return x @ last.w + last.b
 
 
 def num_params(params: MLPParams) -> int:

@@ -60,10 +60,7 @@ def test_rows_exist_with_positive_rates_and_ratio_measured_over_ceiling():
     args = _args(env="grid10", hidden_sizes="16,16", updates=16, repeats=2)
     result = learner.measure_rows(args)
     rows = {r["row"]: r for r in result["rows"]}
-    timed = [
-        "learner", "train_chunk", "learner, autodiff dW", "train_chunk, autodiff dW",
-        "learner, default copies", "train_chunk, default copies",
-    ]  # fmt: skip
+    timed = ["learner", "train_chunk", "learner, default copies", "train_chunk, default copies"]
     assert list(rows) == ["ceiling", *timed]  # on the CPU, where the copy option is in use
     ceiling = rows["ceiling"]
     assert ceiling["ratio"] == 1.0 and ceiling["gflop_per_s"] > 0
@@ -116,24 +113,3 @@ def test_pieces_from_hlo_metadata():
     assert learner.piece_of("x", ("", "/a/nddqn_jax/replay.py", "sample.<locals>.<lambda>")) == (
         "replay gather"
     )
-
-
-def test_autodiff_dw_traces_jax_own_backward_and_restores_the_custom_one():
-    # The paper network's 256 x 256 layer has the custom backward, whose copied x^T sits
-    # behind an optimization barrier in the gradient's jaxpr; under autodiff_dw the layer
-    # is a plain dot with JAX's own backward (no barrier), and afterwards the custom one
-    # is back, also when the block raises.
-    params = networks.init(jax.random.key(0), (4, 256, 256, 2))
-    x = jax.numpy.ones((3, 4))
-
-    def grad_jaxpr():
-        loss = lambda p: networks.apply(p, x).sum()  # noqa: E731
-        return str(jax.make_jaxpr(jax.grad(loss))(params))
-
-    assert "optimization_barrier" in grad_jaxpr()
-    with learner.autodiff_dw():
-        assert "optimization_barrier" not in grad_jaxpr()
-    assert "optimization_barrier" in grad_jaxpr()
-    with pytest.raises(RuntimeError), learner.autodiff_dw():
-        raise RuntimeError("inside")
-    assert "optimization_barrier" in grad_jaxpr()

@@ -223,13 +223,11 @@ def test_apply_rejects_wrong_input_width():
 
 
 @pytest.mark.parametrize("batch_shape", [(), (7,), (3, 5)])
-def test_custom_weight_gradient_matches_numpy(batch_shape):
-    # Layers of >= COPIED_XT_MIN_WEIGHT_SIZE entries run their weight gradient through a
-    # materialised x^T (`networks._copied_xt_bwd`); it must be the same gradient, for
-    # any leading batch shape, as the float64 hand derivation of sum(apply(params, x)).
+def test_gradient_matches_numpy(batch_shape):
+    # The weight, bias and input gradients of sum(apply(params, x)), for any leading
+    # batch shape, against the float64 hand derivation.
     rng = np.random.default_rng(1)
     sizes = (6, 128, 128, 3)
-    assert sizes[1] * sizes[2] >= networks.COPIED_XT_MIN_WEIGHT_SIZE > sizes[0] * sizes[1]
     params = random_params(rng, sizes)
     params = tuple(networks.Dense(p.w * 0.1, p.b) for p in params)
     x = jnp.asarray(rng.normal(size=(*batch_shape, sizes[0])), jnp.float32)
@@ -251,26 +249,3 @@ def test_custom_weight_gradient_matches_numpy(batch_shape):
         if i:
             dy = dy * (pre[i - 1] > 0)
     np.testing.assert_allclose(x_grad.reshape(-1, sizes[0]), dy, rtol=2e-5, atol=2e-4)
-
-
-def test_custom_weight_gradient_under_vmap_matches_jax_autodiff():
-    # vmapped over seeds (`nddqn_jax.train.over_seeds`): the same gradients as JAX's own
-    # backward of the plain matmul.
-    params = jax.vmap(lambda k: networks.init(k, (6, 128, 128, 3)))(
-        jax.random.split(jax.random.key(0), 2)
-    )
-    x = jax.random.normal(jax.random.key(1), (2, 9, 6))
-
-    def plain(p, x):
-        for layer in p[:-1]:
-            x = jax.nn.relu(x @ layer.w + layer.b)
-        return x @ p[-1].w + p[-1].b
-
-    def grads(fn):
-        loss = lambda p, x: jnp.sum(jnp.sin(fn(p, x)))  # noqa: E731
-        return jax.jit(jax.vmap(jax.grad(loss)))(params, x)
-
-    for got, want in zip(
-        jax.tree.leaves(grads(networks.apply)), jax.tree.leaves(grads(plain)), strict=True
-    ):
-        np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-5)

@@ -17,14 +17,11 @@ train_chunk, ceiling, ...) so that a changing load hits them alike:
   past `learning_starts` (filled by `train_chunk` warm-up calls);
 - *train_chunk*: the whole jitted `train_chunk` at one update per env step (1 env, 1
   update per iteration, K iterations), updates counted from the state;
-- with `--baseline` (the default), *learner, autodiff dW* and *train_chunk, autodiff
-  dW*: the same two on a second, identical agent traced with the network's layers as a
-  plain `x @ w`, i.e. JAX's own backward, whose weight-gradient dots XLA's CPU backend
-  runs outside its YNNPACK fusion (what `nddqn_jax.networks._copied_xt_bwd` fixes): the
-  before/after of that change, side by side; and *learner, default copies* and
-  *train_chunk, default copies*: the same two compiled without the training programs'
-  copy-insertion option (`nddqn_jax.train.CPU_COMPILER_OPTIONS`), i.e. with XLA's
-  default copies of the loop-carried buffers, where that option is in use.
+- with `--baseline` (the default), *learner, default copies* and *train_chunk, default
+  copies*: the same two on a second, identical agent compiled without the training
+  programs' copy-insertion option (`nddqn_jax.train.CPU_COMPILER_OPTIONS`), i.e. with
+  XLA's default copies of the loop-carried buffers: the before and after of that
+  option, side by side (where it is in use: the CPU backend).
 
 Every row but those compiles as training does (`nddqn_jax.train.compiler_options()`).
 
@@ -47,7 +44,6 @@ from __future__ import annotations
 
 import argparse
 import collections
-import contextlib
 import dataclasses
 import glob
 import json
@@ -94,8 +90,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--baseline",
         action=argparse.BooleanOptionalAction,
         default=True,
-        help="also time the learner with JAX's own weight-gradient dot (the network "
-        "before its custom backward), in the same rounds",
+        help="also time the learner compiled with XLA's default copy insertion (without "
+        "the training programs' option), in the same rounds",
     )
     parser.add_argument("--worker", default="", help=argparse.SUPPRESS)
 
@@ -200,44 +196,6 @@ def make_agent(env_name: str, batch_size: int, iterations: int, hidden=None):
     return dqn.make_train(dataclasses.replace(base, **fields), envs.make(env_name))
 
 
-@contextlib.contextmanager
-def autodiff_dw():
-    """While active, `nddqn_jax.networks` traces every layer as a plain `x @ w`: JAX's
-    own backward, whose weight-gradient dots XLA folds a transpose into (the network
-    before its custom backward). Only what is traced (compiled) inside it is affected;
-    a jitted function must be compiled inside it, and an agent traced outside it (jit
-    and scan cache traces by function) must not be reused."""
-    from nddqn_jax import networks
-
-    own = networks._matmul
-    networks._matmul = lambda x, w: x @ w
-    try:
-        yield
-    finally:
-        networks._matmul = own
-
-
-def _autodiff_calls(args, box) -> dict:
-    """The learner and train_chunk calls of a second, identical agent compiled under
-    `autodiff_dw`, on the same state as the other rows (a fresh agent, so that no trace
-    of the first is reused)."""
-    import jax
-
-    agent = make_agent(args.env, args.batch_size, args.updates, _hidden(args.hidden_sizes))
-    with autodiff_dw():
-        learn, chunk = _compiled(agent, box[0], args.updates, train_options())
-
-    def learner():
-        box[0], stats = learn(box[0])
-        jax.block_until_ready(stats)
-
-    def train_chunk():
-        box[0], metrics, _ = chunk(box[0])
-        jax.block_until_ready(metrics)
-
-    return {"learner, autodiff dW": learner, "train_chunk, autodiff dW": train_chunk}
-
-
 def train_options() -> dict:
     """The compile options of the training programs (`nddqn_jax.train.compiler_options`)."""
     from nddqn_jax import train
@@ -329,7 +287,6 @@ def measure_rows(args) -> dict:
 
     calls = {"ceiling": ceiling, "learner": learner, "train_chunk": train_chunk}
     if args.baseline:
-        calls.update(_autodiff_calls(args, box))
         calls.update(_plain_copy_calls(args, box, train_options()))
 
     for fn in calls.values():  # compile and warm every call

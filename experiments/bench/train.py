@@ -8,10 +8,7 @@ Compile time (first call, with the persistent cache as configured) is reported
 separately from the timed chunks, which start from the state after a warm-up chunk
 that already trains (the replay buffer is past `learning_starts`).
 `--updates-per-iteration N` sets the learner (default: the experiments' 4; E1 and grid30
-train with 2). `--dw-layout copied,autodiff` times the layers' weight-gradient backward
-both ways in one process, each on its own agent, their chunks alternating: `copied` is
-the library's (`nddqn_jax.networks`), `autodiff` JAX's own (`bench learner` has the same
-pair for the learner alone).
+train with 2).
 
 `--peers sb3,tianshou` (needs `pip install -e ".[peers]"`) instead compares our NDDQN
 with the PyTorch peers of `experiments/bench/peers.py` on each env of `--peer-envs`,
@@ -50,7 +47,6 @@ spin-wait, and 2 threads can be much slower than 1.
 from __future__ import annotations
 
 import argparse
-import contextlib
 import dataclasses
 import json
 import os
@@ -73,14 +69,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         default="auto",
         help="how several seeds share a device, comma-separated: auto (the library's "
         "choice), loop (lax.map), vmap; each gives its own rows (nddqn_jax.train.over_seeds)",
-    )
-    parser.add_argument(
-        "--dw-layout",
-        default="copied",
-        type=_dw_layout_arg,
-        help="the layers' weight-gradient backward, comma-separated: copied (the library's "
-        "custom backward, nddqn_jax.networks) and/or autodiff (JAX's own); each gives its "
-        "own rows, their timed chunks alternating",
     )
     parser.add_argument("--worker", type=int, default=0, help=argparse.SUPPRESS)
     parser.add_argument(
@@ -135,32 +123,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
 
 
-DW_LAYOUTS = ("copied", "autodiff")
-
-
-def _dw_layouts(text: str) -> list[str]:
-    """`--dw-layout`'s comma-separated list, validated."""
-    layouts = [m.strip() for m in text.split(",") if m.strip()]
-    for layout in layouts:
-        if layout not in DW_LAYOUTS:
-            raise ValueError(f"{layout!r} is not one of {', '.join(DW_LAYOUTS)}")
-    if not layouts or len(set(layouts)) != len(layouts):
-        raise ValueError(f"give one or both of {', '.join(DW_LAYOUTS)}, each at most once")
-    return layouts
-
-
-def _dw_layout_arg(text: str) -> str:
-    try:
-        return ",".join(_dw_layouts(text))
-    except ValueError as err:
-        raise argparse.ArgumentTypeError(str(err)) from None
-
-
 def _worker(args) -> dict:
     import jax
 
     import envs
-    from experiments.bench.learner import autodiff_dw
     from experiments.common import ExperimentDefaults, agent_config
     from nddqn_jax import train
     from nddqn_jax.agents import dqn
@@ -172,7 +138,7 @@ def _worker(args) -> dict:
     if args.updates_per_iteration is not None:
         fields["updates_per_iteration"] = args.updates_per_iteration
     config = dataclasses.replace(base, **fields)
-    layouts = _dw_layouts(args.dw_layout)
+    agent = dqn.make_train(config, env)
     results = []
     maps = [m.strip() for m in args.seed_map.split(",") if m.strip()]
     for m in maps:
@@ -182,53 +148,41 @@ def _worker(args) -> dict:
     for num_seeds, seed_map in settings:
         how = None if seed_map == "auto" else seed_map
         keys = train.seed_keys(0, num_seeds)
-        # Each layout gets its own agent (traces are cached by function), compiled by
-        # its first call inside its layout; the timed chunks then alternate between them.
-        boxes, compile_s = {}, {}
-        for layout in layouts:
-            agent = dqn.make_train(config, env)
-            init = jax.jit(train.over_seeds(agent.init, num_seeds))
-            state_shape = jax.eval_shape(train.over_seeds(agent.init, num_seeds), keys)
-            shardings = train._shardings(state_shape, num_seeds)
-            chunk = train.jit_over_seeds(agent.train_chunk, num_seeds, shardings, how=how)
-            state = init(keys)
-            if shardings is not None:
-                state = jax.device_put(state, shardings)
-            start = time.perf_counter()
-            with autodiff_dw() if layout == "autodiff" else contextlib.nullcontext():
-                state, metrics, _ = chunk(state)
-                jax.block_until_ready(metrics)
-            compile_s[layout] = time.perf_counter() - start
-            boxes[layout] = [chunk, state]
-        times = {layout: [] for layout in layouts}
+        init = jax.jit(train.over_seeds(agent.init, num_seeds))
+        state_shape = jax.eval_shape(train.over_seeds(agent.init, num_seeds), keys)
+        shardings = train._shardings(state_shape, num_seeds)
+        chunk = train.jit_over_seeds(agent.train_chunk, num_seeds, shardings, how=how)
+        state = init(keys)
+        if shardings is not None:
+            state = jax.device_put(state, shardings)
+        start = time.perf_counter()
+        state, metrics, _ = chunk(state)
+        jax.block_until_ready(metrics)
+        compile_s = time.perf_counter() - start
+        times = []
         for _ in range(args.chunks):
-            for layout in layouts:
-                chunk, state = boxes[layout]
-                start = time.perf_counter()
-                state, metrics, _ = chunk(state)
-                jax.block_until_ready(metrics)
-                times[layout].append(time.perf_counter() - start)
-                boxes[layout][1] = state
+            start = time.perf_counter()
+            state, metrics, _ = chunk(state)
+            jax.block_until_ready(metrics)
+            times.append(time.perf_counter() - start)
+        times.sort()
+        median = times[len(times) // 2]
         env_steps = num_seeds * config.num_envs * config.iterations_per_chunk
         updates = num_seeds * config.updates_per_iteration * config.iterations_per_chunk
-        for layout in layouts:
-            spread = sorted(times[layout])
-            median = spread[len(spread) // 2]
-            results.append(
-                {
-                    "devices": jax.device_count(),
-                    "seeds": num_seeds,
-                    "seed_map": seed_map,
-                    "dw_layout": layout,
-                    "num_envs": config.num_envs,
-                    "updates_per_iteration": config.updates_per_iteration,
-                    "first_call_s": compile_s[layout],
-                    "median_chunk_s": median,
-                    "spread_s": spread[-1] - spread[0],
-                    "env_steps_per_s": env_steps / median,
-                    "updates_per_s": updates / median,
-                }
-            )
+        results.append(
+            {
+                "devices": jax.device_count(),
+                "seeds": num_seeds,
+                "seed_map": seed_map,
+                "num_envs": config.num_envs,
+                "updates_per_iteration": config.updates_per_iteration,
+                "first_call_s": compile_s,
+                "median_chunk_s": median,
+                "spread_s": times[-1] - times[0],
+                "env_steps_per_s": env_steps / median,
+                "updates_per_s": updates / median,
+            }
+        )
     return {"rows": results}
 
 
@@ -248,7 +202,7 @@ def run(args) -> dict:
             sys.executable, "-m", "experiments.bench", "train", "--worker", "1",
             "--env", args.env, "--seeds", args.seeds, "--num-envs", str(args.num_envs),
             "--chunks", str(args.chunks), "--iterations", str(args.iterations),
-            "--seed-map", args.seed_map, "--dw-layout", args.dw_layout,
+            "--seed-map", args.seed_map,
         ]  # fmt: skip
         if args.updates_per_iteration is not None:
             cmd += ["--updates-per-iteration", str(args.updates_per_iteration)]
@@ -259,12 +213,11 @@ def run(args) -> dict:
         rows.extend(json.loads(lines[-1][len("RESULT ") :])["rows"])
     print(f"train_chunk on {args.env}: NDDQN, paper network, {args.iterations} iterations/chunk")
     print_table(
-        ["devices", "seeds", "seed map", "dW layout", "envs/seed", "updates/iter",
-         "first call s", "chunk s", "env-steps/s", "updates/s"],
+        ["devices", "seeds", "seed map", "envs/seed", "updates/iter", "first call s", "chunk s",
+         "env-steps/s", "updates/s"],
         [
-            [r["devices"], r["seeds"], r["seed_map"], r["dw_layout"], r["num_envs"],
-             r["updates_per_iteration"], r["first_call_s"], r["median_chunk_s"],
-             r["env_steps_per_s"], r["updates_per_s"]]
+            [r["devices"], r["seeds"], r["seed_map"], r["num_envs"], r["updates_per_iteration"],
+             r["first_call_s"], r["median_chunk_s"], r["env_steps_per_s"], r["updates_per_s"]]
             for r in rows
         ],
     )  # fmt: skip
