@@ -6,6 +6,7 @@
     python results/e1_default/tabulate.py session10          # session 10 (and session10_baseline)
     python results/e1_default/tabulate.py session14          # session 14, the AMD EPYC box
     python results/e1_default/tabulate.py session18          # session 18, the same box
+    python results/e1_default/tabulate.py session18b         # session 18, e030396
 
 In each folder, `seed<k>_eval.json` is the eval.json of `python -m experiments.e1 --seed
 k` (one seed per run, as a user runs the main job; k = 0..5) and `seed<k>_time.txt` the
@@ -16,7 +17,8 @@ jittered starts); `fixed_start_rule`: the same with the rule's tours from the fi
 start (`--no-eval-jitter --stop-when success=1,goals_per_leg=0.98,consecutive=2`);
 `session10`: the updates2 commands again at 9d3cac7, and `session10_baseline` the
 previous version d1f0feb interleaved with them (seeds 0-3); `session14`: the same
-commands at dfef1e0 on a 2-core AMD EPYC box; `session18`: again there, at 6f9878f. Per
+commands at dfef1e0 on a 2-core AMD EPYC box; `session18`: again there, at 6f9878f;
+`session18b`: again, at e030396 (the copy-insertion option, JAX's own backward). Per
 evaluation: the mean over the six runs' success rates with its 95 % Student-t half
 width, then the rate pooled over every episode with its 95 % Wilson interval; then where
 each run stopped and what it cost.
