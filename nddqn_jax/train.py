@@ -218,8 +218,9 @@ def over_seeds(fn: Callable, num_seeds: int, how: str | None = None) -> Callable
 # the top of every gradient update before reading them (six of the eight online
 # parameter leaves and the 87 463-float sum tree of a 50 000-slot replay), with it they
 # are updated in place. Buffers only, so every value is the same
-# (tests/test_train.py); measured on the 2-core AMD EPYC (BENCHMARKS.md, "The learner
-# at its ceiling"): the learner alone 1.12x faster, whole training chunks 1-3 %.
+# (tests/test_train.py). Measured on the 2-core AMD EPYC (BENCHMARKS.md, "The learner
+# at its ceiling", session 18): the learner alone 1.18x faster; with JAX's own
+# weight-gradient backward, E1's training chunks 1.18-1.30x at one seed per core.
 CPU_COMPILER_OPTIONS = {"xla_cpu_copy_insertion_use_region_analysis": True}
 
 

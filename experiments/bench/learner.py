@@ -196,21 +196,12 @@ def make_agent(env_name: str, batch_size: int, iterations: int, hidden=None):
     return dqn.make_train(dataclasses.replace(base, **fields), envs.make(env_name))
 
 
-def train_options() -> dict:
-    """The compile options of the training programs (`nddqn_jax.train.compiler_options`)."""
-    from nddqn_jax import train
-
-    return train.compiler_options()
-
-
-def _compiled(agent, state, num_updates: int, options: dict):
-    """(learn_only over `num_updates`, train_chunk), each compiled with `options`."""
+def _compiled_learn(agent, state, num_updates: int, options: dict):
+    """`learn_only` over `num_updates` (state donated), compiled with `options`."""
     import jax
 
     learn = jax.jit(agent.learn_only, static_argnums=1, donate_argnums=0)
-    learn = learn.lower(state, num_updates).compile(options)
-    chunk = jax.jit(agent.train_chunk, donate_argnums=0).lower(state).compile(options)
-    return learn, chunk
+    return learn.lower(state, num_updates).compile(options)
 
 
 def _plain_copy_calls(args, box, options: dict) -> dict:
@@ -223,7 +214,9 @@ def _plain_copy_calls(args, box, options: dict) -> dict:
         return {}
     plain = {name: False for name in options if "copy_insertion" in name}
     agent = make_agent(args.env, args.batch_size, args.updates, _hidden(args.hidden_sizes))
-    learn, chunk = _compiled(agent, box[0], args.updates, {**options, **plain})
+    without = {**options, **plain}
+    learn = _compiled_learn(agent, box[0], args.updates, without)
+    chunk = jax.jit(agent.train_chunk, donate_argnums=0).lower(box[0]).compile(without)
 
     def learner():
         box[0], stats = learn(box[0])
@@ -262,6 +255,8 @@ def measure_rows(args) -> dict:
     """The ceiling, learner and train_chunk rows of this process's XLA flags."""
     import jax
 
+    from nddqn_jax import train
+
     K = args.updates
     load_before = os.getloadavg()[0]
     agent = make_agent(args.env, args.batch_size, K, _hidden(args.hidden_sizes))
@@ -274,7 +269,7 @@ def measure_rows(args) -> dict:
     # The ceiling call does about the FLOPs of K updates, so all three calls are alike long.
     iterations = max(1, round(K * flops["total"] / per_iter))
     ceiling, ceiling_flops = ceiling_loop(args.batch_size, shape, iterations)
-    learn, _ = _compiled(agent, state, K, train_options())
+    learn = _compiled_learn(agent, state, K, train.compiler_options())
     box = [state, None]
 
     def learner():
@@ -287,7 +282,7 @@ def measure_rows(args) -> dict:
 
     calls = {"ceiling": ceiling, "learner": learner, "train_chunk": train_chunk}
     if args.baseline:
-        calls.update(_plain_copy_calls(args, box, train_options()))
+        calls.update(_plain_copy_calls(args, box, train.compiler_options()))
 
     for fn in calls.values():  # compile and warm every call
         fn()
@@ -451,11 +446,13 @@ def profile_pieces(args) -> dict:
     import jax
     from jax.profiler import ProfileData
 
+    from nddqn_jax import train
+
     K = args.updates
     agent = make_agent(args.env, args.batch_size, K, _hidden(args.hidden_sizes))
     state, _ = _filled_state(agent)
     compiled = jax.jit(agent.learn_only, static_argnums=1).lower(state, K)
-    compiled = compiled.compile(train_options())
+    compiled = compiled.compile(train.compiler_options())
     hlo = compiled.as_text()
     sources = _hlo_sources(hlo)
     shapes = dict(re.findall(r"^\s*(?:ROOT )?%?([\w.\-]+) = (\S+) ", hlo, flags=re.M))
