@@ -51,8 +51,12 @@ def given_options(parser: argparse.ArgumentParser, argv: list[str]) -> set[str]:
     return set(vars(namespace))
 
 
+# Options whose flag is not their dest spelled with dashes.
+FLAGS = {"capacity": "--replay-capacity"}
+
+
 def option_name(dest: str) -> str:
-    return "--" + dest.replace("_", "-")
+    return FLAGS.get(dest, "--" + dest.replace("_", "-"))
 
 
 def read_saved_options(out: Path, files: Iterable[str]) -> tuple[Path, dict[str, Any]]:

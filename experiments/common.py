@@ -41,7 +41,7 @@ RUN_OPTIONS = (
 # The DQN family's learner options (argparse dests, named as `DQNConfig`'s fields): None
 # keeps `agent_config`'s value. PPO trains with `PPOConfig`'s own and refuses them;
 # `--algo all` gives them to its DQN-family algorithms only.
-LEARNER_OPTIONS = ("learning_rate", "batch_size", "updates_per_iteration")
+LEARNER_OPTIONS = ("learning_rate", "batch_size", "updates_per_iteration", "capacity")
 RUN_OPTIONS += LEARNER_OPTIONS
 
 
@@ -116,7 +116,7 @@ def learner_options(args) -> dict[str, Any]:
     """The learner options given on the command line (`LEARNER_OPTIONS`), checked."""
     given = {name: getattr(args, name, None) for name in LEARNER_OPTIONS}
     given = {name: value for name, value in given.items() if value is not None}
-    for name, low in (("batch_size", 1), ("updates_per_iteration", 0)):
+    for name, low in (("batch_size", 1), ("updates_per_iteration", 0), ("capacity", 1)):
         if name in given and given[name] < low:
             raise ValueError(f"{cli.option_name(name)} must be >= {low}, got {given[name]}")
     rate = given.get("learning_rate")
@@ -373,7 +373,7 @@ def build_parser(
 
 
 def add_learner_options(p: argparse.ArgumentParser) -> None:
-    """--learning-rate, --batch-size, --updates-per-iteration (DQN family)."""
+    """--learning-rate, --batch-size, --updates-per-iteration, --replay-capacity (DQN family)."""
     p.add_argument(
         "--learning-rate",
         type=float,
@@ -391,6 +391,14 @@ def add_learner_options(p: argparse.ArgumentParser) -> None:
         type=int,
         default=None,
         help="gradient updates per iteration of --num-envs env steps, DQN family (default 4)",
+    )
+    p.add_argument(
+        "--replay-capacity",
+        dest="capacity",
+        type=int,
+        default=None,
+        metavar="N",
+        help="transitions the replay holds, DQN family (default 50000, the paper's)",
     )
 
 
@@ -456,7 +464,8 @@ def saved_learner(saved: dict[str, Any]) -> dict[str, Any]:
     agent = saved.get("agent", {})
     if saved.get("algo") == "ppo" or "updates_per_iteration" not in agent:
         return dict.fromkeys(LEARNER_OPTIONS)
-    return {name: agent[name] for name in LEARNER_OPTIONS}
+    # Runs written before --replay-capacity trained with the capacity their agent records.
+    return {name: agent.get(name) for name in LEARNER_OPTIONS}
 
 
 def _main(session: cli.Session, defaults, args, given: set[str], resolve) -> int:
