@@ -48,6 +48,9 @@ class EvalResult(NamedTuple):
     # generated scenes, ``scene-random``; ``info["map"]`` of a grid pool, ``num_maps > 1``);
     # None for envs without a pool.
     layout: Any = None
+    # [N] i32 steps of each episode on which `override_fn` said the acting policy
+    # overrode its network (a safety layer, `nddqn_jax.shield`); None without one.
+    overrides: Any = None
 
 
 def noisy_observation(
@@ -75,6 +78,7 @@ def make_evaluate(
     alt_reset_fn: Callable[[jax.Array], Any] | None = None,
     sees_state: bool = False,
     stop_early: bool = True,
+    override_fn: Callable[[Any, jax.Array], jax.Array] | None = None,
 ) -> Callable[..., EvalResult]:
     """Bind the evaluation of `policy_fn(params, obs [N, O]) -> [N] i32` on `env`.
 
@@ -93,6 +97,9 @@ def make_evaluate(
     `envs.lookahead`).
     `stop_early=False` steps all `max_steps` even after the last episode has ended (the
     same results, slower: the baseline of `python -m experiments.bench eval`).
+    `override_fn(params, obs [N, O]) -> [N] bool`: whether the acting policy overrode
+    its network at that observation (a safety layer); counted per episode into
+    `EvalResult.overrides`.
     """
     if num_episodes < 1:
         raise ValueError(f"num_episodes must be >= 1, got {num_episodes}")
@@ -146,6 +153,7 @@ def make_evaluate(
             jnp.full((num_episodes,), Outcome.UNFINISHED, jnp.int8),  # outcome
             path0,
             jnp.zeros((num_episodes,), jnp.int32),  # legs reached
+            jnp.zeros((num_episodes,), jnp.int32),  # steps overridden
         )
         movers0 = movers_of(state)
         shortest = state.info.get("shortest")
@@ -157,11 +165,14 @@ def make_evaluate(
             target = state.info["task"].target
 
         def step(carry, step_key):
-            state, finished, ret, length, outcome, path, legs = carry
+            state, finished, ret, length, outcome, path, legs, overrides = carry
             movers_tm1 = movers_of(state)
             seen = state if sees_state else observe(state.obs, step_key, range_noise_std)
             state = env_step(state, policy_fn(params, seen))
             running = ~finished
+            if override_fn is not None:
+                overridden = override_fn(params, seen) & running
+                overrides = overrides + overridden.astype(jnp.int32)
             ret = ret + jnp.where(running, task_reward(state.reward, state.metrics), 0.0)
             length = length + running.astype(jnp.int32)
             ends = running & (state.done > 0)
@@ -175,7 +186,8 @@ def make_evaluate(
             if movers0 is not None:
                 movers = jnp.where(ends[:, None, None], movers_tm1, movers_of(state))
                 movers = jnp.where(running[:, None, None], movers, jnp.nan)
-            return (state, finished | ends, ret, length, outcome, path, legs), pose, movers
+            carry = (state, finished | ends, ret, length, outcome, path, legs, overrides)
+            return carry, pose, movers
 
         # The loop ends once every episode has finished (or after max_steps): the steps
         # after that would change nothing that is reported, only cost time. Step t uses
@@ -204,7 +216,19 @@ def make_evaluate(
 
         loop0 = (jnp.zeros((), jnp.int32), carry0, poses0, movers_buf0)
         _, carry, poses, movers = jax.lax.while_loop(unfinished, body, loop0)
-        _, _, ret, length, outcome, path, legs = carry
-        return EvalResult(ret, length, outcome, path, poses, legs, movers, shortest, target, layout)
+        _, _, ret, length, outcome, path, legs, overrides = carry
+        return EvalResult(
+            ret,
+            length,
+            outcome,
+            path,
+            poses,
+            legs,
+            movers,
+            shortest,
+            target,
+            layout,
+            overrides if override_fn is not None else None,
+        )
 
     return evaluate

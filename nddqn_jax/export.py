@@ -45,6 +45,8 @@ from typing import Any
 
 import numpy as np
 
+from nddqn_jax import shield as shield_layer
+
 FORMAT_NAME = "nddqn-jax-policy"
 FORMAT_VERSION = 1
 ONNX_OPSET = 17
@@ -134,6 +136,7 @@ class Policy:
         }
         self.metadata["network"] = {**meta.get("network", {}), **self._network()}
         self._check_metadata()
+        self.shield_tables = _shield_tables(self.metadata)
 
     def _check_metadata(self) -> None:
         obs = self.metadata.get("observation", {})
@@ -190,8 +193,16 @@ class Policy:
     logits = q_values
 
     def act(self, obs):
-        """The greedy action: `obs [O]` -> int, `obs [N, O]` -> `[N]` int64."""
-        action = np.argmax(self.q_values(obs), axis=-1).astype(np.int64)
+        """The greedy action: `obs [O]` -> int, `obs [N, O]` -> `[N]` int64. With a
+        safety layer (`metadata["shield"]`, `nddqn_jax.shield`) the greedy action among
+        those it allows."""
+        x = self._input(obs)
+        q = self.q_values(x)
+        if self.shield_tables is None:
+            action = np.argmax(q, axis=-1)
+        else:
+            action, _ = shield_layer.shielded_action(q, x, self.shield_tables)
+        action = np.asarray(action).astype(np.int64)
         return int(action) if action.ndim == 0 else action
 
     __call__ = act
@@ -317,9 +328,18 @@ def to_onnx(policy: Policy):
         )
         if not last:
             x = _onnx_activation(nodes, inits, policy.activation, y, f"hidden{i}", i)
-    nodes.append(
-        helper.make_node("ArgMax", [out_name], [ACTION_OUTPUT], axis=1, keepdims=0, name="argmax")
-    )
+    if policy.shield_tables is None:
+        nodes.append(
+            helper.make_node(
+                "ArgMax", [out_name], [ACTION_OUTPUT], axis=1, keepdims=0, name="argmax"
+            )
+        )
+    else:
+        shield_nodes, shield_inits = shield_layer.onnx_nodes(
+            policy.shield_tables, INPUT_NAME, out_name, ACTION_OUTPUT
+        )
+        nodes += shield_nodes
+        inits += shield_inits
     obs_size, num_actions = policy.observation_size, policy.num_actions
     graph = helper.make_graph(
         nodes,
@@ -348,6 +368,20 @@ def to_onnx(policy: Policy):
     )
     onnx.checker.check_model(model)
     return model
+
+
+def _shield_tables(metadata: Mapping[str, Any]):
+    """The safety layer's tables of a policy whose metadata has a "shield" entry (the
+    `ShieldConfig` fields), else None."""
+    spec = metadata.get("shield")
+    if spec is None:
+        return None
+    try:
+        config = shield_layer.ShieldConfig(**spec)
+        robot = shield_layer.description_from_metadata(dict(metadata))
+    except (KeyError, TypeError, ValueError) as err:
+        raise PolicyError(f"the metadata's shield entry is not usable: {err}") from err
+    return shield_layer.make_tables(robot, config)
 
 
 def _onnx_activation(nodes, inits, activation: str, x: str, y: str, i: int) -> str:
@@ -414,6 +448,7 @@ class OnnxPolicy(Policy):
         self._input_name = inputs[0].name
         self._output_names = [o.name for o in self.session.get_outputs()]
         self._check_metadata()
+        self.shield_tables = _shield_tables(self.metadata)  # applied inside the graph
 
     @property
     def observation_size(self) -> int:

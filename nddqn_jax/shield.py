@@ -1,0 +1,252 @@
+"""A sensor-only safety layer over a discrete policy: mask the actions whose arc runs
+into what the range sensors see.
+
+The layer reads nothing but the current observation's ranges (the first ``S`` entries,
+``ranges / max_range``; docs/observation.md) and the robot's own description (sensor
+angles, body radius, each action's ``(v, ω)``). For each action it predicts the arc the
+robot drives when it holds that action for ``horizon`` seconds, sampled at
+``num_points`` times ``t_k = k horizon / K`` (``k = 1..K``), in the robot's frame, and
+measures its clearance to every observed hit point ``p_j = r_j (cos φ_j, sin φ_j)``
+(a beam that reads ``max_range`` saw nothing and is ignored):
+
+    clearance(a) = min_{k, j} ( |q_{a,k} - p_j| - radius - obstacle_speed * t_k )
+
+The ``obstacle_speed * t_k`` term allows for the hit point moving straight at the
+robot at up to ``obstacle_speed`` m/s (a moving obstacle the sensors cannot tell from
+a wall). An action is *allowed* when its clearance is at least ``margin``; the layer
+acts greedily among the allowed actions (the first index on a tie, as ``argmax``) and,
+when none is allowed, takes the action with the most clearance. With no hit point at
+all every action is allowed and the policy's own choice stands.
+
+The same arithmetic runs in JAX (training and evaluation, ``clearance(..., xp=jnp)``),
+in numpy (``nddqn_jax.export.Policy``, no JAX) and as ONNX nodes (``onnx_nodes``), so an
+exported policy takes the same actions as the evaluated one (tests/test_shield.py).
+This module imports numpy only; the caller passes ``jax.numpy`` as ``xp``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Any, NamedTuple
+
+import numpy as np
+
+# Clearance of an action when no beam returned anything (metres): larger than any
+# clearance a hit could give, so the policy's own choice stands.
+NO_HIT = 1.0e3
+# A normalised range at or above this is a beam that saw nothing.
+NO_RETURN = 1.0 - 1.0e-6
+
+
+@dataclasses.dataclass(frozen=True)
+class ShieldConfig:
+    """The safety layer's prediction (module docstring).
+
+    Attributes:
+      horizon: seconds each action's arc is predicted for (held constant).
+      num_points: sample times along that arc.
+      margin: metres of clearance an action must keep to be allowed.
+      obstacle_speed: m/s at which a hit point may approach the robot.
+    """
+
+    horizon: float = 1.0
+    num_points: int = 8
+    margin: float = 0.05
+    obstacle_speed: float = 0.4
+
+    def __post_init__(self):
+        checks = (
+            (
+                math.isfinite(self.horizon) and self.horizon > 0,
+                f"horizon must be > 0 s, got {self.horizon}",
+            ),
+            (
+                isinstance(self.num_points, int) and self.num_points >= 1,
+                f"num_points must be an int >= 1, got {self.num_points!r}",
+            ),
+            (
+                math.isfinite(self.margin),
+                f"margin must be a finite number of metres, got {self.margin}",
+            ),
+            (
+                math.isfinite(self.obstacle_speed) and self.obstacle_speed >= 0,
+                f"obstacle_speed must be >= 0 m/s, got {self.obstacle_speed}",
+            ),
+        )
+        for ok, message in checks:
+            if not ok:
+                raise ValueError(message)
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+
+class ShieldTables(NamedTuple):
+    """What the layer precomputes for one robot (float32 numpy arrays).
+
+    dirs: ``[S, 2]`` unit vectors of the beams in the robot frame; arc: ``[A, K, 2]``
+    the predicted positions of each action; allowance: ``[K]`` ``radius +
+    obstacle_speed * t_k``; max_range: metres; margin: metres.
+    """
+
+    dirs: np.ndarray
+    arc: np.ndarray
+    allowance: np.ndarray
+    max_range: float
+    margin: float
+
+    @property
+    def num_sensors(self) -> int:
+        return int(self.dirs.shape[0])
+
+
+def arc_points(speeds, omegas, times) -> np.ndarray:
+    """``[A, K, 2]`` float64 positions in the robot frame (x ahead, y left) after holding
+    action ``a`` = ``(speeds[a], omegas[a])`` for each of ``times [K]`` seconds from
+    the origin: the exact arc ``(v/ω sin ωt, v/ω (1 - cos ωt))``, a line when ω = 0."""
+    v = np.asarray(speeds, np.float64)[:, None]
+    w = np.asarray(omegas, np.float64)[:, None]
+    t = np.asarray(times, np.float64)[None, :]
+    turning = np.abs(w) > 1e-9
+    safe_w = np.where(turning, w, 1.0)
+    x = np.where(turning, v / safe_w * np.sin(safe_w * t), v * t)
+    y = np.where(turning, v / safe_w * (1.0 - np.cos(safe_w * t)), 0.0)
+    return np.stack([x, y], axis=-1)
+
+
+def make_tables(robot, config: ShieldConfig) -> ShieldTables:
+    """The tables of ``robot`` (anything with ``sensor_angles``, ``max_range``,
+    ``radius``, ``action_speeds`` and ``omegas``: an ``envs.robot.RobotConfig``, or the
+    same fields from an exported policy's metadata) under ``config``."""
+    angles = np.asarray(robot.sensor_angles, np.float64)
+    times = config.horizon * np.arange(1, config.num_points + 1) / config.num_points
+    return ShieldTables(
+        dirs=np.stack([np.cos(angles), np.sin(angles)], axis=-1).astype(np.float32),
+        arc=arc_points(robot.action_speeds, robot.omegas, times).astype(np.float32),
+        allowance=(robot.radius + config.obstacle_speed * times).astype(np.float32),
+        max_range=float(robot.max_range),
+        margin=float(config.margin),
+    )
+
+
+def clearance(obs, tables: ShieldTables, xp=np):
+    """``obs [..., O]`` -> ``[..., A]`` float32 predicted clearance of each action
+    (metres; ``NO_HIT`` where no beam returned)."""
+    ranges = obs[..., : tables.num_sensors]  # [..., S] in [0, 1]
+    hits = (ranges * tables.max_range)[..., :, None] * xp.asarray(tables.dirs)  # [..., S, 2]
+    diff = xp.asarray(tables.arc)[:, :, None, :] - hits[..., None, None, :, :]  # [..., A, K, S, 2]
+    dist = xp.sqrt(xp.sum(diff * diff, axis=-1)) - xp.asarray(tables.allowance)[:, None]
+    seen = (ranges < NO_RETURN)[..., None, None, :]
+    dist = xp.where(seen, dist, xp.asarray(NO_HIT, dist.dtype))
+    return xp.min(dist, axis=(-2, -1)).astype(xp.float32)
+
+
+def select(q_values, clear, margin: float, xp=np):
+    """``(action [...] int32, overridden [...] bool)``: the greedy action among those
+    with ``clear >= margin`` (first index on a tie), the most-clearance action when
+    none is; overridden where that differs from the plain argmax of ``q_values``."""
+    allowed = clear >= margin
+    masked = xp.where(allowed, q_values, xp.asarray(-np.inf, q_values.dtype))
+    action = xp.where(
+        xp.any(allowed, axis=-1), xp.argmax(masked, axis=-1), xp.argmax(clear, axis=-1)
+    ).astype(xp.int32)
+    return action, action != xp.argmax(q_values, axis=-1).astype(xp.int32)
+
+
+def shielded_action(q_values, obs, tables: ShieldTables, xp=np):
+    """``select(q_values, clearance(obs))``: ``(action, overridden)``."""
+    return select(q_values, clearance(obs, tables, xp), tables.margin, xp)
+
+
+def make_policy_fns(values_fn, tables: ShieldTables):
+    """``(act, overridden)`` for jitted JAX code: ``act(params, obs [..., O]) -> [...]``
+    int32, the shielded greedy action over ``values_fn(params, obs) [..., A]``, and
+    ``overridden(params, obs) -> [...]`` bool, whether it differs from the argmax."""
+    import jax.numpy as jnp
+
+    def act(params, obs):
+        return shielded_action(values_fn(params, obs), obs, tables, jnp)[0]
+
+    def overridden(params, obs):
+        return shielded_action(values_fn(params, obs), obs, tables, jnp)[1]
+
+    return act, overridden
+
+
+class RobotDescription(NamedTuple):
+    """The robot fields ``make_tables`` reads, rebuilt from an exported policy's
+    metadata (``description_from_metadata``)."""
+
+    sensor_angles: tuple[float, ...]
+    max_range: float
+    radius: float
+    action_speeds: tuple[float, ...]
+    omegas: tuple[float, ...]
+
+
+def description_from_metadata(metadata: dict[str, Any]) -> RobotDescription:
+    """The robot of an exported policy (``nddqn_jax.export`` metadata)."""
+    obs, actions, robot = metadata["observation"], metadata["actions"], metadata["robot"]
+    return RobotDescription(
+        sensor_angles=tuple(float(a) for a in obs["sensor_angles_rad"]),
+        max_range=float(obs["max_range"]),
+        radius=float(robot["radius"]),
+        action_speeds=tuple(float(a["v"]) for a in actions),
+        omegas=tuple(float(a["omega"]) for a in actions),
+    )
+
+
+def onnx_nodes(tables: ShieldTables, obs: str, q_values: str, action: str):
+    """``(nodes, initializers)`` that compute ``shielded_action`` in an ONNX graph
+    (opset 17) from tensors ``obs [N, O]`` and ``q_values [N, A]`` into ``action [N]``
+    int64."""
+    from onnx import helper, numpy_helper
+
+    def const(name, value, dtype=np.float32):
+        return numpy_helper.from_array(np.asarray(value, dtype), f"shield_{name}")
+
+    s = tables.num_sensors
+    inits = [
+        const("starts", [0], np.int64),
+        const("ends", [s], np.int64),
+        const("axes", [1], np.int64),
+        const("max_range", tables.max_range),
+        const("dirs", tables.dirs),
+        const("arc", tables.arc[:, :, None, :]),  # [A, K, 1, 2]
+        const("allowance", tables.allowance[:, None]),  # [K, 1]
+        const("no_return", NO_RETURN),
+        const("no_hit", NO_HIT),
+        const("margin", tables.margin),
+        const("neg_inf", -np.inf),
+        const("sum_axes", [-1], np.int64),
+        const("hit_shape", [-1, 1, 1, s, 2], np.int64),
+        const("seen_axes", [1, 2], np.int64),
+    ]
+    n = "shield_"
+    nodes = [
+        helper.make_node("Slice", [obs, n + "starts", n + "ends", n + "axes"], [n + "ranges"]),
+        helper.make_node("Mul", [n + "ranges", n + "max_range"], [n + "metres"]),
+        helper.make_node("Unsqueeze", [n + "metres", n + "sum_axes"], [n + "metres_col"]),
+        helper.make_node("Mul", [n + "metres_col", n + "dirs"], [n + "hits"]),  # [N, S, 2]
+        helper.make_node("Reshape", [n + "hits", n + "hit_shape"], [n + "hits5"]),
+        helper.make_node("Sub", [n + "arc", n + "hits5"], [n + "diff"]),  # [N, A, K, S, 2]
+        helper.make_node("Mul", [n + "diff", n + "diff"], [n + "sq"]),
+        helper.make_node("ReduceSum", [n + "sq", n + "sum_axes"], [n + "sq_sum"], keepdims=0),
+        helper.make_node("Sqrt", [n + "sq_sum"], [n + "norm"]),
+        helper.make_node("Sub", [n + "norm", n + "allowance"], [n + "dist"]),  # [N, A, K, S]
+        helper.make_node("Less", [n + "ranges", n + "no_return"], [n + "seen"]),  # [N, S]
+        helper.make_node("Unsqueeze", [n + "seen", n + "seen_axes"], [n + "seen4"]),
+        helper.make_node("Where", [n + "seen4", n + "dist", n + "no_hit"], [n + "dist_seen"]),
+        helper.make_node("ReduceMin", [n + "dist_seen"], [n + "clear"], axes=[2, 3], keepdims=0),
+        helper.make_node("Less", [n + "clear", n + "margin"], [n + "blocked"]),
+        helper.make_node("Not", [n + "blocked"], [n + "allowed"]),
+        helper.make_node("Where", [n + "allowed", q_values, n + "neg_inf"], [n + "masked"]),
+        helper.make_node("ArgMax", [n + "masked"], [n + "greedy"], axis=1, keepdims=0),
+        helper.make_node("ArgMax", [n + "clear"], [n + "clearest"], axis=1, keepdims=0),
+        helper.make_node("Cast", [n + "allowed"], [n + "allowed_f"], to=1),
+        helper.make_node("ReduceMax", [n + "allowed_f"], [n + "any_f"], axes=[1], keepdims=0),
+        helper.make_node("Cast", [n + "any_f"], [n + "any"], to=9),
+        helper.make_node("Where", [n + "any", n + "greedy", n + "clearest"], [action]),
+    ]
+    return nodes, inits
