@@ -78,6 +78,9 @@ class SceneLayout:
       num_movers: moving capsules (0 for E1, 2 for E2).
       mover_starts: their positions in the MJCF and for ``ranges_at`` (episodes draw
         fresh ones); one per mover.
+      num_static_movers: how many of the movers (the last ones) stand still wherever an
+        episode draws them: clutter of the movers' size at unmapped places (0..num_movers;
+        ``"bounce"`` only).
       mover_radius: their radius in metres; mover_speed: their speed in m/s.
       mover_motion: ``"bounce"`` (random start and direction each episode, bouncing
         off walls and boxes) or ``"patrol"`` (back and forth along ``mover_patrols``).
@@ -94,6 +97,7 @@ class SceneLayout:
     waypoints: tuple[Point, ...] = E1_WAYPOINTS
     num_movers: int = 0
     mover_starts: tuple[Point, ...] = ()
+    num_static_movers: int = 0
     mover_radius: float = 0.25
     mover_speed: float = 0.4
     mover_motion: str = "bounce"
@@ -121,6 +125,19 @@ class SceneLayout:
             raise ValueError(
                 f"mover_starts must give one point per mover ({self.num_movers}), "
                 f"got {len(self.mover_starts)}"
+            )
+        if not (isinstance(self.num_static_movers, int) and 0 <= self.num_static_movers):
+            raise ValueError(
+                f"num_static_movers must be an int >= 0, got {self.num_static_movers!r}"
+            )
+        if self.num_static_movers > self.num_movers:
+            raise ValueError(
+                f"num_static_movers ({self.num_static_movers}) must be <= num_movers "
+                f"({self.num_movers})"
+            )
+        if self.num_static_movers and self.mover_motion != "bounce":
+            raise ValueError(
+                "num_static_movers needs mover_motion 'bounce' (movers drawn at random)"
             )
         if self.mover_radius <= 0:
             raise ValueError(f"mover_radius must be > 0, got {self.mover_radius}")

@@ -280,10 +280,10 @@ class RandomSceneEnv(MjxSceneEnv):
             robot.max_range, mover_xy, self.layout.mover_radius,
         )  # fmt: skip
 
-    def _next_target(self, scene, key, task, pose):
+    def _next_target(self, scene, key, task, pose, standing=None):
         if self.config.task == "random-pairs":
             return task.target  # one leg: reaching it ends the episode
-        return super()._next_target(scene, key, task, pose)
+        return super()._next_target(scene, key, task, pose, standing)
 
     def _choice(self, key: jax.Array, layout=None) -> dict:
         """The episode's ``layout`` (and, random-pairs, ``pair`` and ``shortest``) drawn
@@ -316,7 +316,7 @@ class RandomSceneEnv(MjxSceneEnv):
                 pose = self._random_pose(scene, pose_key, heading_key)
             pose = jnp.asarray(pose, jnp.float32)
             target = self._first_target(scene, target_key, pose)
-        movers = self._episode_movers(scene, mover_key, pose, movers)
+        movers = self._episode_movers(scene, mover_key, pose, target, movers)
         ranges = self._ranges(scene, pose, movers.pos)
         robot_state, obs = rb.robot_reset(config.robot, pose, target, noise_key, lambda _: ranges)
         task = fresh_task(target, config.num_legs)

@@ -67,7 +67,7 @@ from experiments.defaults import (
 # observation must keep the policy's size). Everything else is the run's own.
 POLICY_OPTIONS = {"policy_from", "out", "quick", "devices", "no_progress", "mode", "env",
                   *(o for o in robot_options.OPTIONS
-                    if o not in ("mover_speed", "train_movers"))}  # fmt: skip
+                    if o not in ("mover_speed", *robot_options.TRAIN_ONLY))}  # fmt: skip
 # The defaults the help shows for the options that follow --env.
 HELP_DEFAULTS = {
     "env": f"default {DEFAULTS.env}; or {', '.join(f'grid{n}-random' for n in GRID_BUDGETS)}",

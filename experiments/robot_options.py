@@ -22,8 +22,10 @@ from typing import Any
 # The options of this module, as `argparse` dests (all default to None: the env's own).
 OPTIONS = (
     "range_frames", "action_duration", "rays", "fan", "action_set", "mover_speed",
-    "train_movers",
+    "train_movers", "train_clutter",
 )  # fmt: skip
+# The options that change the training env only (config.json's train_only_overrides).
+TRAIN_ONLY = ("train_movers", "train_clutter")
 FANS = ("front", "360")
 ACTION_SETS = ("paper", "paper-stop")
 
@@ -91,6 +93,15 @@ def add_options(parser: argparse.ArgumentParser, own: dict[str, Any] | None = No
         help="train among M bouncing cylinders instead of the scene's own (e2, e2-static); "
         "every evaluation keeps the scene's (E2: 2)",
     )
+    parser.add_argument(
+        "--train-clutter",
+        type=int,
+        default=None,
+        metavar="C",
+        help="train with C more cylinders of the movers' size standing still at random "
+        "places each episode, clear of the robot and its targets (e1, e2, e2-static); "
+        "every evaluation keeps the scene's own obstacles",
+    )
 
 
 def sensor_angles(rays: int, fan: str = "front") -> tuple[float, ...]:
@@ -115,7 +126,7 @@ def env_overrides(args: argparse.Namespace, env_name: str) -> dict[str, Any]:
     from envs import robot as rb
     from envs.layouts import E2_FAMILY
 
-    given = {name: getattr(args, name, None) for name in OPTIONS if name != "train_movers"}
+    given = {name: getattr(args, name, None) for name in OPTIONS if name not in TRAIN_ONLY}
     overrides: dict[str, Any] = {}
     if all(value is None for value in given.values()):
         return overrides
@@ -163,24 +174,38 @@ def env_overrides(args: argparse.Namespace, env_name: str) -> dict[str, Any]:
 
 def train_overrides(args: argparse.Namespace, env_name: str) -> dict[str, Any]:
     """The training env's own overrides: `--train-movers M` gives the scene's layout M
-    movers (`num_movers`, and M start points spread over its free space: every episode
-    draws fresh positions, these only place the MJCF's capsules). Empty without it.
+    bouncing movers and `--train-clutter C` C more that stand still
+    (`num_movers`, `num_static_movers`, and one start point per mover spread over its
+    free space: every episode draws fresh positions, these only place the MJCF's
+    capsules). Empty without either.
 
-    Raises ValueError for M < 1 or a scene without bouncing or standing movers."""
+    Raises ValueError for M < 1, C < 0 or a scene whose movers are not drawn at random."""
     count = getattr(args, "train_movers", None)
-    if count is None:
+    clutter = getattr(args, "train_clutter", None)
+    if count is None and not clutter:
         return {}
     from envs.layouts import E2_FAMILY, get_layout
 
-    if env_name not in E2_FAMILY or env_name == "e2-patrol":
+    if count is not None and (env_name not in E2_FAMILY or env_name == "e2-patrol"):
         raise ValueError(
             f"--train-movers needs e2 or e2-static (movers drawn at random places), got --env "
             f"{env_name}"
             + ("; e2-patrol's movers follow fixed segments" if env_name == "e2-patrol" else "")
         )
-    if count < 1:
+    if count is not None and count < 1:
         raise ValueError(f"--train-movers must be >= 1, got {count}")
+    if clutter is not None and clutter < 0:
+        raise ValueError(f"--train-clutter must be >= 0, got {clutter}")
+    if clutter and env_name not in ("e1", "e2", "e2-static"):
+        raise ValueError(
+            f"--train-clutter needs e1, e2 or e2-static (a scene whose movers are drawn at "
+            f"random places), got --env {env_name}"
+        )
     layout = get_layout(env_name)
+    total = (layout.num_movers if count is None else count) + (clutter or 0)
     points = layout.free_points(1.0)
-    picks = [points[(k * len(points)) // count] for k in range(count)]
-    return {"num_movers": count, "mover_starts": tuple(tuple(map(float, p)) for p in picks)}
+    picks = [points[(k * len(points)) // total] for k in range(total)]
+    out = {"num_movers": total, "mover_starts": tuple(tuple(map(float, p)) for p in picks)}
+    if clutter:
+        out["num_static_movers"] = clutter
+    return out

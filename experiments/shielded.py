@@ -88,10 +88,10 @@ def row(name: str, env, results, shield: dict | None) -> dict[str, Any]:
 
 def evaluate_run(run_dir: Path, configs, episodes: int | None, random_goals: bool):
     """`{"main": [rows], "random_goals": [rows]}`: learned-only, then each of `configs`."""
-    import envs
     import jax
     import numpy as np
 
+    import envs
     from experiments import report
     from experiments.export import load_agent, read_run, run_robot, run_seeds
     from nddqn_jax import shield as shield_layer

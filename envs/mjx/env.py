@@ -348,18 +348,39 @@ class MjxSceneEnv(episode.RobotEnv):
 
     # -- episode pieces ----------------------------------------------------------
 
-    def _draw_point(self, key: jax.Array, table: PointTable, away_from: jax.Array, min_dist):
-        """A point of ``table`` at least ``min_dist`` from ``away_from [2]``.
+    def _draw_point(
+        self,
+        key: jax.Array,
+        table: PointTable,
+        away_from: jax.Array,
+        min_dist,
+        avoid: jax.Array | None = None,
+    ):
+        """A point of ``table`` at least ``min_dist`` from ``away_from [2]`` and, when
+        ``avoid [P, 2]`` is given, at least ``clutter_gap`` from each of its points.
 
-        Sixteen candidates; the first far enough wins, else the farthest (so the draw
-        never loops and never fails).
+        Sixteen candidates; the first that keeps both distances wins, else the one
+        that keeps them best (so the draw never loops and never fails).
         """
         idx = jax.random.randint(key, (16,), 0, table.count)
         cand = table.points[idx]
-        dist = jnp.linalg.norm(cand - away_from[None, :], axis=-1)
-        ok = dist >= min_dist
-        pick = jnp.where(jnp.any(ok), jnp.argmax(ok), jnp.argmax(dist))
+        gap = jnp.linalg.norm(cand - away_from[None, :], axis=-1) - min_dist
+        if avoid is not None and avoid.shape[0]:
+            near = jnp.linalg.norm(cand[:, None, :] - avoid[None, :, :], axis=-1)
+            gap = jnp.minimum(gap, jnp.min(near, axis=-1) - self.clutter_gap)
+        ok = gap >= 0
+        pick = jnp.where(jnp.any(ok), jnp.argmax(ok), jnp.argmax(gap))
         return cand[pick]
+
+    @property
+    def clutter_gap(self) -> float:
+        """Centre distance kept between a standing mover and a target: the target's
+        clearance from obstacles (``goal_clearance``) plus the mover's radius."""
+        return self.config.goal_clearance + self.layout.mover_radius
+
+    def _static_movers(self, movers: MoverState) -> jax.Array:
+        """``[C, 2]`` centres of the movers that stand still (``num_static_movers``)."""
+        return movers.pos[self.num_movers - self.layout.num_static_movers :]
 
     def _random_pose(self, scene: SceneArrays, xy_key: jax.Array, heading_key: jax.Array):
         """A random start pose ``[3]``: a point of the goal table, a uniform heading."""
@@ -368,7 +389,12 @@ class MjxSceneEnv(episode.RobotEnv):
         heading = jax.random.uniform(heading_key, (), jnp.float32, -jnp.pi, jnp.pi)
         return jnp.concatenate([xy, heading[None]])
 
-    def _new_movers(self, scene: SceneArrays, key: jax.Array, robot_xy: jax.Array) -> MoverState:
+    def _new_movers(
+        self, scene: SceneArrays, key: jax.Array, robot_xy: jax.Array, target: jax.Array
+    ) -> MoverState:
+        """Movers at random free places at least ``mover_start_distance`` from the robot;
+        those that stand still (``num_static_movers``) also ``clutter_gap`` from the
+        first ``target [2]`` and, on the tour, from every tour point."""
         if self.num_movers == 0:
             empty = jnp.zeros((0, 2), jnp.float32)
             return MoverState(empty, empty)
@@ -376,23 +402,35 @@ class MjxSceneEnv(episode.RobotEnv):
             return self._new_patrol(key, robot_xy)
         pos_key, dir_key = jax.random.split(key)
         keys = jax.random.split(pos_key, self.num_movers)
-        pos = jax.vmap(
-            lambda k: self._draw_point(
-                k, scene.mover_table, robot_xy, self.config.mover_start_distance
-            )
-        )(keys)
+        num_static = self.layout.num_static_movers
+        num_moving = self.num_movers - num_static
+        start_distance = self.config.mover_start_distance
+        pos = jax.vmap(lambda k: self._draw_point(k, scene.mover_table, robot_xy, start_distance))(
+            keys[:num_moving]
+        )
+        if num_static:
+            keep_clear = target[None, :]
+            if self.config.task == "tour":
+                keep_clear = jnp.concatenate([keep_clear, self._tour], axis=0)
+            standing = jax.vmap(
+                lambda k: self._draw_point(
+                    k, scene.mover_table, robot_xy, start_distance, keep_clear
+                )
+            )(keys[num_moving:])
+            pos = jnp.concatenate([pos, standing], axis=0)
         heading = jax.random.uniform(dir_key, (self.num_movers,), jnp.float32, -jnp.pi, jnp.pi)
-        speed = self.layout.mover_speed
-        vel = speed * jnp.stack([jnp.cos(heading), jnp.sin(heading)], axis=-1)
+        speed = jnp.where(jnp.arange(self.num_movers) < num_moving, self.layout.mover_speed, 0.0)
+        vel = speed[:, None] * jnp.stack([jnp.cos(heading), jnp.sin(heading)], axis=-1)
         return MoverState(pos.astype(jnp.float32), vel.astype(jnp.float32))
 
     def _episode_movers(
-        self, scene: SceneArrays, key: jax.Array, pose: jax.Array, movers=None
+        self, scene: SceneArrays, key: jax.Array, pose: jax.Array, target: jax.Array, movers=None
     ) -> MoverState:
         """The movers an episode starts with: ``movers`` as f32 ``[M, 2]`` arrays when
-        given, else fresh ones drawn from ``key`` away from ``pose``."""
+        given, else fresh ones drawn from ``key`` away from ``pose`` (and the standing
+        ones from the first ``target``)."""
         if movers is None:
-            return self._new_movers(scene, key, pose[:2])
+            return self._new_movers(scene, key, pose[:2], target)
         return MoverState(
             jnp.asarray(movers.pos, jnp.float32).reshape(self.num_movers, 2),
             jnp.asarray(movers.vel, jnp.float32).reshape(self.num_movers, 2),
@@ -433,11 +471,20 @@ class MjxSceneEnv(episode.RobotEnv):
         return self._draw_point(key, scene.goal_table, pose[:2], self.config.min_goal_distance)
 
     def _next_target(
-        self, scene: SceneArrays, key: jax.Array, task: TaskState, pose: jax.Array
+        self,
+        scene: SceneArrays,
+        key: jax.Array,
+        task: TaskState,
+        pose: jax.Array,
+        standing: jax.Array | None = None,
     ) -> jax.Array:
+        """The target after ``task``'s current one; a random one keeps ``clutter_gap``
+        from the ``standing [C, 2]`` movers."""
         if self.config.task == "tour":
             return self._tour[jnp.minimum(task.leg + 1, self._tour.shape[0] - 1)]
-        return self._draw_point(key, scene.goal_table, pose[:2], self.config.min_goal_distance)
+        return self._draw_point(
+            key, scene.goal_table, pose[:2], self.config.min_goal_distance, standing
+        )
 
     def _physics_data(self, scene: SceneArrays, pose: jax.Array, movers: MoverState) -> mjx.Data:
         data = self._data_template
@@ -492,7 +539,7 @@ class MjxSceneEnv(episode.RobotEnv):
         else:
             pose = self._random_pose(scene, pose_key, heading_key)
         target = self._first_target(scene, target_key, pose)
-        movers = self._episode_movers(scene, mover_key, pose, movers)
+        movers = self._episode_movers(scene, mover_key, pose, target, movers)
         if at_start:
             ranges = self._start_static_ranges
             if self.num_movers:
@@ -629,10 +676,12 @@ class MjxSceneEnv(episode.RobotEnv):
         task: TaskState,
         key: jax.Array,
         length_tm1: jax.Array,
+        movers: MoverState,
     ):
         """Turn ``robot_step``'s "target reached" into the task's leg switch or success.
 
-        ``length_tm1``: ``[]`` f32 path length before the step (for the leg's length).
+        ``length_tm1``: ``[]`` f32 path length before the step (for the leg's length);
+        ``movers``: where they are now (a next target keeps clear of the standing ones).
         At a switch the shaping term's ``Φ(s')`` becomes the new target's
         (``robot.continue_after_waypoint``); the returned ``out`` carries it.
         """
@@ -651,7 +700,7 @@ class MjxSceneEnv(episode.RobotEnv):
         ).astype(jnp.int32)
         metrics = metrics._replace(outcome=outcome)
         pose = out.state.pose
-        next_target = self._next_target(scene, key, task, pose)
+        next_target = self._next_target(scene, key, task, pose, self._static_movers(movers))
         target = jnp.where(advance, next_target, task.target)
         out = rb.continue_after_waypoint(
             config.reward, out, rb.target_distance(pose, target), advance
@@ -714,7 +763,7 @@ class MjxSceneEnv(episode.RobotEnv):
             )
             data = None
         out, robot_state, obs, task, legs, success, advance, terminated, truncated = (
-            self._advance_task(scene, out, task, task_key, robot_state.metrics.path_length)
+            self._advance_task(scene, out, task, task_key, robot_state.metrics.path_length, movers)
         )
         done = terminated | truncated
         metrics = episode.step_metrics(
