@@ -36,7 +36,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("run_dir", help="a finished run's directory (its config.json, checkpoints/)")
     p.add_argument("--margin", type=float, nargs="+", default=[0.05], metavar="M",
-                   help="metres of predicted clearance an action must keep (default 0.05)")  # fmt: skip
+                   help="metres of clearance an action must keep (default 0.05)")  # fmt: skip
     p.add_argument("--horizon", type=float, nargs="+", default=[1.0], metavar="S",
                    help="seconds each action's arc is predicted for (default 1)")  # fmt: skip
     p.add_argument("--obstacle-speed", type=float, nargs="+", default=[0.4], metavar="V",
@@ -160,7 +160,8 @@ def markdown(run_dir: Path, tables: dict[str, list]) -> str:
                 f"| {r['name']} | {s.get('horizon', '')} | {s.get('margin', '')} | "
                 f"{s.get('obstacle_speed', '')} | "
                 f"{r['successes'] / r['episodes']:.3f} {_interval(r['success_wilson95'])} | "
-                f"{r['legs_reached'] / r['legs_attempted']:.3f} {_interval(r['per_leg_wilson95'])} | "
+                f"{r['legs_reached'] / r['legs_attempted']:.3f} "
+                f"{_interval(r['per_leg_wilson95'])} | "
                 f"{c.get('static', '')} | {c.get('mover_seen', '')} | {c.get('mover_unseen', '')} "
                 f"| {r['timeouts']} | {share} |"
             )
