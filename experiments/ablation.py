@@ -209,7 +209,7 @@ def write_tables(
 def build_parser() -> argparse.ArgumentParser:
     from nddqn_jax.presets import PRESETS
 
-    p = argparse.ArgumentParser(
+    p = cli.Parser(
         prog="python -m experiments.ablation",
         description=__doc__.split("\n\n")[0],
         formatter_class=cli.HelpFormatter,

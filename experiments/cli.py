@@ -9,6 +9,9 @@ Every CLI (`e1`, `e2`, `grid`, `ablation`) runs its body inside `run_cli`, which
   A second signal stops at once, with the same message and code.
 - maps the other ways a run stops to one line and an exit code: a bad option or input
   (`ValueError`, `FileNotFoundError`, `CheckpointError`) 2, a non-finite loss 3.
+  Command-line errors that argparse finds (an unknown option, an invalid choice, a
+  missing value) are one line too, with the closest option or choice when one is near
+  (`Parser`), instead of the usage block.
 - prints warnings as one line (`warning: ...`), without their source line.
 
 `--resume --out DIR` continues a run with the options it was started with: they are
@@ -20,6 +23,7 @@ one-line error naming the option (`resume_options`).
 from __future__ import annotations
 
 import argparse
+import difflib
 import json
 import sys
 import warnings
@@ -35,6 +39,75 @@ class HelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
         if action.default is None or action.default is False:
             return action.help
         return super()._get_help_string(action)
+
+
+def closest(word: str, candidates: Iterable[str], strip: str = "") -> str | None:
+    """The candidate `word` most likely misspells, or None when none is close.
+
+    difflib's close matches (compared without the leading `strip` characters, so that
+    `--` alone does not make two options alike), the fewest edits first and, among
+    those, one of `word`'s length (`--seedz`: `--seeds` before `--seed`).
+    """
+    by_name = {candidate.lstrip(strip): candidate for candidate in candidates}
+    name = word.lstrip(strip)
+    close = difflib.get_close_matches(name, list(by_name), n=5)
+    if not close:
+        return None
+    best = min(close, key=lambda c: (_edits(name, c), abs(len(c) - len(name))))
+    return by_name[best]
+
+
+def _edits(a: str, b: str) -> int:
+    """Levenshtein distance: insertions, deletions and substitutions from `a` to `b`."""
+    row = list(range(len(b) + 1))
+    for i, char_a in enumerate(a, 1):
+        previous, row[0] = row[0], i
+        for j, char_b in enumerate(b, 1):
+            substitute = previous + (char_a != char_b)
+            previous, row[j] = row[j], min(row[j] + 1, row[j - 1] + 1, substitute)
+    return row[-1]
+
+
+class Parser(argparse.ArgumentParser):
+    """An `ArgumentParser` whose usage errors are one line on stderr and exit code 2.
+
+    `error: unrecognized option --seedz (did you mean --seeds?)`; an invalid choice
+    names the closest choice the same way. `--help` still shows the whole usage.
+    """
+
+    def parse_args(self, args=None, namespace=None):
+        namespace, extras = self.parse_known_args(args, namespace)
+        if extras:
+            self.error(self._unrecognized(extras))
+        return namespace
+
+    def _unrecognized(self, extras: list[str]) -> str:
+        """The message of the first unknown word of `extras` (an option, else a value)."""
+        options = [word for word in extras if word.startswith("-") and word != "-"]
+        if not options:
+            return f"unrecognized argument {extras[0]!r} ({self._help_hint()})"
+        word = options[0].split("=", 1)[0]
+        known = [flag for action in self._actions for flag in action.option_strings]
+        close = closest(word, known, strip="-")
+        hint = f"did you mean {close}?" if close else self._help_hint()
+        return f"unrecognized option {word} ({hint})"
+
+    def _help_hint(self) -> str:
+        return f"{self.prog} --help lists the options"
+
+    def _check_value(self, action, value):
+        if action.choices is not None and value not in action.choices:
+            choices = [str(choice) for choice in action.choices]
+            close = closest(str(value), choices)
+            hint = f"did you mean {close}?" if close else "choose from " + ", ".join(choices)
+            name = "/".join(action.option_strings) or action.dest
+            raise argparse.ArgumentError(
+                None, f"argument {name}: invalid choice: {value!r} ({hint})"
+            )
+        super()._check_value(action, value)
+
+    def error(self, message: str):
+        self.exit(2, f"error: {' '.join(str(message).split())}\n")
 
 
 def given_options(parser: argparse.ArgumentParser, argv: list[str]) -> set[str]:

@@ -42,6 +42,9 @@ RUN_OPTIONS = (
 # keeps `agent_config`'s value. PPO trains with `PPOConfig`'s own and refuses them;
 # `--algo all` gives them to its DQN-family algorithms only.
 LEARNER_OPTIONS = ("learning_rate", "batch_size", "updates_per_iteration", "capacity")
+# The experiments' gradient updates per iteration (`agent_config`), unless the
+# experiment's own learner (`ExperimentDefaults.learner`) says otherwise.
+UPDATES_PER_ITERATION = 4
 RUN_OPTIONS += LEARNER_OPTIONS
 
 
@@ -93,7 +96,7 @@ def agent_config(
         "epsilon_decay_steps": max(1, int(0.4 * total_steps)),
         "epsilon_end": 0.01,
         "beta_steps": total_steps,
-        "updates_per_iteration": 4,
+        "updates_per_iteration": UPDATES_PER_ITERATION,
         "learning_starts": 500,
         **dict(defaults.agent_overrides),
     }
@@ -138,27 +141,71 @@ STOP_KEYS = {
 }
 
 
-def add_greedy_options(p: argparse.ArgumentParser) -> None:
-    """--eval-every, --eval-batch, --stop-when (off by default: training as before)."""
+def experiment_help(defaults: ExperimentDefaults) -> dict[str, str]:
+    """The "default ..." text of the greedy and learner options, as `defaults` fills them.
+
+    An experiment's own greedy rule and learner (`ExperimentDefaults.greedy`, `.learner`)
+    apply on its own scenes only, and the rule not under --quick or --sweep
+    (`fill_defaults`), so the text names where, and what applies elsewhere."""
+    from nddqn_jax.train import RunConfig
+
+    greedy, learner = dict(defaults.greedy), dict(defaults.learner)
+    where = f"on {defaults.env}"
+    rule_off = "with --quick, --sweep or another --env"
+    text = {
+        "eval_every": "default 0: none",
+        "eval_batch": f"default {RunConfig.eval_batch}",
+        "eval_jitter": "default --no-eval-jitter",
+        "eval_noise": "default 0",
+        "stop_when": "default none",
+        "updates_per_iteration": f"default {UPDATES_PER_ITERATION}",
+    }
+    shown = {
+        "eval_every": lambda v: f"default {v} {where}, 0 {rule_off}",
+        "eval_batch": lambda v: f"default {v} {where}, else {RunConfig.eval_batch}",
+        "eval_jitter": lambda v: f"default --{'' if v else 'no-'}eval-jitter {where}",
+        "eval_noise": lambda v: f"default {v} {where}, else 0",
+        "stop_when": lambda v: f"default {v} {where}, none {rule_off}",
+    }
+    for name, value in greedy.items():
+        text[name] = shown[name](value)
+    if "updates_per_iteration" in learner:
+        text["updates_per_iteration"] = (
+            f"default {learner['updates_per_iteration']} {where}, else {UPDATES_PER_ITERATION}"
+        )
+    return text
+
+
+def add_greedy_options(p: argparse.ArgumentParser, shown: dict[str, str] | None = None) -> None:
+    """--eval-every, --eval-batch, --eval-jitter, --eval-noise, --stop-when; `shown`
+    (dest -> "default ...") says what the experiment fills in (`experiment_help`)."""
+    shown = {
+        "eval_every": "default: the experiment's, docs/training.md",
+        "eval_batch": "default 16",
+        "eval_jitter": "default: the experiment's",
+        "eval_noise": "default: the experiment's, else 0",
+        "stop_when": "default: the experiment's",
+        **(shown or {}),
+    }
     p.add_argument(
         "--eval-every",
         type=int,
         default=None,
         help="greedy evaluation of the current policy every N chunks (and after the last), "
-        "written to greedy.csv; 0: none (default: the experiment's, docs/training.md)",
+        f"written to greedy.csv; 0: none ({shown['eval_every']})",
     )
     p.add_argument(
         "--eval-batch",
         type=int,
         default=None,
-        help="episodes of each of those evaluations (one fixed batch; default 16)",
+        help=f"episodes of each of those evaluations (one fixed batch; {shown['eval_batch']})",
     )
     p.add_argument(
         "--eval-jitter",
         action=argparse.BooleanOptionalAction,
         default=None,
         help="start those evaluations' tours from a pose jittered by up to 0.3 m and 0.5 rad "
-        "(the final evaluation's start jitter; MJX scenes; default: the experiment's)",
+        f"(the final evaluation's start jitter; MJX scenes; {shown['eval_jitter']})",
     )
     p.add_argument(
         "--eval-noise",
@@ -166,8 +213,7 @@ def add_greedy_options(p: argparse.ArgumentParser) -> None:
         default=None,
         metavar="STD",
         help="add Gaussian range noise of STD metres to what the policy sees in those "
-        "evaluations' main batch (as the final evaluation's noise rows; default: the "
-        "experiment's, else 0)",
+        f"evaluations' main batch (as the final evaluation's noise rows; {shown['eval_noise']})",
     )
     p.add_argument(
         "--stop-when",
@@ -177,7 +223,7 @@ def add_greedy_options(p: argparse.ArgumentParser) -> None:
         "evaluation had success >= S and/or "
         "per-leg success >= L in K evaluations in a row (K default 2; needs --eval-every); "
         "goals_success=, goals_per_leg= test a second batch of the training task's episodes "
-        "(E1/E2: 7 random goals each); the budget becomes a cap",
+        f"(E1/E2: 7 random goals each); the budget becomes a cap ({shown['stop_when']})",
     )
 
 
@@ -253,7 +299,7 @@ def build_parser(
     }
     from nddqn_jax.presets import PRESETS
 
-    p = argparse.ArgumentParser(
+    p = cli.Parser(
         prog=f"python -m experiments.{defaults.name}",
         description=description,
         formatter_class=cli.HelpFormatter,
@@ -357,8 +403,9 @@ def build_parser(
         help="also write the per-chunk metrics as TensorBoard event files in "
         "<run dir>/tensorboard/ (needs tensorboardX; metrics.csv is written either way)",
     )
-    add_greedy_options(p)
-    add_learner_options(p)
+    own = {**experiment_help(defaults), **(help_defaults or {})}
+    add_greedy_options(p, own)
+    add_learner_options(p, own)
     p.add_argument(
         "--sweep",
         action="append",
@@ -372,8 +419,10 @@ def build_parser(
     return p
 
 
-def add_learner_options(p: argparse.ArgumentParser) -> None:
-    """--learning-rate, --batch-size, --updates-per-iteration, --replay-capacity (DQN family)."""
+def add_learner_options(p: argparse.ArgumentParser, shown: dict[str, str] | None = None) -> None:
+    """--learning-rate, --batch-size, --updates-per-iteration, --replay-capacity (DQN
+    family); `shown` as in `add_greedy_options`."""
+    updates = (shown or {}).get("updates_per_iteration", f"default {UPDATES_PER_ITERATION}")
     p.add_argument(
         "--learning-rate",
         type=float,
@@ -390,7 +439,7 @@ def add_learner_options(p: argparse.ArgumentParser) -> None:
         "--updates-per-iteration",
         type=int,
         default=None,
-        help="gradient updates per iteration of --num-envs env steps, DQN family (default 4)",
+        help=f"gradient updates per iteration of --num-envs env steps, DQN family ({updates})",
     )
     p.add_argument(
         "--replay-capacity",
@@ -499,6 +548,13 @@ def _main(session: cli.Session, defaults, args, given: set[str], resolve) -> int
     if args.map is not None:
         # Absolute, so that a resume or a notebook started elsewhere finds the same file.
         args.map = str(Path(args.map).expanduser().resolve())
+        if args.env is None and not defaults.env.startswith("grid"):
+            # Not the grid-file env by default: that would train a grid map in this
+            # experiment's run directory, with none of its scene, tasks or evaluation.
+            raise ValueError(
+                f"--map needs a grid env; experiments.{defaults.name} trains on "
+                f"{defaults.env} (a map of your own: python -m experiments.grid --map FILE)"
+            )
         if args.env is None:
             args.env = "grid-file"
     if resolve is not None:

@@ -26,6 +26,7 @@ from typing import Any
 import numpy as np
 
 import nddqn_jax
+from experiments import cli
 from nddqn_jax.export import OUTPUT_NAMES, Policy
 
 FORMATS = ("onnx", "npz")
@@ -444,7 +445,7 @@ def write(policy: Policy, out: str | Path, fmt: str) -> Path:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(
+    p = cli.Parser(
         prog="python -m experiments.export",
         description="Write a run's greedy policy as an ONNX model or a numpy .npz, with its "
         "observation layout and action table (docs/deployment.md).",
@@ -480,8 +481,6 @@ def _format(args) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from experiments import cli
-
     args = build_parser().parse_args(argv)
     try:
         fmt = _format(args)

@@ -34,7 +34,7 @@ import sys
 from collections.abc import Iterator, Sequence
 from pathlib import Path
 
-from experiments import outputs
+from experiments import cli, outputs
 
 REPO = Path(__file__).resolve().parents[1]
 NOTEBOOKS = REPO / "notebooks"
@@ -118,7 +118,7 @@ def execute(name: str, runs: str | os.PathLike, fig_dir: str | os.PathLike, time
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="python -m experiments.figures", description=__doc__)
+    parser = cli.Parser(prog="python -m experiments.figures", description=__doc__)
     parser.add_argument("runs", help="a run directory, a parent of runs, or a glob")
     parser.add_argument("--out", default=None, help="figure directory (default: beside the runs)")
     parser.add_argument(

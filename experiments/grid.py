@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import argparse
 
-from experiments.common import main
+from experiments.common import experiment_help, main
 from experiments.defaults import GRID_BUDGETS, grid_defaults, grid_size
 
 BUDGETS = GRID_BUDGETS  # older name
@@ -40,7 +40,12 @@ def _resolve(args: argparse.Namespace, given: set[str]):
 
 def cli(argv: list[str] | None = None) -> int:
     budgets = ", ".join(f"{size}: {steps}" for size, steps in GRID_BUDGETS.items())
-    shown = {"total_steps": f"default by --size, {budgets}", "env": "default grid<size>"}
+    shown = {
+        # grid30's greedy rule and learner, the other sizes' where they differ
+        **experiment_help(grid_defaults(30)),
+        "total_steps": f"default by --size, {budgets}",
+        "env": "default grid<size>",
+    }
     return main(
         grid_defaults(10),
         __doc__,

@@ -20,7 +20,7 @@ from experiments import cli
 
 
 def _parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(
+    p = cli.Parser(
         prog="python -m experiments.oracle",
         description=__doc__.split("\n\n")[0],
         formatter_class=cli.HelpFormatter,

@@ -29,12 +29,13 @@ from typing import Any
 import numpy as np
 
 from envs.outcomes import name as outcome_name
+from experiments import cli
 
 FORMATS = ("gif", "mp4", "html")
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(
+    p = cli.Parser(
         prog="python -m experiments.replay",
         description="Animate a run's greedy evaluation episodes (GIF, MP4, or brax's HTML "
         "viewer for the MJX scenes).",

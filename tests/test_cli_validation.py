@@ -11,13 +11,16 @@ replaced by tripwires.
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import jax
 import pytest
 from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 
 import envs
-from experiments import ablation, e1, grid
+from experiments import ablation, cli, common, e1, e2, grid
+from experiments.defaults import E1
 from nddqn_jax import train
 
 CLIS = {"grid": grid.cli, "e1": e1.cli, "ablation": ablation.main}
@@ -170,11 +173,9 @@ def check_rejected(call, capsys) -> str:
     assert "Traceback" not in err + out
     lines = err.strip().splitlines()
     assert lines, "no message on stderr"
-    if lines[0].startswith("usage:"):
-        assert ": error: " in lines[-1], err  # argparse's usage error
-    else:
-        assert len(lines) == 1 and lines[0].startswith("error: "), err
-        assert len(lines[0]) < 400, "a short message"
+    # argparse's own errors too: one line, not the usage block (experiments.cli.Parser)
+    assert len(lines) == 1 and lines[0].startswith("error: "), err
+    assert len(lines[0]) < 400, "a short message"
     return err
 
 
@@ -246,3 +247,73 @@ def test_resume_needs_a_run_directory(paths, tripwires, capsys):
         argv = ["--devices", str(jax.local_device_count()), "--resume", "--out", paths[out]]
         err = check_rejected(lambda argv=argv: grid.cli(argv), capsys)
         assert "--resume" in err and ("not a run" in err or "not a directory" in err), err
+
+
+@pytest.mark.parametrize(
+    "main, argv, line",
+    [
+        (e1.cli, ["--seedz", "2"], "error: unrecognized option --seedz (did you mean --seeds?)"),
+        (
+            e1.cli,
+            ["--seeds", "2", "--num-ens=4"],
+            "unrecognized option --num-ens (did you mean --num-envs?)",
+        ),
+        (
+            e1.cli,
+            ["--algo", "nddq"],
+            "argument --algo: invalid choice: 'nddq' (did you mean nddqn?)",
+        ),
+        (grid.cli, ["--sise", "20"], "error: unrecognized option --sise (did you mean --size?)"),
+        (
+            grid.cli,
+            ["--size", "15"],
+            "argument --size: invalid choice: 15 (choose from 10, 20, 30)",
+        ),
+        (e1.cli, ["--zzzz"], "--zzzz (python -m experiments.e1 --help lists the options)"),
+        (
+            ablation.main,
+            ["--confgs", "dqn"],
+            "unrecognized option --confgs (did you mean --configs?)",
+        ),
+    ],
+)
+def test_a_misspelled_option_or_choice_is_one_line_naming_the_closest(
+    main, argv, line, tripwires, capsys
+):
+    err = check_rejected(lambda: main(argv), capsys)
+    assert line in err
+
+
+def test_closest_prefers_the_fewest_edits_then_the_same_length():
+    known = ["--seed", "--seeds", "--out", "--sweep"]
+    assert cli.closest("--seedz", known, strip="-") == "--seeds"
+    assert cli.closest("--sed", known, strip="-") == "--seed"
+    assert cli.closest("--bogus", known, strip="-") is None  # "--" alone is no likeness
+    assert cli.closest("dqm", ["nddqn", "dqn", "ppo"]) == "dqn"
+
+
+def test_help_shows_the_learner_and_greedy_defaults_the_experiment_runs_with():
+    """`python -m experiments.e1 --help` says 2 updates per iteration and batches of 32:
+    the values `fill_defaults` gives e1 (E1_LEARNER, E1_STOP), not the generic ones."""
+    parser = common.build_parser(E1, "e1")
+    helps = {action.dest: " ".join(action.help.split()) for action in parser._actions}
+    for name, value in (*E1.learner, *E1.greedy):
+        expected = f"--{name.replace('_', '-')}" if value is True else f"default {value}"
+        assert expected in helps[name], (name, helps[name])
+    assert "default 2 on e1, else 4" in helps["updates_per_iteration"]
+    assert "default 32 on e1, else 16" in helps["eval_batch"]
+    e2_helps = {a.dest: a.help for a in common.build_parser(e2.DEFAULTS, "e2")._actions}
+    assert "(default 4)" in e2_helps["updates_per_iteration"]  # E2 keeps the generic learner
+
+
+def test_e1_docstring_says_it_stops_when_trusted():
+    assert "after the whole step budget" not in e1.__doc__
+    assert "every 5 chunks" in e1.__doc__ and dict(E1.greedy)["eval_every"] == 5
+
+
+@pytest.mark.parametrize("main", [e1.cli, e2.cli])
+def test_a_grid_map_on_a_scene_experiment_is_refused(main, tripwires, capsys):
+    grid10 = str(Path(envs.__file__).parent / "maps" / "grid10.txt")
+    argv = ["--devices", str(jax.local_device_count()), "--map", grid10, "--quick"]
+    err = check_rejected(lambda: main(argv), capsys)
+    assert "--map needs a grid env" in err

@@ -2,17 +2,17 @@
 
 from __future__ import annotations
 
-import argparse
 import importlib
 import sys
 
+from experiments import cli
 from experiments.bench import SUBCOMMANDS
 
 
 def main(argv: list[str] | None = None) -> int:
     from nddqn_jax.runtime import enable_compilation_cache
 
-    parser = argparse.ArgumentParser(prog="python -m experiments.bench", description=__doc__)
+    parser = cli.Parser(prog="python -m experiments.bench", description=__doc__)
     sub = parser.add_subparsers(
         dest="name", required=True, metavar="{" + ",".join(SUBCOMMANDS) + "}"
     )
