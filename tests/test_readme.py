@@ -8,7 +8,10 @@ every option it uses exists in that CLI's parser.
 from __future__ import annotations
 
 import importlib.util
+import re
 import shlex
+import shutil
+import subprocess
 from pathlib import Path
 
 import pytest
@@ -58,3 +61,27 @@ def test_each_documented_command_parses_and_has_smoke_options(command):
     parser = _parser(words[2], words)
     if parser is not None:
         parser.parse_args(words[3:])  # SystemExit (usage error) on a stale option
+
+
+def test_the_extras_come_before_the_commands_that_need_them():
+    readme = (REPO / "README.md").read_text()
+    assert readme.index('pip install -e ".[export]"') < readme.index("python -m experiments.export")
+
+
+def test_the_tensorboard_extra_installs_tensorboard():
+    """`tensorboard --logdir` (README) needs the tensorboard package, not only tensorboardX."""
+    import tomllib
+
+    extras = tomllib.loads((REPO / "pyproject.toml").read_text())["project"]
+    names = {
+        re.split(r"[<>=\[ ]", spec)[0] for spec in extras["optional-dependencies"]["tensorboard"]
+    }
+    assert {"tensorboard", "tensorboardX"} <= names
+
+
+@pytest.mark.parametrize("path", ["policy.onnx", "policy.npz", "my_policy.onnx"])
+def test_exported_files_at_the_root_are_ignored(path):
+    if shutil.which("git") is None or not (REPO / ".git").exists():
+        pytest.skip("not a git checkout")
+    ignored = subprocess.run(["git", "-C", str(REPO), "check-ignore", "-q", path])
+    assert ignored.returncode == 0, f"{path} at the repository root is not in .gitignore"
