@@ -9,8 +9,9 @@ At the end, the E1/E2 scenes (``envs/mjx/``): ``scene_drawing`` turns an
 ``envs.layouts.SceneLayout`` into those shapes, ``render_scene`` draws it, and
 ``rollout_html`` is brax's 3-D HTML viewer of an MJX rollout.
 
-So that a reader can tell every trajectory apart: the start (a black square) and the
-goals (magenta stars) have colours no trajectory is given; several trajectories are
+So that a reader can tell every trajectory apart: the start (a green triangle, never a
+dark square that reads as an obstacle) and the goals (magenta stars) have colours no
+trajectory is given; several trajectories are
 drawn with decreasing widths and varied dash patterns (an earlier, wider line shows
 around and through a later one on the same cells), each ends in a small dot, and the
 legend sits outside the map.
@@ -43,7 +44,8 @@ _CYCLE = (
 )
 # The start and goal markers: colours that no trajectory gets (`render_topdown` replaces
 # a requested colour equal to one of them by a cycle colour).
-START_COLOUR = "black"
+START_COLOUR = "limegreen"
+START_MARKER = "^"
 GOAL_COLOUR = "magenta"
 MARKER_COLOURS = (START_COLOUR, GOAL_COLOUR)
 # Trajectory k of n: dash pattern k mod 4, width falling from 4.5 to 2 (one line: 2).
@@ -154,7 +156,7 @@ def render_topdown(
     Args:
       path: output ``.png`` (parent folders are created).
       occupancy, boxes, circles: the obstacles (see ``draw_scene``).
-      start: ``(x, y)`` of the start, drawn as a black square labelled ``S``.
+      start: ``(x, y)`` of the start, drawn as a green triangle labelled ``S``.
       targets: ``(x, y)`` points, or a mapping label -> point (``{"P1": (3, 4)}``);
         drawn as magenta stars with their labels.
       trajectories: label -> ``[T, 2+]`` array of positions (extra columns such as θ
@@ -245,14 +247,17 @@ def draw_topdown(
         ax.plot(
             [start[0]],
             [start[1]],
-            "s",
+            START_MARKER,
             color=START_COLOUR,
-            markeredgecolor="white",
-            markersize=9,
+            markeredgecolor="black",
+            markeredgewidth=0.8,
+            markersize=11,
             zorder=5,
             gid="start",
         )
-        ax.annotate("S", (start[0], start[1]), textcoords="offset points", xytext=(6, 6))
+        ax.annotate(
+            "S", (start[0], start[1]), textcoords="offset points", xytext=(6, 6), weight="bold"
+        )
     for label, point in named_targets.items():
         ax.plot(
             [point[0]],

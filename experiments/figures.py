@@ -13,6 +13,11 @@ Needs the `figures` extra (nbclient, nbformat, ipykernel; the `test` extra has t
 too): `pip install -e ".[figures]"`. Without them it prints one `error:` line that says
 so and exits with status 2.
 
+Without `--notebooks`, the ablation notebook runs only when the runs hold more than one
+configuration to compare (`experiments.outputs.group_runs`); a plain single run gets
+the reward curves and the paths. The notebooks' kernel talks to this process over
+local IPC sockets (not TCP), so it prints no warning about unencrypted TCP.
+
 Runs are never pooled across env, algorithm, budget (`run.total_env_steps`), `--quick`
 or env overrides: pointed at a parent such as `runs/grid` that holds several kinds of
 run, the notebooks draw one curve, table row or path per homogeneous group, labelled
@@ -31,6 +36,7 @@ import importlib
 import importlib.util
 import os
 import sys
+import tempfile
 from collections.abc import Iterator, Sequence
 from pathlib import Path
 
@@ -106,15 +112,36 @@ def execute(name: str, runs: str | os.PathLike, fig_dir: str | os.PathLike, time
     path = os.pathsep.join(filter(None, [str(REPO), os.environ.get("PYTHONPATH")]))
     # The kernel runs in notebooks/, so relative paths (and globs) are made absolute.
     runs, fig_dir = os.path.abspath(runs), os.path.abspath(fig_dir)
-    with _environ(**{outputs.ENV_VAR: runs, outputs.FIG_ENV_VAR: fig_dir, "PYTHONPATH": path}):
+    env = {outputs.ENV_VAR: runs, outputs.FIG_ENV_VAR: fig_dir, "PYTHONPATH": path}
+    with _environ(**env), _kernel_manager() as km:
         client = nbclient.NotebookClient(
             notebook,
             timeout=timeout,
             kernel_name="python3",
+            km=km,
             resources={"metadata": {"path": str(NOTEBOOKS)}},
         )
         client.execute()
     return notebook
+
+
+@contextlib.contextmanager
+def _kernel_manager() -> Iterator[object | None]:
+    """A kernel manager on IPC sockets in a temporary directory (POSIX), shut down on
+    exit; None elsewhere (nbclient's own, over TCP). Over TCP, ipykernel warns on every
+    start that the traffic is not encrypted; local sockets need no encryption."""
+    if os.name != "posix":
+        yield None
+        return
+    from jupyter_client import KernelManager
+
+    with tempfile.TemporaryDirectory(prefix="nddqn-kernel-") as sockets:
+        km = KernelManager(kernel_name="python3", transport="ipc", ip=f"{sockets}/kernel")
+        try:
+            yield km
+        finally:
+            if km.has_kernel:
+                km.shutdown_kernel(now=True)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -122,7 +149,10 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("runs", help="a run directory, a parent of runs, or a glob")
     parser.add_argument("--out", default=None, help="figure directory (default: beside the runs)")
     parser.add_argument(
-        "--notebooks", default=",".join(NAMES), help=f"comma-separated, from {','.join(NAMES)}"
+        "--notebooks",
+        default=None,
+        help=f"comma-separated, from {','.join(NAMES)} (default: all of them, the ablation "
+        "only for runs of more than one configuration)",
     )
     return parser
 
@@ -140,7 +170,7 @@ def main(argv: Sequence[str] | None = None) -> int:
 def _main(argv: Sequence[str] | None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
-    names = [n for n in args.notebooks.split(",") if n]
+    names = [n for n in (args.notebooks or ",".join(NAMES)).split(",") if n]
     unknown = sorted(set(names) - set(NAMES))
     if unknown:
         print(f"error: unknown notebook(s) {unknown}; choose from {list(NAMES)}", file=sys.stderr)
@@ -156,6 +186,9 @@ def _main(argv: Sequence[str] | None) -> int:
         print(f"error: {error}", file=sys.stderr)
         return 2
     fig_dir = outputs.figure_dir(runs, args.out)
+    if args.notebooks is None and len(outputs.group_runs(runs)) < 2:
+        names.remove("ablation")
+        print("ablation: skipped (one configuration, nothing to compare; --notebooks ablation)")
     import nbclient
 
     for name in names:

@@ -134,9 +134,10 @@ def animate(
     )
     start = scene.get("start")
     if start is not None:
-        ax.plot([start[0]], [start[1]], "s", color=render.START_COLOUR, markeredgecolor="white",
-                markersize=9, zorder=5)  # fmt: skip
-        ax.annotate("S", (start[0], start[1]), textcoords="offset points", xytext=(6, 6))
+        ax.plot([start[0]], [start[1]], render.START_MARKER, color=render.START_COLOUR,
+                markeredgecolor="black", markeredgewidth=0.8, markersize=11, zorder=5)  # fmt: skip
+        ax.annotate("S", (start[0], start[1]), textcoords="offset points", xytext=(6, 6),
+                    weight="bold")  # fmt: skip
     targets = scene.get("targets", {})
     targets = (
         targets if isinstance(targets, dict) else {f"T{k + 1}": p for k, p in enumerate(targets)}

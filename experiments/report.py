@@ -560,11 +560,14 @@ def write_figures(out: Path, env, result, evaluation, label: str) -> None:
 
     reward_curve.png: the chunk mean return (left) beside the moving success rate
     (right; the dashed line is the convergence threshold, named in the legend), one
-    line per seed. Read them together: a return that falls while success rises is a
-    policy that stops collecting per-step reward by circling and starts finishing
-    episodes. paths.png: seed k in the same colour as its curves, the outcome of the
-    episode in its label; an env with moving obstacles also shows their tracks in the
-    first seed's episode (thin grey lines from an open circle).
+    line per seed. A run with greedy evaluations during training (`greedy.csv` in
+    `out`) also shows their success in the right panel (dotted, a dot per evaluation,
+    the seed's colour): the greedy policy the stop rule judged, which the exploring
+    training success understates. Read the panels together: a return that falls while
+    success rises is a policy that stops collecting per-step reward by circling and
+    starts finishing episodes. paths.png: seed k in the same colour as its curves, the
+    outcome of the episode in its label; an env with moving obstacles also shows their
+    tracks in the first seed's episode (thin grey lines from an open circle).
     """
     from envs import render
     from nddqn_jax.presets import label as display_label
@@ -583,18 +586,25 @@ def write_figures(out: Path, env, result, evaluation, label: str) -> None:
         ax_succ.plot(
             steps, [r["moving_success"] for r in rows], lw=1, color=colour, label=f"seed {seed}"
         )
+    greedy = _greedy_success(out)
+    for k, seed in enumerate(sorted(greedy)):
+        steps, success = greedy[seed]
+        colour = styles.get(f"seed {seed}", {}).get("color", "0.3")
+        label = "greedy evaluations (greedy.csv)" if k == 0 else None
+        ax_succ.plot(steps, success, ":", marker="o", ms=3, lw=1, color=colour, label=label)
     threshold = evaluation["threshold"]
     ax_succ.axhline(threshold, color="0.5", ls="--", lw=1, label=f"success threshold {threshold:g}")
     ax_ret.set(xlabel="env steps", ylabel="mean episode return", title=f"{name}: return")
     ax_succ.set(
         xlabel="env steps",
-        ylabel="moving success rate",
+        ylabel="success rate",
         ylim=(-0.02, 1.02),
-        title=f"{name}: success (last 100 episodes)",
+        title=f"{name}: success (training: last 100 episodes"
+        + ("; greedy evaluations dotted)" if greedy else ")"),
     )
     handles, labels = ax_succ.get_legend_handles_labels()
-    if len(seeds) > 10:  # only the threshold: ten seeds' entries are unreadable anyway
-        handles, labels = handles[-1:], labels[-1:]
+    if len(seeds) > 10:  # ten seeds' entries are unreadable anyway: greedy and threshold only
+        handles, labels = handles[-1 - bool(greedy) :], labels[-1 - bool(greedy) :]
     fig.tight_layout()
     # One legend for both panels, right of them (bbox_inches="tight" keeps it).
     fig.legend(handles, labels, loc="upper left", bbox_to_anchor=(1.0, 0.95), fontsize=8)
@@ -620,6 +630,28 @@ def write_figures(out: Path, env, result, evaluation, label: str) -> None:
         movers=movers,
         **scene,
     )
+
+
+def _greedy_success(out: Path) -> dict[int, tuple[np.ndarray, np.ndarray]]:
+    """seed -> (env steps, success rate) of the run's greedy evaluations during training
+    (`out/greedy.csv`, in chunk order); empty when it has none."""
+    from experiments.outputs import read_csv
+
+    path = out / "greedy.csv"
+    if not path.is_file() or path.stat().st_size == 0:
+        return {}
+    rows = read_csv(path)
+    if not len(rows.get("seed", ())):
+        return {}
+    curves = {}
+    for seed in sorted({int(s) for s in rows["seed"]}):
+        mine = rows["seed"] == seed
+        order = np.argsort(rows["chunk"][mine], kind="stable")
+        curves[seed] = (
+            rows["env_steps"][mine][order].astype(float),
+            rows["success_rate"][mine][order].astype(float),
+        )
+    return curves
 
 
 def _collision_section(env, results) -> dict[str, Any]:

@@ -63,3 +63,43 @@ def test_figures_extra_matches_the_test_extra():
     for name, spec in figure_ranges.items():
         assert test_ranges[name] == spec  # the test extra keeps them, at the same ranges
     assert 'pip install -e ".[figures]"' in figures.__doc__
+
+
+def _executed(argv, monkeypatch) -> list[str]:
+    """The notebooks `figures.main(argv)` runs (their execution replaced by a record)."""
+    names = []
+    monkeypatch.setattr(figures, "execute", lambda name, runs, fig_dir: names.append(name))
+    assert figures.main(argv) == 0
+    return names
+
+
+def test_a_single_run_gets_no_ablation_figures(tmp_path, monkeypatch, capsys):
+    run = _run_dir(tmp_path / "runs" / "one")
+    out = ["--out", str(tmp_path / "figs")]
+    assert _executed([str(run), *out], monkeypatch) == ["reward_curves", "paths"]
+    assert "ablation: skipped" in capsys.readouterr().out
+    # asked for by name, it runs
+    assert _executed([str(run), "--notebooks", "ablation", *out], monkeypatch) == ["ablation"]
+
+
+def test_runs_of_several_configurations_get_the_ablation(tmp_path, monkeypatch):
+    for algo in ("nddqn", "dqn"):
+        run = _run_dir(tmp_path / "runs" / algo)
+        config = json.loads((run / "config.json").read_text())
+        (run / "config.json").write_text(json.dumps({**config, "algo": algo}))
+    argv = [str(tmp_path / "runs"), "--out", str(tmp_path / "figs")]
+    assert _executed(argv, monkeypatch) == list(figures.NAMES)
+
+
+def test_the_kernel_prints_no_unencrypted_tcp_warning(capfd):
+    pytest.importorskip("nbclient")
+    pytest.importorskip("ipykernel")
+    import nbclient
+    import nbformat
+
+    notebook = nbformat.v4.new_notebook(cells=[nbformat.v4.new_code_cell("print(6 * 7)")])
+    with figures._kernel_manager() as km:
+        nbclient.NotebookClient(notebook, timeout=120, kernel_name="python3", km=km).execute()
+    assert notebook.cells[0].outputs[0]["text"] == "42\n"
+    captured = capfd.readouterr()
+    assert "without encryption" not in captured.err + captured.out

@@ -111,7 +111,7 @@ def test_path_colours_never_equal_the_start_and_goal_markers(tmp_path, monkeypat
             tmp_path / "p.png", trajectories=trajectories, colours=colours, **scene
         )
         (ax,) = made[-1].axes
-        markers = [ln.get_color() for ln in ax.lines if ln.get_marker() in ("s", "*")]
+        markers = [ln.get_color() for ln in ax.lines if ln.get_gid() in ("start", "goal")]
         paths = [ln.get_color() for ln in ax.lines if ln.get_label() in trajectories]
         assert len(markers) == 2 and len(paths) == len(trajectories)
         return markers, paths
@@ -178,3 +178,43 @@ def test_write_figures_success_panel_names_its_threshold(tmp_path, monkeypatch):
     for line in seeds:
         assert not matplotlib.colors.same_color(line.get_color(), start.get_color())
     assert (tmp_path / "reward_curve.png").is_file() and (tmp_path / "paths.png").is_file()
+
+
+def test_the_start_is_a_green_triangle_not_a_dark_square(tmp_path, monkeypatch):
+    """A small black square reads as an obstacle cell on the grid maps."""
+    made = _capture_figures(monkeypatch)
+    render.render_topdown(
+        tmp_path / "p.png", occupancy=maps.load_layout("grid10").occupancy, start=(1.5, 1.5)
+    )
+    (ax,) = made[-1].axes
+    (start,) = [ln for ln in ax.lines if ln.get_gid() == "start"]
+    assert start.get_marker() == "^"
+    red, green, blue = matplotlib.colors.to_rgb(start.get_color())
+    assert green > 0.6 and green > red and green > blue  # green, nothing like an obstacle
+    assert "S" in [text.get_text() for text in ax.texts]
+
+
+def test_write_figures_shows_the_greedy_evaluations_beside_training_success(tmp_path, monkeypatch):
+    report = pytest.importorskip("experiments.report")
+    made = _capture_figures(monkeypatch)
+    history = [
+        {"seed": s, "chunk": c, "env_steps": 100 * c, "mean_return": 1.0, "moving_success": 0.1 * c}
+        for s in (0, 1) for c in range(1, 6)
+    ]  # fmt: skip
+    (tmp_path / "greedy.csv").write_text(
+        "chunk,seed,env_steps,success_rate\n"
+        + "".join(f"{c},{s},{100 * c},{0.2 * c}\n" for c in (5, 2) for s in (0, 1))
+    )  # chunk 5 before chunk 2: drawn in chunk order
+    poses = np.full((2, 4, 1, 3), np.nan)
+    poses[:, :3, 0, :2] = [[1.5, 1.5], [2.5, 1.5], [3.5, 1.5]]
+    np.savez(tmp_path / "eval_paths.npz", poses=poses, outcome=np.array([[0], [1]]))
+    report.write_figures(tmp_path, _GridEnv(), _Result(history), {"threshold": 0.9}, "nddqn")
+    curves = made[0]
+    _, ax_succ = curves.axes
+    greedy = [ln for ln in ax_succ.lines if ln.get_linestyle() == ":"]
+    assert len(greedy) == 2  # one per seed
+    for line in greedy:
+        assert list(line.get_xdata()) == [200.0, 500.0]
+        assert np.allclose(line.get_ydata(), [0.4, 1.0])
+    legend_texts = [t.get_text() for legend in curves.legends for t in legend.get_texts()]
+    assert "greedy evaluations (greedy.csv)" in legend_texts
