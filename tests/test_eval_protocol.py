@@ -269,3 +269,21 @@ def test_scene_random_pairs_get_the_planners_lengths(tmp_path, monkeypatch):
     straight = np.linalg.norm(np.asarray(results.target) - start, axis=-1)
     assert np.all(filled.shortest >= straight - 0.05)
     assert np.all(filled.shortest <= 3.0 * straight + 1.0)  # a detour, not a wrong field
+
+
+def test_noisy_observation_stays_in_the_sensors_range():
+    """Ranges at 0 and at max_range under noise as large as the range: every noisy
+    reading is clipped into [0, 1] (obs units), as the env's own noise clips into
+    [0, max_range], and both bounds are reached (the clip is doing the work)."""
+    robot = rb.RobotConfig()
+    num_ranges, max_range = len(robot.sensor_angles), robot.max_range
+    true_ranges = jnp.asarray([0.0, 0.01, max_range / 2, max_range - 0.01, max_range])
+    obs = jnp.concatenate([true_ranges / max_range, jnp.asarray([0.5, 0.0, 1.0, 0.8, 0.0])])
+    keys = jax.random.split(jax.random.PRNGKey(0), 256)
+    noisy = jax.vmap(lambda key: noisy_observation(obs, key, max_range, num_ranges, max_range))
+    ranges = np.asarray(noisy(keys))[:, :num_ranges]
+    assert ranges.min() == 0.0 and ranges.max() == 1.0
+    assert np.all((ranges >= 0.0) & (ranges <= 1.0))
+    env_noise = rb.RobotConfig(range_noise_std=max_range)
+    env = jax.vmap(lambda key: rb.noisy_ranges(env_noise, true_ranges, key))(keys)
+    np.testing.assert_allclose(ranges, np.asarray(env) / max_range, atol=1e-6)

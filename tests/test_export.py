@@ -337,3 +337,37 @@ def test_cli_errors_are_one_line_and_exit_2(tmp_path_factory, tmp_path, capsys):
         err = capsys.readouterr().err
         assert err.startswith("error: ") and message in err and err.count("\n") == 1, err
     assert not (tmp_path / "x.onnx").exists()
+
+
+def _tied_policy(tied: tuple[int, ...], robot: rb.RobotConfig) -> export.Policy:
+    """A policy whose outputs are the same for every observation: 1 at the `tied`
+    action indices, 0 elsewhere (a last layer of zero weights and that bias)."""
+    rng = np.random.default_rng(0)
+    size = robot.num_ranges + 5
+    bias = np.zeros(len(robot.omegas), np.float32)
+    bias[list(tied)] = 1.0
+    layers = [
+        (rng.normal(size=(size, 8)).astype(np.float32), np.zeros(8, np.float32)),
+        (np.zeros((8, len(bias)), np.float32), bias),
+    ]
+    return export.Policy(layers, "relu", export_cli.policy_metadata(robot, algo="nddqn"))
+
+
+@pytest.mark.parametrize("tied", [(1, 3), (0, 4), (0, 1, 2, 3, 4), (2, 4)])
+def test_a_tie_goes_to_the_first_index_as_documented(tied, tmp_path):
+    """The metadata's `greedy` and docs/deployment.md: "the first index on a tie", as
+    `jnp.argmax` (the JAX agent's greedy action) breaks it; numpy and ONNX alike."""
+    robot = rb.RobotConfig()
+    policy = _tied_policy(tied, robot)
+    obs = _random_obs(robot, 64, seed=1)
+    values = policy.q_values(obs)
+    assert np.all(values[:, list(tied)] == values.max(axis=-1, keepdims=True))  # a real tie
+    first = min(tied)
+    assert "first index on a tie" in policy.metadata["greedy"]
+    assert int(jnp.argmax(jnp.asarray(values[0]))) == first
+    np.testing.assert_array_equal(policy.act(obs), np.full(len(obs), first))
+    assert policy.act(obs[0]) == first
+    onnx_policy = export.load_policy(policy.save_onnx(tmp_path / "tied.onnx"))
+    np.testing.assert_array_equal(onnx_policy.act(obs), np.full(len(obs), first))
+    npz_policy = export.load_policy(policy.save_npz(tmp_path / "tied.npz"))
+    np.testing.assert_array_equal(npz_policy.act(obs), np.full(len(obs), first))
