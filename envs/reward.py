@@ -84,21 +84,15 @@ class RewardConfig:
       other policy gets), so undiscounted episode returns are no longer a measure of
       success: a time-out far from the target logs a large positive return.
     - ``distance = "geodesic"``: on the grid maps the straight line points through
-      walls; the shortest path around them does not. Measured with DQN (the
-      experiments' settings: 16 envs, ε down to 0.01 over 40 % of the budget; 3 seeds,
-      the greedy episode of each): on grid20 (300 000 steps) geodesic 3/3 seeds reach
-      the target (28.8, 28.8, 28.0 m; A* 29.1 m), Euclidean 1/3 (44.8 m; one
-      collides, one circles to the time-out); on grid30 (600 000 steps) 0/3 either
-      way (geodesic: training success rising to 0.25 at the end; Euclidean: 0).
-      NDDQN with it on grid20: 3/3 seeds, paths 28.8-29.6 m, training success held
-      at 0.9 from 124 000-128 000 steps (the previous default: 4 of 6 seeds, at
-      276 000 on average).
+      walls; the shortest path around them does not, so the potential leads along a
+      path the robot can drive instead of into a wall between it and the target
+      (what the choice changes: docs/reward.md, "What it does, measured").
     - Known limit: being policy-invariant, the shaping cannot make the target worth
       more than the task does, ``100 γ^T`` from ``T`` steps away (7.7 on grid30 at
-      ``γ = 0.95``). The previous default's safe-step and progress bonuses did, which
-      is how NDDQN and DQN solved grid30 with it; with this default neither did in
-      600 000 steps (3 seeds each; DQN also at ``γ = 0.99``), and PPO still circles on
-      grid20 (0/3 seeds at ``γ = 0.95``, 1/3 at 0.99).
+      ``γ = 0.95``); the previous default's safe-step and progress bonuses did. An
+      agent that has never reached a far target is not pulled towards it, which is
+      why the grid experiments train from random starts (docs/reward.md, "Why the
+      grid maps train from random starts").
 
     Presets (``envs.make(name, reward=...)``, ``REWARD_PRESETS``): ``"shaped"`` is
     this default, ``"paper"`` the paper's eq. (19)-(20) as printed, ``"progress"``

@@ -58,18 +58,16 @@ def agent_config(
 ):
     """The experiments' agent: the paper's NDDQN (or `algo`) with run-length schedules.
 
-    Departures from `DQNConfig`'s paper defaults, all measured on grid10: epsilon
-    decays over the first 40 % of the budget and ends at 0.01, because at 0.05 a random
-    action in a 1 m corridor crashes so often that the training success rate stalls
-    near 60 % even when the greedy policy is perfect; beta anneals over the whole
-    budget; 4 gradient updates per iteration of `num_envs` env steps. `algo="ppo"`
-    gives `PPOConfig`'s documented defaults with chunks of about 512 steps per env,
-    except gamma = 0.99 (PPO's usual discount; the env's shaping follows it): measured
-    on grid20 (shaped reward, 300k env steps, 6 seeds, random starts with a quarter at
-    the map's start), the greedy policy reaches the target from the map's start on 1 of
-    6 seeds at 0.95 (five time-outs) and on 4 of 6 at 0.99. With GAE advantages
-    normalised per minibatch, a goal worth `100 gamma^T` barely stands out from a
-    time-out when the path is 40+ steps long and gamma = 0.95.
+    Departures from `DQNConfig`'s paper defaults: epsilon decays over the first 40 % of
+    the budget and ends at 0.01, because a random action in a 1 m corridor crashes, so a
+    larger final epsilon holds the training success rate far below what the greedy
+    policy reaches (docs/training.md, "DQN-family defaults"); beta anneals over the
+    whole budget; `UPDATES_PER_ITERATION` gradient updates per iteration of `num_envs`
+    env steps. `algo="ppo"` gives `PPOConfig`'s documented defaults with chunks of about
+    512 steps per env, except gamma = 0.99 (PPO's usual discount; the env's shaping
+    follows it): with GAE advantages normalised per minibatch, a goal worth
+    `100 gamma^T` barely stands out from a time-out when the path is 40+ steps long and
+    gamma = 0.95 (docs/reward.md, "Why the grid maps train from random starts").
 
     `learner` (`LEARNER_OPTIONS` -> value; None entries ignored) overrides the DQN
     family's learning rate, batch size and updates per iteration last; PPO refuses it.

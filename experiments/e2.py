@@ -4,7 +4,8 @@ The same experiment as `experiments.e1` (training on random goals, greedy evalua
 of the tour S -> P1 -> ... -> P6 -> S, convergence reporting) on scene E2, whose two
 moving cylinders start at random free positions every episode. The robot senses with
 17 front rays unless `--rays` says otherwise (`--rays 5`: the paper's robot), the one
-robot option that the E2 ablation measured to lift the tour (experiments/defaults.py).
+robot option of the E2 ablation that lifted the tour (RESULTS.md, "E2 ablation under
+the shaped reward"; `experiments.defaults.SCENE_ROBOT`).
 """
 
 from __future__ import annotations

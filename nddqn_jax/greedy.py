@@ -254,7 +254,7 @@ def make_greedy_eval(
 
     def over_seeds(params, key):
         # One seed runs unbatched, as `train.over_seeds` does (vmap over a size-1 axis
-        # makes XLA's CPU matmuls batched dots, about 1.5x slower).
+        # makes XLA's CPU matmuls batched dots, which run slower than plain matmuls).
         if jax.tree_util.tree_leaves(params)[0].shape[0] == 1:
             out = one_seed(jax.tree_util.tree_map(lambda x: x[0], params), key)
             return jax.tree_util.tree_map(lambda x: jnp.expand_dims(x, 0), out)

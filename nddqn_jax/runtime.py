@@ -51,7 +51,7 @@ def set_host_device_count(count: int | None = None) -> int:
     """Expose `count` XLA CPU devices (default: the number of cores) before JAX starts.
 
     XLA runs one computation on about one core; sharding a batch over as many host
-    devices as cores nearly doubles throughput on a 2-core machine. Must run before
+    devices as cores puts every core to work (BENCHMARKS.md, "Scaling"). Must run before
     the first JAX computation; raises RuntimeError otherwise.
     """
     if count is None:

@@ -206,7 +206,7 @@ def update(tree: SumTree, indices: jax.Array, priorities: jax.Array) -> SumTree:
 
     position = first_leaf + jnp.where(valid, indices, 0)
     # A loop, not an unrolled Python for: XLA fuses unrolled levels into each other and
-    # recomputes the chain of positions level after level (measured several times slower).
+    # recomputes the chain of positions level after level, which is slower.
     nodes, _ = jax.lax.fori_loop(0, tree.depth, refresh_parents, (nodes, position))
     return SumTree(nodes=nodes)
 

@@ -185,13 +185,12 @@ def over_seeds(fn: Callable, num_seeds: int, how: str | None = None) -> Callable
 
     - One seed: `fn` unbatched between a squeeze and an expand of the axis. With a seed
       axis of size 1, vmap turns every matmul into a batched dot with batch size 1,
-      which XLA's CPU backend runs about 1.5x slower than the plain matmul
-      (`experiments.bench train`: 1.80 vs 1.16 ms per NDDQN iteration on E1).
+      which XLA's CPU backend runs slower than the plain matmul (BENCHMARKS.md,
+      "Profiling the learner, and what was tried").
     - Several seeds on the CPU: `lax.map`, a loop over the seeds inside the one compiled
       call, for the same reason: vmap makes the learner's matmuls batched dots, and a
-      CPU core gains nothing from batching seeds (measured on grid30's NDDQN
-      `train_chunk`, 4 seeds, back to back on the loaded 2-core box: 1.46x the
-      updates/s of vmap on one device; 1.75x sharded over two, see `jit_over_seeds`).
+      CPU core gains nothing from batching seeds (`experiments.bench train --seed-map
+      loop,vmap`; BENCHMARKS.md, "Several seeds: a loop over seeds against vmap").
     - Several seeds on an accelerator: `jax.vmap`, which runs them in parallel.
 
     `how` ("loop" or "vmap") forces one of the two for several seeds (the benchmark
@@ -217,10 +216,9 @@ def over_seeds(fn: Callable, num_seeds: int, how: str | None = None) -> Callable
 # Copy insertion with region analysis: without it, XLA copies loop-carried buffers at
 # the top of every gradient update before reading them (six of the eight online
 # parameter leaves and the 87 463-float sum tree of a 50 000-slot replay), with it they
-# are updated in place. Buffers only, so every value is the same
-# (tests/test_train.py). Measured on the 2-core AMD EPYC (BENCHMARKS.md, "The learner
-# at its ceiling", session 18): the learner alone 1.18x faster; with JAX's own
-# weight-gradient backward, E1's training chunks 1.18-1.30x at one seed per core.
+# are updated in place, which makes the learner and E1's training chunks faster on the
+# CPU (`experiments.bench learner`; BENCHMARKS.md, "The learner at its ceiling"). Buffers
+# only, so every value is the same (tests/test_train.py).
 CPU_COMPILER_OPTIONS = {"xla_cpu_copy_insertion_use_region_analysis": True}
 
 
@@ -274,10 +272,10 @@ def _shardings(state_shape, num_seeds: int):
 
     None (one device, no sharding) when there is one device or the seed count is
     not a multiple of the device count (an error with several processes, whose
-    devices cannot be used otherwise). Sharding the env axis of a single seed was
-    measured slower than one device on a 2-core CPU (`experiments.bench train`:
-    the learner, not the env, dominates, and the replay add gathers across devices),
-    so seeds are the unit of parallelism.
+    devices cannot be used otherwise). Seeds are the unit of parallelism: sharding
+    the env axis of a single seed is slower than one device on the CPU, because the
+    learner, not the env, dominates and the replay add gathers across devices
+    (`experiments.bench train`).
     """
     devices = jax.devices()
     if jax.process_count() > 1 and num_seeds % len(devices) != 0:
