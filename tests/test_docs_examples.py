@@ -3,8 +3,10 @@
 docs/deployment.md's ```python blocks run, as written, on a policy file with the
 observation layout of `python -m experiments.e1` (its robot options filled in as the
 CLI fills them; the weights are random: nothing is trained), and every `obs [N, O]`
-that README.md and docs/deployment.md state is that policy's size. So a default that
-changes (more rays, another range frame) cannot leave a page stale.
+that README.md, docs/usage.md and docs/deployment.md state is that policy's size. So a
+default that changes (more rays, another range frame) cannot leave a page stale.
+docs/usage.md's ```python blocks (moved there from the README, whose blocks CI runs)
+run too.
 """
 
 from __future__ import annotations
@@ -21,7 +23,7 @@ from experiments.defaults import E1
 from nddqn_jax.export import Policy
 
 REPO = Path(__file__).resolve().parents[1]
-PAGES = ("README.md", "docs/deployment.md")
+PAGES = ("README.md", "docs/usage.md", "docs/deployment.md")
 RUN = Path("runs/e1/demo")  # where docs/deployment.md's commands write the policy
 
 
@@ -83,3 +85,12 @@ def test_deployment_code_runs_on_the_default_policy(policy, tmp_path, monkeypatc
         assert 0 <= int(np.asarray(namespace["action"]).reshape(-1)[0]) < policy.num_actions
         ran += 1
     assert ran == 2  # the numpy reader and onnxruntime alone
+
+
+@pytest.mark.parametrize("index", range(len(python_blocks("docs/usage.md"))))
+def test_usage_code_runs(index, tmp_path, monkeypatch):
+    block = python_blocks("docs/usage.md")[index]
+    if "envs.gym" in block:
+        pytest.importorskip("gymnasium")
+    monkeypatch.chdir(tmp_path)
+    exec(compile(block, "docs/usage.md", "exec"), {})

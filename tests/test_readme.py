@@ -69,7 +69,7 @@ def test_the_extras_come_before_the_commands_that_need_them():
 
 
 def test_the_tensorboard_extra_installs_tensorboard():
-    """`tensorboard --logdir` (README) needs the tensorboard package, not only tensorboardX."""
+    """`tensorboard --logdir` (docs/usage.md) needs tensorboard, not tensorboardX alone."""
     import tomllib
 
     extras = tomllib.loads((REPO / "pyproject.toml").read_text())["project"]
