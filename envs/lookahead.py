@@ -34,6 +34,11 @@ GOAL_BONUS = 1_000.0  # score per target reached within the horizon
 COLLISION_SCORE = -10_000.0  # score of a colliding sequence (plus the steps it survived)
 
 
+def is_safe_score(score, horizon: int):
+    """Whether a `score` of a `horizon`-action sequence is one that never collides."""
+    return score > COLLISION_SCORE + horizon
+
+
 def tour_fields(env, resolution: float = planning.FIELD_RESOLUTION) -> np.ndarray:
     """``[L, NY, NX]`` f32: the static layout's geodesic field to each tour target."""
     layout, radius = env.config.layout, env.config.robot.radius
@@ -48,7 +53,9 @@ def make_lookahead(
     resolution: float = planning.FIELD_RESOLUTION,
 ):
     """`act(state) -> [] i32` for one (unbatched) state of `env` (an MJX scene on its
-    `tour` task); vmap it for a batch. `fields`: `tour_fields(env)` (computed if None)."""
+    `tour` task); vmap it for a batch. `fields`: `tour_fields(env)` (computed if None).
+    `act.first_action_scores(state) -> [A]` gives the best score after each first
+    action (which actions still had a collision-free continuation)."""
     if horizon < 1:
         raise ValueError(f"horizon must be >= 1, got {horizon}")
     if getattr(env.config, "task", None) != "tour":
@@ -93,4 +100,11 @@ def make_lookahead(
         scores = jax.vmap(score, in_axes=(None, 0))(state, sequences)
         return sequences[jnp.argmax(scores), 0]
 
+    def first_action_scores(state) -> jax.Array:
+        """``[A]`` f32: the best score of the sequences that start with each action
+        (a score >= ``COLLISION_SCORE + horizon`` never collides within the horizon)."""
+        scores = jax.vmap(score, in_axes=(None, 0))(state, sequences)
+        return jnp.max(scores.reshape(env.action_size, -1), axis=1)
+
+    act.first_action_scores = first_action_scores
     return act
