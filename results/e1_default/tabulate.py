@@ -1,24 +1,18 @@
-"""RESULTS.md's "E1 main job on its defaults, 6 seeds", from the files beside this script.
+"""RESULTS.md's "E1 main job" and "E1's stop rule" tables, from the files beside this script.
 
-    python results/e1_default/tabulate.py updates2           # today's defaults (session 9)
-    python results/e1_default/tabulate.py jitter_rule        # session 8's defaults
-    python results/e1_default/tabulate.py fixed_start_rule   # the first rule tried
-    python results/e1_default/tabulate.py session10          # session 10 (and session10_baseline)
-    python results/e1_default/tabulate.py session14          # session 14, the AMD EPYC box
-    python results/e1_default/tabulate.py session18          # session 18, the same box
-    python results/e1_default/tabulate.py session18b         # session 18, e030396
+    python results/e1_default/tabulate.py main_job             # the main job on today's defaults
+    python results/e1_default/tabulate.py main_job_slower_cpu  # the same commands on a slower CPU
+    python results/e1_default/tabulate.py jitter_rule          # 4 updates, the stop rule on jittered tours
+    python results/e1_default/tabulate.py fixed_start_rule     # 4 updates, the first rule tried
 
 In each folder, `seed<k>_eval.json` is the eval.json of `python -m experiments.e1 --seed
 k` (one seed per run, as a user runs the main job; k = 0..5) and `seed<k>_time.txt` the
-end-to-end seconds of that command. `updates2`: E1's defaults since session 9 (2
-gradient updates per iteration, the evaluation loops stopping at their last episode's
-end); `jitter_rule`: session 8's defaults (4 updates; the stop rule's tours from
-jittered starts); `fixed_start_rule`: the same with the rule's tours from the fixed
-start (`--no-eval-jitter --stop-when success=1,goals_per_leg=0.98,consecutive=2`);
-`session10`: the updates2 commands again at 9d3cac7, and `session10_baseline` the
-previous version d1f0feb interleaved with them (seeds 0-3); `session14`: the same
-commands at dfef1e0 on a 2-core AMD EPYC box; `session18`: again there, at 6f9878f;
-`session18b`: again, at e030396 (the copy-insertion option, JAX's own backward). Per
+end-to-end seconds of that command. `main_job`: E1's defaults (2 gradient updates per
+iteration, the evaluation loops stopping at their last episode's end) at e030396 on a
+2-core AMD EPYC box; `main_job_slower_cpu`: the same commands at 9d3cac7 on a 2-core
+Intel Xeon box; `jitter_rule`: 4 updates per iteration, the stop rule's tours from
+jittered starts; `fixed_start_rule`: the same with the rule's tours from the fixed
+start (`--no-eval-jitter --stop-when success=1,goals_per_leg=0.98,consecutive=2`). Per
 evaluation: the mean over the six runs' success rates with its 95 % Student-t half
 width, then the rate pooled over every episode with its 95 % Wilson interval; then where
 each run stopped and what it cost.
@@ -53,7 +47,7 @@ def runs(folder: Path) -> list[dict]:
 
 
 if __name__ == "__main__":
-    evals = runs(HERE / (sys.argv[1] if len(sys.argv) > 1 else "updates2"))
+    evals = runs(HERE / (sys.argv[1] if len(sys.argv) > 1 else "main_job"))
     print(f"| evaluation ({len(evals)} runs) | success, mean over runs | pooled [95 % Wilson] "
           "| per leg, pooled |")  # fmt: skip
     print("|---|---|---|---|")

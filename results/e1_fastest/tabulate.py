@@ -3,7 +3,7 @@
     python results/e1_fastest/tabulate.py
 
 Each configuration ran as `python -m experiments.e1 --seed k FLAGS` for k = 0, 1, 2, one
-command at a time on the 2-core box (the chain is `run` below, as in the session's
+command at a time on the 2-core box (the chain is `run` below, as in the
 script). For each run, `<config>_s<k>_eval.json` is its eval.json, `<config>_s<k>_config.json`
 its config.json and `<config>_s<k>_time.txt` the command's end-to-end seconds. A row: the
 configuration, its replayed samples per env step (updates per iteration x batch / envs),

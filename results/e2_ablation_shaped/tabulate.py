@@ -27,12 +27,12 @@ ROWS = (
     ("dt05", "e2", 1, 0.5, "5 front", "--rays 5 --action-duration 0.5"),
     ("dt025", "e2", 1, 0.25, "5 front", "--rays 5 --action-duration 0.25"),
     ("rays9", "e2", 1, 1.0, "9 front", "--rays 9"),
-    ("rays17", "e2", 1, 1.0, "17 front (E2's default now)", ""),
+    ("17rays", "e2", 1, 1.0, "17 front (E2's default now)", ""),
     ("rays33", "e2", 1, 1.0, "33 front", "--rays 33"),
-    ("rays17f2", "e2", 2, 1.0, "17 front", "--range-frames 2"),
+    ("17rays_f2", "e2", 2, 1.0, "17 front", "--range-frames 2"),
     ("fan360", "e2", 1, 1.0, "16 over 360°", "--rays 16 --fan 360"),
     ("combo", "e2", 4, 0.5, "17 front", "--range-frames 4 --action-duration 0.5"),
-    # The paper's five actions and a stop (session 6's 4-seed probe).
+    # The paper's five actions and a stop (a 4-seed probe at 798b6bf).
     ("stop", "e2", 1, 1.0, "5 front, + stop action", "--rays 5 --action-set paper-stop"),
     # Trained among 6 bouncing capsules, evaluated with E2's two.
     ("crowd6", "e2, trained among 6", 1, 1.0, "5 front", "--rays 5 --train-movers 6"),

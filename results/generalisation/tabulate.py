@@ -26,7 +26,7 @@ TRAINED = {
     "e2": "E2 (E1 + 2 movers)",
     "e2-train6": "E2 among 6 movers (`--train-movers 6`)",
     "scene-random": "scene-random, 5 rays (the paper's robot)",
-    "scene-random-rays17": "scene-random, 17 rays (today's default)",
+    "scene-random-17rays": "scene-random, 17 rays (today's default)",
 }
 # Grid rows: trained on the committed map (`experiments.grid`) or on its random pool.
 GRID_TRAINED = {"grid{n}": "grid{n} (the committed map)", "grid{n}-random": "grid{n}-random pool"}

@@ -3,7 +3,7 @@
     python results/grid30_fastest/tabulate.py
 
 Each configuration ran as `python -m experiments.grid --size 30 --seed k FLAGS RULE` for
-k = 0, 1, 2, one command at a time on the 2-core AMD EPYC box (session 15). RULE is one
+k = 0, 1, 2, one command at a time on the 2-core AMD EPYC box. RULE is one
 of two (`RULES`): a greedy evaluation every `--eval-every` chunks of 32 episodes from the
 map's start and 32 from random starts (the training task), stopping once, twice in a
 row, (A) the first reach the target and at least 90 % of the second do, or (B) the

@@ -16,7 +16,7 @@ experiments.e1 --algo all --seeds 6 --rays 5 --stop-when none --updates-per-iter
 experiments.ablation --env grid10 --seeds 10 --reward paper`; `e1_ablation/`, the
 configurations of `python -m experiments.ablation --env e1 --seeds 10 --total-steps
 400000 --reward paper`, each run as its own study (`--configs C --out DIR`, one at a
-time, so that a session's finished configurations are kept) and gathered by `merge`.
+time, so that a run cut short keeps its finished configurations) and gathered by `merge`.
 A configuration trains and evaluates the same whichever others share its study (the
 same seeds, its own agent), so the gathered folder is the one study's.
 """

@@ -1,9 +1,9 @@
 """RESULTS.md's Table 4 sections under the shaped reward, from the eval.json files here.
 
     python results/table4_shaped/tabulate.py e2          # the paper's robot
-    python results/table4_shaped/tabulate.py e2_rays17   # E2's default robot, 17 rays
+    python results/table4_shaped/tabulate.py e2_17rays   # E2's default robot, 17 rays
     python results/table4_shaped/tabulate.py --col "5 rays=e1/nddqn_eval.json" \
-        --col "17 rays=../probes_s8/e1_rays17_nddqn_eval.json"
+        --col "17 rays=e1_17rays/nddqn_eval.json"
 
 A directory (relative to this script) gives one column per `<algo>_eval.json` in it,
 the eval.json of one algorithm of `python -m experiments.e1|e2 --algo all --seeds 6`;
