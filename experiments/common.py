@@ -45,6 +45,13 @@ LEARNER_OPTIONS = ("learning_rate", "batch_size", "updates_per_iteration", "capa
 # The experiments' gradient updates per iteration (`agent_config`), unless the
 # experiment's own learner (`ExperimentDefaults.learner`) says otherwise.
 UPDATES_PER_ITERATION = 4
+# What the learner options are when an experiment leaves them alone (the help's "else").
+LEARNER_DEFAULTS = {
+    "learning_rate": "5e-4, the paper's",
+    "batch_size": "64, the paper's",
+    "updates_per_iteration": UPDATES_PER_ITERATION,
+    "capacity": "50000, the paper's",
+}
 RUN_OPTIONS += LEARNER_OPTIONS
 
 
@@ -167,10 +174,8 @@ def experiment_help(defaults: ExperimentDefaults) -> dict[str, str]:
     }
     for name, value in greedy.items():
         text[name] = shown[name](value)
-    if "updates_per_iteration" in learner:
-        text["updates_per_iteration"] = (
-            f"default {learner['updates_per_iteration']} {where}, else {UPDATES_PER_ITERATION}"
-        )
+    for name, value in learner.items():
+        text[name] = f"default {value} {where}, else {LEARNER_DEFAULTS[name]}"
     return text
 
 
@@ -420,24 +425,25 @@ def build_parser(
 def add_learner_options(p: argparse.ArgumentParser, shown: dict[str, str] | None = None) -> None:
     """--learning-rate, --batch-size, --updates-per-iteration, --replay-capacity (DQN
     family); `shown` as in `add_greedy_options`."""
-    updates = (shown or {}).get("updates_per_iteration", f"default {UPDATES_PER_ITERATION}")
+    shown = {name: f"default {value}" for name, value in LEARNER_DEFAULTS.items()} | (shown or {})
     p.add_argument(
         "--learning-rate",
         type=float,
         default=None,
-        help="Adam's learning rate of the DQN family (default 5e-4, the paper's)",
+        help=f"Adam's learning rate of the DQN family ({shown['learning_rate']})",
     )
     p.add_argument(
         "--batch-size",
         type=int,
         default=None,
-        help="replay batch of each gradient update, DQN family (default 64, the paper's)",
+        help=f"replay batch of each gradient update, DQN family ({shown['batch_size']})",
     )
     p.add_argument(
         "--updates-per-iteration",
         type=int,
         default=None,
-        help=f"gradient updates per iteration of --num-envs env steps, DQN family ({updates})",
+        help="gradient updates per iteration of --num-envs env steps, DQN family "
+        f"({shown['updates_per_iteration']})",
     )
     p.add_argument(
         "--replay-capacity",
@@ -445,7 +451,7 @@ def add_learner_options(p: argparse.ArgumentParser, shown: dict[str, str] | None
         type=int,
         default=None,
         metavar="N",
-        help="transitions the replay holds, DQN family (default 50000, the paper's)",
+        help=f"transitions the replay holds, DQN family ({shown['capacity']})",
     )
 
 

@@ -137,6 +137,13 @@ E1 = ExperimentDefaults(
 # rule would never fire (a tour passing on all 32 batches) and would cost ~10 % more time.
 # Nor does it take E1's learner, which was measured on E1's stop rule only.
 E2 = dataclasses.replace(E1, name="e2", env="e2", greedy=(), learner=())
+# `python -m experiments.e2 --preset paper`: the paper's robot and budget on E2 (5 rays,
+# 1 s actions, one range frame, 400 000 env steps over 16 envs, the paper's learner,
+# training among E2's own two movers): the row the paper's E2 figure compares with.
+E2_PAPER = dataclasses.replace(
+    E1, name="e2", env="e2", greedy=(), learner=(), robot_options=(), total_steps=400_000
+)
+E2_PRESETS = {"default": E2, "paper": E2_PAPER}
 
 # `python -m experiments.generalise`: train on generated layouts (`scene-random`, E1's
 # training task), evaluate zero-shot. The main evaluation is E1's tour, so that its

@@ -149,7 +149,12 @@ def test_unknown_env_is_named(capsys):
 def test_a_run_from_before_the_learner_options_resumes_with_its_own_learner():
     from experiments import common
 
-    agent = {"learning_rate": 2e-4, "batch_size": 32, "updates_per_iteration": 3}
+    agent = {
+        "learning_rate": 2e-4,
+        "batch_size": 32,
+        "updates_per_iteration": 3,
+        "capacity": 50_000,
+    }
     cli_entry = {"algo": "dqn", "env": "grid10"}  # no learner keys: written before them
     saved = {"algo": "dqn", "agent": {**agent, "gamma": 0.95}, "cli": cli_entry}
     options = common.saved_options(saved)
