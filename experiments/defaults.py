@@ -133,10 +133,24 @@ E1 = ExperimentDefaults(
     greedy=E1_STOP,
     learner=E1_LEARNER,
 )
-# E2 keeps E1's robot (17 rays) but trains its whole budget: at its tours' 0.47 the E1
-# rule would never fire (a tour passing on all 32 batches) and would cost ~10 % more time.
-# Nor does it take E1's learner, which was measured on E1's stop rule only.
-E2 = dataclasses.replace(E1, name="e2", env="e2", greedy=(), learner=())
+# E2 keeps E1's robot (17 rays) and trains its whole budget at scale: 12.8M env steps over
+# 64 envs, among 6 bouncing movers instead of the scene's 2 (encounters are rare with
+# two), with a replay of 2M transitions so that rare encounters stay long enough to be
+# learned from, and a larger batch. A greedy evaluation every 50 chunks (800 000 env
+# steps) records the learning curve (greedy.csv); there is no stop rule. Why these and
+# what they reach: RESULTS.md, "E2".
+E2_LEARNER = (("updates_per_iteration", 4), ("batch_size", 128), ("capacity", 2_000_000))
+E2_GREEDY = (("eval_every", 50), ("eval_batch", 32))
+E2 = dataclasses.replace(
+    E1,
+    name="e2",
+    env="e2",
+    total_steps=12_800_000,
+    num_envs=64,
+    robot_options=(*SCENE_ROBOT, ("train_movers", 6)),
+    greedy=E2_GREEDY,
+    learner=E2_LEARNER,
+)
 # `python -m experiments.e2 --preset paper`: the paper's robot and budget on E2 (5 rays,
 # 1 s actions, one range frame, 400 000 env steps over 16 envs, the paper's learner,
 # training among E2's own two movers): the row the paper's E2 figure compares with.

@@ -2,7 +2,7 @@
 training distribution brings the robot near an obstacle of the movers' size.
 
 For each `--mix M,C` (M bouncing movers and C standing ones, `--train-movers M
---train-clutter C` on the run's scene; `M` = `-` keeps the scene's own movers) it runs
+--train-clutter C` on the run's scene; `M` = `own` keeps the scene's own movers) it runs
 the run's greedy policy (one seed) on the training task (random start, 7 random goals,
 auto-reset) in `--envs` envs for `--steps` steps and counts *encounters*: a mover of
 either kind coming within `--radius` metres (centre to robot centre) after being
@@ -27,7 +27,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("run_dir", help="a finished run (its policy drives)")
     p.add_argument("--mix", action="append", required=True, metavar="M,C",
-                   help="bouncing movers (- for the scene's own) and standing ones")  # fmt: skip
+                   help="bouncing movers (own: the scene's) and standing ones")  # fmt: skip
     p.add_argument("--envs", type=int, default=64, help="parallel envs (default 64)")
     p.add_argument("--steps", type=int, default=400, help="steps per env (default 400)")
     p.add_argument("--radius", type=float, default=1.5, help="encounter distance, m (1.5)")
@@ -38,9 +38,9 @@ def build_parser() -> argparse.ArgumentParser:
 def parse_mix(text: str) -> tuple[int | None, int]:
     try:
         movers, clutter = text.split(",")
-        return (None if movers.strip() == "-" else int(movers)), int(clutter)
+        return (None if movers.strip() == "own" else int(movers)), int(clutter)
     except ValueError:
-        raise ValueError(f"--mix takes M,C (e.g. 6,4 or -,0), got {text!r}") from None
+        raise ValueError(f"--mix takes M,C (e.g. 6,4 or own,0), got {text!r}") from None
 
 
 def count_encounters(dist, done, radius: float):

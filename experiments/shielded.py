@@ -41,6 +41,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="seconds each action's arc is predicted for (default 1)")  # fmt: skip
     p.add_argument("--obstacle-speed", type=float, nargs="+", default=[0.4], metavar="V",
                    help="m/s at which an observed point may approach (default 0.4)")  # fmt: skip
+    p.add_argument("--depth", type=int, nargs="+", default=[1], metavar="D",
+                   help="actions per predicted sequence (default 1)")  # fmt: skip
     p.add_argument("--points", type=int, default=8, help="samples along each arc (default 8)")
     p.add_argument("--episodes", type=int, default=None,
                    help="main-task episodes per seed (default: the run's own)")  # fmt: skip
@@ -55,10 +57,10 @@ def shield_configs(args) -> list:
     """One `ShieldConfig` per combination of the given values (checked)."""
     from nddqn_jax.shield import ShieldConfig
 
-    combos = itertools.product(args.horizon, args.margin, args.obstacle_speed)
+    combos = itertools.product(args.depth, args.horizon, args.margin, args.obstacle_speed)
     return [
-        ShieldConfig(horizon=h, num_points=args.points, margin=m, obstacle_speed=v)
-        for h, m, v in combos
+        ShieldConfig(horizon=h, num_points=args.points, margin=m, obstacle_speed=v, depth=d)
+        for d, h, m, v in combos
     ]
 
 
@@ -148,16 +150,18 @@ def markdown(run_dir: Path, tables: dict[str, list]) -> str:
         lines += [
             f"## {task}",
             "",
-            "| policy | horizon s | margin m | obstacle m/s | per episode [95 %] | per leg [95 %] "
-            "| static | mover seen | mover unseen | time-outs | overridden steps |",
-            "|---|---|---|---|---|---|---|---|---|---|---|",
+            "| policy | depth | horizon s | margin m | obstacle m/s | per episode [95 %] "
+            "| per leg [95 %] | static | mover seen | mover unseen | time-outs "
+            "| overridden steps |",
+            "|---|---|---|---|---|---|---|---|---|---|---|---|",
         ]
         for r in rows:
             s = r["shield"] or {}
             c = r["collisions"]
             share = "" if r["override_share"] is None else f"{r['override_share']:.3f}"
             lines.append(
-                f"| {r['name']} | {s.get('horizon', '')} | {s.get('margin', '')} | "
+                f"| {r['name']} | {s.get('depth', '')} | {s.get('horizon', '')} | "
+                f"{s.get('margin', '')} | "
                 f"{s.get('obstacle_speed', '')} | "
                 f"{r['successes'] / r['episodes']:.3f} {_interval(r['success_wilson95'])} | "
                 f"{r['legs_reached'] / r['legs_attempted']:.3f} "

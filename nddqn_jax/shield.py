@@ -1,22 +1,25 @@
-"""A sensor-only safety layer over a discrete policy: mask the actions whose arc runs
-into what the range sensors see.
+"""A sensor-only safety layer over a discrete policy: mask the actions after which every
+continuation runs into what the range sensors see.
 
 The layer reads nothing but the current observation's ranges (the first ``S`` entries,
 ``ranges / max_range``; docs/observation.md) and the robot's own description (sensor
-angles, body radius, each action's ``(v, ω)``). For each action it predicts the arc the
-robot drives when it holds that action for ``horizon`` seconds, sampled at
-``num_points`` times ``t_k = k horizon / K`` (``k = 1..K``), in the robot's frame, and
-measures its clearance to every observed hit point ``p_j = r_j (cos φ_j, sin φ_j)``
-(a beam that reads ``max_range`` saw nothing and is ignored):
+angles, body radius, each action's ``(v, ω)``). It predicts, in the robot's frame, every
+sequence of ``depth`` actions, each held for ``horizon`` seconds, sampled at
+``num_points`` times per action, and measures each sequence's clearance to every
+observed hit point ``p_j = r_j (cos φ_j, sin φ_j)`` (a beam that reads ``max_range``
+saw nothing and is ignored):
 
-    clearance(a) = min_{k, j} ( |q_{a,k} - p_j| - radius - obstacle_speed * t_k )
+    clearance(sequence) = min_{k, j} ( |q_k - p_j| - radius - obstacle_speed * t_k )
 
-The ``obstacle_speed * t_k`` term allows for the hit point moving straight at the
-robot at up to ``obstacle_speed`` m/s (a moving obstacle the sensors cannot tell from
-a wall). An action is *allowed* when its clearance is at least ``margin``; the layer
-acts greedily among the allowed actions (the first index on a tie, as ``argmax``) and,
-when none is allowed, takes the action with the most clearance. With no hit point at
-all every action is allowed and the policy's own choice stands.
+over its sample positions ``q_k`` at times ``t_k`` from now. The ``obstacle_speed * t_k``
+term allows for the hit point moving straight at the robot at up to ``obstacle_speed``
+m/s (a moving obstacle the sensors cannot tell from a wall). An action's clearance is
+the best clearance of the sequences that start with it: with the paper's actions the
+robot never stops, so an action is only as safe as the best way on after it. An action
+is *allowed* when its clearance is at least ``margin``; the layer acts greedily among the
+allowed actions (the first index on a tie, as ``argmax``) and, when none is allowed,
+takes the action with the most clearance. With no hit point at all every action is
+allowed and the policy's own choice stands.
 
 The same arithmetic runs in JAX (training and evaluation, ``clearance(..., xp=jnp)``),
 in numpy (``nddqn_jax.export.Policy``, no JAX) and as ONNX nodes (``onnx_nodes``), so an
@@ -44,16 +47,18 @@ class ShieldConfig:
     """The safety layer's prediction (module docstring).
 
     Attributes:
-      horizon: seconds each action's arc is predicted for (held constant).
-      num_points: sample times along that arc.
+      horizon: seconds each action of a predicted sequence is held.
+      num_points: sample times along each action's arc.
       margin: metres of clearance an action must keep to be allowed.
       obstacle_speed: m/s at which a hit point may approach the robot.
+      depth: actions per predicted sequence (1: the action alone).
     """
 
     horizon: float = 1.0
     num_points: int = 8
     margin: float = 0.05
     obstacle_speed: float = 0.4
+    depth: int = 1
 
     def __post_init__(self):
         checks = (
@@ -73,6 +78,10 @@ class ShieldConfig:
                 math.isfinite(self.obstacle_speed) and self.obstacle_speed >= 0,
                 f"obstacle_speed must be >= 0 m/s, got {self.obstacle_speed}",
             ),
+            (
+                isinstance(self.depth, int) and 1 <= self.depth <= 4,
+                f"depth must be an int in 1..4, got {self.depth!r}",
+            ),
         )
         for ok, message in checks:
             if not ok:
@@ -85,9 +94,11 @@ class ShieldConfig:
 class ShieldTables(NamedTuple):
     """What the layer precomputes for one robot (float32 numpy arrays).
 
-    dirs: ``[S, 2]`` unit vectors of the beams in the robot frame; arc: ``[A, K, 2]``
-    the predicted positions of each action; allowance: ``[K]`` ``radius +
-    obstacle_speed * t_k``; max_range: metres; margin: metres.
+    dirs: ``[S, 2]`` unit vectors of the beams in the robot frame; arc: ``[Q, D K, 2]``
+    the predicted positions of each of the ``Q = A^D`` action sequences (first action
+    slowest: sequence ``q`` starts with action ``q // A^(D-1)``); allowance: ``[D K]``
+    ``radius + obstacle_speed * t_k``; max_range: metres; margin: metres; num_actions:
+    ``A``.
     """
 
     dirs: np.ndarray
@@ -95,10 +106,15 @@ class ShieldTables(NamedTuple):
     allowance: np.ndarray
     max_range: float
     margin: float
+    num_actions: int
 
     @property
     def num_sensors(self) -> int:
         return int(self.dirs.shape[0])
+
+    @property
+    def num_sequences(self) -> int:
+        return int(self.arc.shape[0])
 
 
 def arc_points(speeds, omegas, times) -> np.ndarray:
@@ -115,31 +131,59 @@ def arc_points(speeds, omegas, times) -> np.ndarray:
     return np.stack([x, y], axis=-1)
 
 
+def sequence_points(speeds, omegas, horizon: float, num_points: int, depth: int):
+    """``(points [A^D, D K, 2], times [D K])`` float64: the robot-frame positions along
+    every sequence of ``depth`` actions (each held ``horizon`` s, sampled at ``num_points``
+    times), the first action slowest, and the time from now of each sample."""
+    step_times = horizon * np.arange(1, num_points + 1) / num_points
+    arcs = arc_points(speeds, omegas, step_times)  # [A, K, 2] from the origin
+    ends = arc_points(speeds, omegas, [horizon])[:, 0]  # [A, 2]
+    turns = np.asarray(omegas, np.float64) * horizon  # heading change per action
+    num_actions = len(omegas)
+    points = []
+    for sequence in np.ndindex(*(num_actions,) * depth):
+        xy, heading, track = np.zeros(2), 0.0, []
+        for action in sequence:
+            rot = np.asarray([[math.cos(heading), -math.sin(heading)],
+                              [math.sin(heading), math.cos(heading)]])  # fmt: skip
+            track.append(xy + arcs[action] @ rot.T)
+            xy = xy + rot @ ends[action]
+            heading += turns[action]
+        points.append(np.concatenate(track, axis=0))
+    times = np.concatenate([step * horizon + step_times for step in range(depth)])
+    return np.stack(points), times
+
+
 def make_tables(robot, config: ShieldConfig) -> ShieldTables:
     """The tables of ``robot`` (anything with ``sensor_angles``, ``max_range``,
     ``radius``, ``action_speeds`` and ``omegas``: an ``envs.robot.RobotConfig``, or the
     same fields from an exported policy's metadata) under ``config``."""
     angles = np.asarray(robot.sensor_angles, np.float64)
-    times = config.horizon * np.arange(1, config.num_points + 1) / config.num_points
+    points, times = sequence_points(
+        robot.action_speeds, robot.omegas, config.horizon, config.num_points, config.depth
+    )
     return ShieldTables(
         dirs=np.stack([np.cos(angles), np.sin(angles)], axis=-1).astype(np.float32),
-        arc=arc_points(robot.action_speeds, robot.omegas, times).astype(np.float32),
+        arc=points.astype(np.float32),
         allowance=(robot.radius + config.obstacle_speed * times).astype(np.float32),
         max_range=float(robot.max_range),
         margin=float(config.margin),
+        num_actions=len(robot.omegas),
     )
 
 
 def clearance(obs, tables: ShieldTables, xp=np):
-    """``obs [..., O]`` -> ``[..., A]`` float32 predicted clearance of each action
-    (metres; ``NO_HIT`` where no beam returned)."""
+    """``obs [..., O]`` -> ``[..., A]`` float32 predicted clearance of each action: the
+    best over the sequences it starts (metres; ``NO_HIT`` where no beam returned)."""
     ranges = obs[..., : tables.num_sensors]  # [..., S] in [0, 1]
     hits = (ranges * tables.max_range)[..., :, None] * xp.asarray(tables.dirs)  # [..., S, 2]
-    diff = xp.asarray(tables.arc)[:, :, None, :] - hits[..., None, None, :, :]  # [..., A, K, S, 2]
+    diff = xp.asarray(tables.arc)[:, :, None, :] - hits[..., None, None, :, :]  # [..., Q, T, S, 2]
     dist = xp.sqrt(xp.sum(diff * diff, axis=-1)) - xp.asarray(tables.allowance)[:, None]
     seen = (ranges < NO_RETURN)[..., None, None, :]
     dist = xp.where(seen, dist, xp.asarray(NO_HIT, dist.dtype))
-    return xp.min(dist, axis=(-2, -1)).astype(xp.float32)
+    per_sequence = xp.min(dist, axis=(-2, -1))  # [..., Q]
+    grouped = xp.reshape(per_sequence, (*per_sequence.shape[:-1], tables.num_actions, -1))
+    return xp.max(grouped, axis=-1).astype(xp.float32)
 
 
 def select(q_values, clear, margin: float, xp=np):
@@ -213,8 +257,8 @@ def onnx_nodes(tables: ShieldTables, obs: str, q_values: str, action: str):
         const("axes", [1], np.int64),
         const("max_range", tables.max_range),
         const("dirs", tables.dirs),
-        const("arc", tables.arc[:, :, None, :]),  # [A, K, 1, 2]
-        const("allowance", tables.allowance[:, None]),  # [K, 1]
+        const("arc", tables.arc[:, :, None, :]),  # [Q, T, 1, 2]
+        const("allowance", tables.allowance[:, None]),  # [T, 1]
         const("no_return", NO_RETURN),
         const("no_hit", NO_HIT),
         const("margin", tables.margin),
@@ -222,6 +266,11 @@ def onnx_nodes(tables: ShieldTables, obs: str, q_values: str, action: str):
         const("sum_axes", [-1], np.int64),
         const("hit_shape", [-1, 1, 1, s, 2], np.int64),
         const("seen_axes", [1, 2], np.int64),
+        const(
+            "group_shape",
+            [-1, tables.num_actions, tables.num_sequences // tables.num_actions],
+            np.int64,
+        ),
     ]
     n = "shield_"
     nodes = [
@@ -230,15 +279,19 @@ def onnx_nodes(tables: ShieldTables, obs: str, q_values: str, action: str):
         helper.make_node("Unsqueeze", [n + "metres", n + "sum_axes"], [n + "metres_col"]),
         helper.make_node("Mul", [n + "metres_col", n + "dirs"], [n + "hits"]),  # [N, S, 2]
         helper.make_node("Reshape", [n + "hits", n + "hit_shape"], [n + "hits5"]),
-        helper.make_node("Sub", [n + "arc", n + "hits5"], [n + "diff"]),  # [N, A, K, S, 2]
+        helper.make_node("Sub", [n + "arc", n + "hits5"], [n + "diff"]),  # [N, Q, T, S, 2]
         helper.make_node("Mul", [n + "diff", n + "diff"], [n + "sq"]),
         helper.make_node("ReduceSum", [n + "sq", n + "sum_axes"], [n + "sq_sum"], keepdims=0),
         helper.make_node("Sqrt", [n + "sq_sum"], [n + "norm"]),
-        helper.make_node("Sub", [n + "norm", n + "allowance"], [n + "dist"]),  # [N, A, K, S]
+        helper.make_node("Sub", [n + "norm", n + "allowance"], [n + "dist"]),  # [N, Q, T, S]
         helper.make_node("Less", [n + "ranges", n + "no_return"], [n + "seen"]),  # [N, S]
         helper.make_node("Unsqueeze", [n + "seen", n + "seen_axes"], [n + "seen4"]),
         helper.make_node("Where", [n + "seen4", n + "dist", n + "no_hit"], [n + "dist_seen"]),
-        helper.make_node("ReduceMin", [n + "dist_seen"], [n + "clear"], axes=[2, 3], keepdims=0),
+        helper.make_node(
+            "ReduceMin", [n + "dist_seen"], [n + "per_sequence"], axes=[2, 3], keepdims=0
+        ),
+        helper.make_node("Reshape", [n + "per_sequence", n + "group_shape"], [n + "grouped"]),
+        helper.make_node("ReduceMax", [n + "grouped"], [n + "clear"], axes=[2], keepdims=0),
         helper.make_node("Less", [n + "clear", n + "margin"], [n + "blocked"]),
         helper.make_node("Not", [n + "blocked"], [n + "allowed"]),
         helper.make_node("Where", [n + "allowed", q_values, n + "neg_inf"], [n + "masked"]),

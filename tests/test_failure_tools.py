@@ -21,7 +21,7 @@ def test_encounters_count_entries_not_steps_inside():
 
 
 def test_parse_mix():
-    assert parse_mix("6,4") == (6, 4) and parse_mix("-,0") == (None, 0)
+    assert parse_mix("6,4") == (6, 4) and parse_mix("own,0") == (None, 0)
     with pytest.raises(ValueError, match="--mix"):
         parse_mix("6")
 

@@ -29,26 +29,38 @@ def observation(robot, ranges):
 
 
 def brute_clearance(robot, config, pose, world_hits):
-    """Per action: the smallest `|robot position - hit| - radius - speed * t` over the
-    arc's sample times, in the world frame, the robot moved by `envs.robot`'s own
-    arc integration (an independent kinematics code path), by plain loops."""
-    out = []
-    times = [config.horizon * k / config.num_points for k in range(1, config.num_points + 1)]
-    for v, w in zip(robot.action_speeds, robot.omegas, strict=True):
-        best = shield.NO_HIT
-        for t in times:
-            p = np.asarray(
-                rb.integrate_arc(jnp.asarray(pose, jnp.float32), jnp.float32(v), jnp.float32(w), t)
-            )
-            for h in world_hits:
-                d = math.hypot(p[0] - h[0], p[1] - h[1]) - robot.radius - config.obstacle_speed * t
-                best = min(best, d)
-        out.append(best)
-    return np.asarray(out)
+    """Per first action: the best, over every sequence of `config.depth` actions that
+    starts with it, of the smallest `|robot position - hit| - radius - speed * t` over
+    the sample times, in the world frame, the robot moved by `envs.robot`'s own arc
+    integration (an independent kinematics code path), by plain loops."""
+    import itertools
+
+    step_times = [config.horizon * k / config.num_points for k in range(1, config.num_points + 1)]
+    actions = list(zip(robot.action_speeds, robot.omegas, strict=True))
+    best = [-np.inf] * len(actions)
+    for sequence in itertools.product(range(len(actions)), repeat=config.depth):
+        start, worst = jnp.asarray(pose, jnp.float32), shield.NO_HIT
+        for step, a in enumerate(sequence):
+            v, w = actions[a]
+            for t in step_times:
+                p = np.asarray(rb.integrate_arc(start, jnp.float32(v), jnp.float32(w), t))
+                elapsed = step * config.horizon + t
+                for h in world_hits:
+                    d = math.hypot(p[0] - h[0], p[1] - h[1]) - robot.radius
+                    worst = min(worst, d - config.obstacle_speed * elapsed)
+            start = rb.integrate_arc(start, jnp.float32(v), jnp.float32(w), config.horizon)
+        best[sequence[0]] = max(best[sequence[0]], worst)
+    return np.asarray(best)
 
 
 def test_config_refuses_bad_values():
-    for bad in ({"horizon": 0}, {"num_points": 0}, {"margin": math.nan}, {"obstacle_speed": -1}):
+    for bad in (
+        {"horizon": 0},
+        {"num_points": 0},
+        {"margin": math.nan},
+        {"obstacle_speed": -1},
+        {"depth": 0},
+    ):
         with pytest.raises(ValueError):
             shield.ShieldConfig(**bad)
 
@@ -69,9 +81,10 @@ def test_clearance_matches_brute_force_on_random_fans(seed):
     robot = ROBOT17 if seed % 2 else rb.RobotConfig()  # 17 rays, and the paper's 5
     config = shield.ShieldConfig(
         horizon=float(rng.uniform(0.5, 2.0)),
-        num_points=int(rng.integers(1, 10)),
+        num_points=int(rng.integers(1, 6)),
         margin=0.05,
         obstacle_speed=float(rng.uniform(0.0, 0.6)),
+        depth=1 + seed % 3,
     )
     pose = np.asarray([rng.uniform(-3, 3), rng.uniform(-3, 3), rng.uniform(-math.pi, math.pi)])
     ranges = rng.uniform(0.3, robot.max_range, robot.num_sensors)
@@ -150,7 +163,7 @@ def _random_observations(robot, count, seed=1):
 
 def test_numpy_jax_and_onnx_take_the_same_actions():
     ort = pytest.importorskip("onnxruntime")
-    config = shield.ShieldConfig(horizon=1.5, num_points=6, margin=0.1, obstacle_speed=0.4)
+    config = shield.ShieldConfig(horizon=1.0, num_points=4, margin=0.1, obstacle_speed=0.2, depth=2)
     policy = _policy(ROBOT17, config)
     obs = _random_observations(ROBOT17, 512)
     numpy_actions = policy.act(obs)
