@@ -35,6 +35,8 @@ SMOKE_OPTIONS = {
     "experiments.grid": EXPERIMENT,
     "experiments.ablation": EXPERIMENT,
     "experiments.oracle": ("--quick",),
+    "experiments.shielded": ("--episodes", "2", "--no-random-goals", "--depth", "2"),
+    "experiments.failures": ("--episodes", "4", "--count", "1", "--steps", "2", "--horizon", "1"),
     "experiments.figures": (),
     "experiments.export": (),
     "experiments.replay": ("--episodes", "1", "--stride", "4"),

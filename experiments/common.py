@@ -614,8 +614,11 @@ def fill_defaults(defaults: ExperimentDefaults, args) -> None:
 
 def fill_learner(defaults: ExperimentDefaults, args) -> None:
     """The experiment's learner options (`ExperimentDefaults.learner`: E1's 2 updates
-    per iteration) where `args` leaves them out; for the DQN family only."""
+    per iteration, E2's replay and batch) where `args` leaves them out; for the DQN
+    family only. A `--quick` run keeps its own small replay (`agent_config`)."""
     for name, value in defaults.learner:
+        if name == "capacity" and getattr(args, "quick", False):
+            continue
         if getattr(args, name, None) is None:
             setattr(args, name, value)
 

@@ -466,7 +466,40 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--seed", type=int, default=None, help="which of the run's seeds (default: its first)"
     )
+    p.add_argument(
+        "--shield",
+        default=None,
+        metavar="FIELD=V,...",
+        help="export with the sensor-only safety layer (docs/safety.md): 'default' or "
+        "ShieldConfig fields, e.g. depth=2,margin=0.05,obstacle_speed=0.2; numpy and ONNX "
+        "then return the shielded action",
+    )
     return p
+
+
+def shield_spec(text: str | None) -> dict[str, Any] | None:
+    """`--shield`'s ShieldConfig fields (None without it); ValueError in one line."""
+    from nddqn_jax.shield import ShieldConfig
+
+    if text is None:
+        return None
+    fields: dict[str, Any] = {}
+    if text.strip() != "default":
+        names = {f.name: f.type for f in dataclasses.fields(ShieldConfig)}
+        for part in filter(None, (piece.strip() for piece in text.split(","))):
+            key, sep, value = part.partition("=")
+            if not sep or key.strip() not in names:
+                raise ValueError(
+                    f"--shield: {part!r} is not one of {', '.join(f'{n}=' for n in names)}"
+                )
+            kind = int if key.strip() in ("depth", "num_points") else float
+            try:
+                fields[key.strip()] = kind(value)
+            except ValueError:
+                raise ValueError(
+                    f"--shield: {key.strip()} must be a number, got {value!r}"
+                ) from None
+    return ShieldConfig(**fields).to_dict()
 
 
 def _format(args) -> str:
@@ -487,7 +520,10 @@ def main(argv: list[str] | None = None) -> int:
         run = resolve_run_dir(args.run_dir)
         if run != Path(args.run_dir):
             print(f"the newest run in {args.run_dir}: {run}")
+        shield = shield_spec(args.shield)
         policy = policy_from_run(run, args.seed)
+        if shield is not None:
+            policy = Policy(policy.layers, policy.activation, {**policy.metadata, "shield": shield})
         out = Path(args.out) if args.out else run / f"policy.{fmt}"
         path = write(policy, out, fmt)
     except (ValueError, FileNotFoundError, OSError) as err:  # CheckpointError is a ValueError
@@ -498,7 +534,7 @@ def main(argv: list[str] | None = None) -> int:
         f"wrote {path} ({fmt}, {size / 1024:.0f} KiB): {src['label']} seed {src['seed']} of "
         f"{src['run_dir']} ({src['checkpoint']}, {src['env_steps']} env steps); "
         f"obs [N, {policy.observation_size}] -> {policy.output_name} [N, {policy.num_actions}], "
-        "action [N]"
+        "action [N]" + (" (shielded)" if policy.shield_tables is not None else "")
     )
     return 0
 

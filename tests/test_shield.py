@@ -207,3 +207,16 @@ def test_policy_fns_count_overrides():
         np.asarray(overridden(None, obs)), np.asarray(act(None, obs)) != plain
     )
     assert jax.numpy.any(overridden(None, obs))
+
+
+def test_export_shield_option_parses_fields():
+    from experiments.export import shield_spec
+
+    assert shield_spec(None) is None
+    assert shield_spec("default") == shield.ShieldConfig().to_dict()
+    spec = shield_spec("depth=2,margin=0.1")
+    assert spec["depth"] == 2 and spec["margin"] == 0.1
+    for bad, message in (("depth=x", "must be a number"), ("foo=1", "is not one of"),
+                         ("depth=9", "depth must be")):  # fmt: skip
+        with pytest.raises(ValueError, match=message):
+            shield_spec(bad)
