@@ -606,6 +606,10 @@ def fill_defaults(defaults: ExperimentDefaults, args) -> None:
     if not own:
         return
     for name, value in defaults.robot_options:
+        # A training-only option of the experiment applies to the scenes that take it
+        # (E2's training movers not on e2-patrol, whose movers follow fixed segments).
+        if args.env not in robot_options.TRAIN_ONLY.get(name, (args.env,)):
+            continue
         if getattr(args, name, None) is None:
             setattr(args, name, value)
     if args.algo not in ("ppo", "all"):  # --algo all: per algorithm (`_run_all`)

@@ -24,8 +24,9 @@ OPTIONS = (
     "range_frames", "action_duration", "rays", "fan", "action_set", "mover_speed",
     "train_movers", "train_clutter",
 )  # fmt: skip
-# The options that change the training env only (config.json's train_only_overrides).
-TRAIN_ONLY = ("train_movers", "train_clutter")
+# The options that change the training env only (config.json's train_only_overrides),
+# and the scenes each applies to (whose movers are drawn at random places).
+TRAIN_ONLY = {"train_movers": ("e2", "e2-static"), "train_clutter": ("e1", "e2", "e2-static")}
 FANS = ("front", "360")
 ACTION_SETS = ("paper", "paper-stop")
 
@@ -184,9 +185,9 @@ def train_overrides(args: argparse.Namespace, env_name: str) -> dict[str, Any]:
     clutter = getattr(args, "train_clutter", None)
     if count is None and not clutter:
         return {}
-    from envs.layouts import E2_FAMILY, get_layout
+    from envs.layouts import get_layout
 
-    if count is not None and (env_name not in E2_FAMILY or env_name == "e2-patrol"):
+    if count is not None and env_name not in TRAIN_ONLY["train_movers"]:
         raise ValueError(
             f"--train-movers needs e2 or e2-static (movers drawn at random places), got --env "
             f"{env_name}"
@@ -196,7 +197,7 @@ def train_overrides(args: argparse.Namespace, env_name: str) -> dict[str, Any]:
         raise ValueError(f"--train-movers must be >= 1, got {count}")
     if clutter is not None and clutter < 0:
         raise ValueError(f"--train-clutter must be >= 0, got {clutter}")
-    if clutter and env_name not in ("e1", "e2", "e2-static"):
+    if clutter and env_name not in TRAIN_ONLY["train_clutter"]:
         raise ValueError(
             f"--train-clutter needs e1, e2 or e2-static (a scene whose movers are drawn at "
             f"random places), got --env {env_name}"

@@ -236,11 +236,15 @@ def test_e1_stops_on_its_greedy_evaluations_unless_told():
         assert spec.run.greedy_stop is None, off
     assert _spec(E1, ["--eval-every", "0"])[1].run.eval_every == 0
     assert _spec(E1, ["--quick"])[1].run.eval_every == 0
-    # E2, another env through experiments.e1, and a resumed run: no evaluations.
-    for defaults, argv in ((E2, []), (E1, ["--env", "grid10"]), (E1, ["--resume", "--out", "x"])):
+    # Another env through experiments.e1, and a resumed run: no evaluations.
+    for defaults, argv in ((E1, ["--env", "grid10"]), (E1, ["--resume", "--out", "x"])):
         _, spec = _spec(defaults, argv)
         assert (spec.run.eval_every, spec.run.greedy_stop) == (0, None), argv
         assert not spec.greedy_jitter
+    # E2 records a greedy learning curve and trains its whole budget (no rule).
+    _, spec = _spec(E2, [])
+    assert (spec.run.eval_every, spec.run.eval_batch, spec.run.greedy_stop) == (50, 32, None)
+    assert not spec.greedy_jitter
 
 
 def test_grid30_stops_on_noisy_greedy_evaluations_with_2_updates_unless_told():

@@ -31,14 +31,30 @@ COMMANDS = [
 
 
 def _parser(module: str, words: list[str]):
-    from experiments import ablation, common, defaults, figures, generalise, grid
+    from experiments import (
+        ablation,
+        common,
+        defaults,
+        e2,
+        failures,
+        figures,
+        generalise,
+        grid,
+        shielded,
+    )
 
     if module == "experiments.ablation":
         return ablation.build_parser()
     if module == "experiments.grid":
         return common.build_parser(defaults.grid_defaults(10), "", grid._add_options)
-    if module in ("experiments.e1", "experiments.e2"):
-        return common.build_parser(getattr(defaults, module[-2:].upper()), "")
+    if module == "experiments.e1":
+        return common.build_parser(defaults.E1, "")
+    if module == "experiments.e2":
+        return common.build_parser(defaults.E2, "", e2._add_options)
+    if module == "experiments.shielded":
+        return shielded.build_parser()
+    if module == "experiments.failures":
+        return failures.build_parser()
     if module == "experiments.generalise":
         return common.build_parser(defaults.GENERALISE, "", generalise._add_options)
     if module == "experiments.figures":
