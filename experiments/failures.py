@@ -113,6 +113,7 @@ def describe_step(env, state, q, action, scores, horizon: int) -> dict[str, Any]
         "mover": mover,
         "q": [float(v) for v in np.asarray(q)],
         "action": int(action),
+        "turn": int(np.sign(robot.omegas[int(action)])),
         "planner": int(np.argmax(np.asarray(scores))),
         "escapes": safe,
     }
@@ -142,6 +143,15 @@ def summarise(failures: list[dict]) -> dict[str, Any]:
             lambda f: any(s["mover"] and s["mover"]["in_fan"] for s in last(f, 3))
         ),
         "turned_in_last_3": share(lambda f: any(s["action"] != 0 for s in last(f, 3))),
+        "turned_toward_mover_last_3": share(
+            lambda f: any(
+                s["mover"]
+                and s["mover"]["in_fan"]
+                and s.get("turn", 0) != 0
+                and s["turn"] == (1 if s["mover"]["bearing_deg"] > 0 else -1)
+                for s in last(f, 3)
+            )
+        ),
         "escape_at_last_step": share(lambda f: bool(f["steps"][-1]["escapes"])),
         "escape_2_steps_before": share(
             lambda f: len(f["steps"]) >= 2 and bool(f["steps"][-2]["escapes"])
@@ -160,7 +170,11 @@ def summarise(failures: list[dict]) -> dict[str, Any]:
 
 def markdown(title: str, summary: dict, failures: list[dict], action_names) -> str:
     lines = [f"# {title}", "", "| what the failures share | share |", "|---|---|"]
-    lines += [f"| {k} | {v:.2f} |" for k, v in summary.items() if k != "failures"]
+    lines += [
+        f"| {k} | {v:.2f} |" if isinstance(v, float) else f"| {k} | {v} |"
+        for k, v in summary.items()
+        if k != "failures"
+    ]
     lines += ["", f"{summary['failures']} failures examined.", ""]
     for f in failures:
         lines += [

@@ -34,15 +34,16 @@ def test_first_end_finds_each_episodes_first_end():
     np.testing.assert_array_equal(crashed, [True, False, False])
 
 
-def _step(action, planner, escapes, in_fan=True, mover_m=0.3, beam_m=1.0):
-    mover = {"surface_m": mover_m, "bearing_deg": 0.0, "in_fan": in_fan}
+def _step(action, planner, escapes, in_fan=True, mover_m=0.3, beam_m=1.0, turn=0, bearing=0.0):
+    mover = {"surface_m": mover_m, "bearing_deg": bearing, "in_fan": in_fan}
     return {"nearest_beam_m": beam_m, "nearest_beam_deg": 0.0, "mover": mover, "q": [0.0],
-            "action": action, "planner": planner, "escapes": escapes}  # fmt: skip
+            "action": action, "turn": turn, "planner": planner, "escapes": escapes}  # fmt: skip
 
 
 def test_summarise_shares():
     a = {"steps": [_step(0, 0, [0, 1]), _step(0, 1, [1]), _step(0, 3, [3])]}  # straight on
-    b = {"steps": [_step(1, 1, []), _step(2, 2, []), _step(2, 2, [], in_fan=False, mover_m=2.0)]}
+    b = {"steps": [_step(1, 1, []), _step(2, 2, [], turn=-1, bearing=-20.0),
+                   _step(2, 2, [], in_fan=False, mover_m=2.0)]}  # fmt: skip
     out = summarise([a, b])
     assert out["failures"] == 2
     assert out["turned_in_last_3"] == 0.5  # b turned
@@ -51,3 +52,4 @@ def test_summarise_shares():
     assert out["planner_differs_last_3"] == 0.5
     assert out["mover_nearest_at_crash"] == 0.5  # b's mover was farther than its beam
     assert out["mover_in_fan_last_3"] == 1.0
+    assert out["turned_toward_mover_last_3"] == 0.5  # b turned right to a mover on its right
