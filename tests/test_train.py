@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 import envs
-from nddqn_jax import checkpoint, train
+from nddqn_jax import checkpoint, distributed, train
 from nddqn_jax.agents import dqn
 from nddqn_jax.logs import read_csv
 
@@ -368,7 +368,7 @@ def test_training_compile_options_move_buffers_not_values(agent):
 
 def test_compiler_options_fall_back_to_none_when_xla_refuses_them(monkeypatch):
     train.compiler_options.cache_clear()
-    monkeypatch.setattr(train, "CPU_COMPILER_OPTIONS", {"xla_cpu_no_such_option": True})
+    monkeypatch.setattr(distributed, "CPU_COMPILER_OPTIONS", {"xla_cpu_no_such_option": True})
     try:
         with pytest.warns(UserWarning, match="xla_cpu_no_such_option"):
             assert train.compiler_options() == {}
