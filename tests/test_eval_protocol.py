@@ -17,7 +17,7 @@ import pytest
 
 from envs import robot as rb
 from envs.outcomes import Outcome
-from experiments import report, stats
+from experiments import eval_runs, report, stats
 from nddqn_jax.evaluate import make_evaluate, noisy_observation
 from tests.test_evaluate import ScriptedEvalEnv, action_for
 
@@ -258,7 +258,7 @@ def test_scene_random_pairs_get_the_planners_lengths(tmp_path, monkeypatch):
     state = jax.vmap(agent.init)(jax.random.split(jax.random.PRNGKey(0), 2))
     result = SimpleNamespace(state=state, converged_at=[None, None], wall_s=1.0)
     run = train.RunConfig(total_env_steps=10, num_seeds=2)
-    monkeypatch.setattr(report, "RANDOM_PAIR_EPISODES", 8)  # a small batch: the test's time
+    monkeypatch.setattr(eval_runs, "RANDOM_PAIR_EPISODES", 8)  # a small batch: the test's time
     evaluation = report.evaluate_and_write(
         tmp_path, agent, env, result, 1, run, random_pairs_env=pairs_env, robustness=False
     )
