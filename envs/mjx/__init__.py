@@ -3,9 +3,14 @@
 - ``envs.mjx.config``: ``SceneConfig`` (and its validation), the defaults;
 - ``envs.mjx.mjcf``: the MJCF text and the compiled ``mujoco.MjModel``, geom groups;
 - ``envs.mjx.geometry``: collision geometry, exact clearance, E2's moving capsules;
-- ``envs.mjx.env``: ``MjxSceneEnv``, the brax env (``make_env`` for the registry).
+- ``envs.mjx.scene``: ``SceneArrays`` (what an episode's scene is), the ``mjx.ray`` ranges;
+- ``envs.mjx.tasks``: ``TaskState``, per-leg metrics, targets and the task's progress;
+- ``envs.mjx.movers``: where an episode's movers start and how they move;
+- ``envs.mjx.transitions``: the kinematic and the dynamic (``mjx.step``) transitions;
+- ``envs.mjx.env``: ``MjxSceneEnv``, the brax env composing those four (``make_env``
+  for the registry).
 
-``config <- mjcf <- geometry <- env``; the pictures and the HTML viewer are in
+``config <- mjcf <- geometry <- scene <- tasks, movers, transitions <- env``; the pictures and the HTML viewer are in
 ``envs/render.py``. This package imports none of them, so that importing one module
 loads only what it needs.
 """
