@@ -243,6 +243,26 @@ def default_config_fn(size: int, random_maps: bool):
     return lambda: default_config(size, random_maps)
 
 
+def _map_pool(config: GridConfig) -> list:
+    """The env's maps: a generated pool, the user's map file, or the committed layout."""
+    if config.random_maps:
+        return maps.random_pool(
+            size=config.size,
+            num_maps=config.num_maps,
+            seed=config.map_seed,
+            density=config.density,
+            robot=config.robot,
+            held_out=config.held_out,
+        )
+    if config.map_path is not None:
+        return [
+            map_files.load_map(
+                config.map_path, config.robot, start=config.map_start, target=config.map_target
+            )
+        ]
+    return [maps.load_layout(f"grid{config.size}")]
+
+
 class GridEnv(episode.RobotEnv):
     """A grid-map path-planning env (module docstring) behind brax's ``Env`` contract.
 
@@ -252,23 +272,7 @@ class GridEnv(episode.RobotEnv):
 
     def __init__(self, config: GridConfig):
         self.config = config
-        if config.random_maps:
-            pool = maps.random_pool(
-                size=config.size,
-                num_maps=config.num_maps,
-                seed=config.map_seed,
-                density=config.density,
-                robot=config.robot,
-                held_out=config.held_out,
-            )
-        elif config.map_path is not None:
-            pool = [
-                map_files.load_map(
-                    config.map_path, config.robot, start=config.map_start, target=config.map_target
-                )
-            ]
-        else:
-            pool = [maps.load_layout(f"grid{config.size}")]
+        pool = _map_pool(config)
         self.layouts_info = tuple(pool)
         self.layouts = np.stack([p.occupancy for p in pool]).astype(bool)  # [M, H, W]
         shape = self.layouts.shape[1:]
@@ -282,6 +286,25 @@ class GridEnv(episode.RobotEnv):
         self._codes = vertex_codes(self._layouts)
         # The reward's geodesic distance: one field per layout, computed once here.
         self.field_resolution = planning.FIELD_RESOLUTION
+        self._set_distance_fields(pool)
+        self._start_pose = jnp.asarray(self.start_pose)
+        self._target = jnp.asarray(self.target)
+        self.pairs = None
+        if config.task != "fixed":
+            self._set_pairs(pool)
+        # True ranges at the start of every layout: a reset is then a lookup.
+        self._start_ranges = jax.jit(
+            jax.vmap(lambda m: pose_ranges(self._layouts, config.robot, self._start_pose, m))
+        )(jnp.arange(len(pool), dtype=jnp.int32))
+        # Randomness is only needed for range noise or for drawing maps or pairs.
+        self._needs_key = (
+            config.robot.range_noise_std > 0 or len(pool) > 1 or self.pairs is not None
+        )
+
+    def _set_distance_fields(self, pool) -> None:
+        """``distance_fields`` ``[M, NY, NX]`` f32 (and on the device ``_fields``) when the
+        reward uses the geodesic distance, else None."""
+        config = self.config
         if config.reward.uses_distance and config.reward.distance == "geodesic":
             self.distance_fields = np.stack(
                 [
@@ -298,42 +321,35 @@ class GridEnv(episode.RobotEnv):
         else:
             self.distance_fields = None
             self._fields = None
-        self._start_pose = jnp.asarray(self.start_pose)
-        self._target = jnp.asarray(self.target)
-        self.pairs = None
-        if config.task != "fixed":
-            own = config.task == "random-starts"  # the map's own target: its field is known
-            tables = [
-                planning.random_pairs(
-                    p.occupancy,
-                    self.start_pose[:2],
-                    radius=config.robot.radius,
-                    num_targets=config.num_pair_targets,
-                    seed=config.pair_seed,
-                    min_distance=config.min_pair_distance,
-                    resolution=self.field_resolution,
-                    targets=self.target[None] if own else None,
-                    fields=self.distance_fields[k][None]
-                    if own and self.distance_fields is not None
-                    else None,
-                )
-                for k, p in enumerate(pool)
-            ]
-            stacked, counts = _stack_pairs(tables)
-            # One map: its table; a pool: the tables padded and stacked ([M, ...] leaves).
-            self.pairs = tables[0] if len(pool) == 1 else stacked
-            # On the device: the fields once, [M * T, NY, NX] (`_pair_field` indexes them).
-            self._pair_fields = jnp.asarray(stacked.fields.reshape(-1, *stacked.fields.shape[2:]))
-            self._pairs = jax.tree_util.tree_map(jnp.asarray, stacked._replace(fields=None))
-            self._pair_count = jnp.asarray(counts)
-        # True ranges at the start of every layout: a reset is then a lookup.
-        self._start_ranges = jax.jit(
-            jax.vmap(lambda m: pose_ranges(self._layouts, config.robot, self._start_pose, m))
-        )(jnp.arange(len(pool), dtype=jnp.int32))
-        # Randomness is only needed for range noise or for drawing maps or pairs.
-        self._needs_key = (
-            config.robot.range_noise_std > 0 or len(pool) > 1 or self.pairs is not None
-        )
+
+    def _set_pairs(self, pool) -> None:
+        """The random start/target tables of a task other than "fixed": ``pairs`` and
+        their device copies (``_pair_fields``, ``_pairs``, ``_pair_count``)."""
+        config = self.config
+        own = config.task == "random-starts"  # the map's own target: its field is known
+        tables = [
+            planning.random_pairs(
+                p.occupancy,
+                self.start_pose[:2],
+                radius=config.robot.radius,
+                num_targets=config.num_pair_targets,
+                seed=config.pair_seed,
+                min_distance=config.min_pair_distance,
+                resolution=self.field_resolution,
+                targets=self.target[None] if own else None,
+                fields=self.distance_fields[k][None]
+                if own and self.distance_fields is not None
+                else None,
+            )
+            for k, p in enumerate(pool)
+        ]
+        stacked, counts = _stack_pairs(tables)
+        # One map: its table; a pool: the tables padded and stacked ([M, ...] leaves).
+        self.pairs = tables[0] if len(pool) == 1 else stacked
+        # On the device: the fields once, [M * T, NY, NX] (`_pair_field` indexes them).
+        self._pair_fields = jnp.asarray(stacked.fields.reshape(-1, *stacked.fields.shape[2:]))
+        self._pairs = jax.tree_util.tree_map(jnp.asarray, stacked._replace(fields=None))
+        self._pair_count = jnp.asarray(counts)
 
     # -- introspection ------------------------------------------------------
 

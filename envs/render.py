@@ -213,14 +213,36 @@ def draw_topdown(
 ) -> None:
     """``render_topdown``'s picture on the axes ``ax`` (one panel of a larger figure);
     the same arguments, and ``legend=False`` to leave the trajectories' legend out."""
-    from matplotlib.patches import Circle as CirclePatch
-
     draw_scene(ax, occupancy=occupancy, boxes=boxes, circles=circles)
     named_targets = (
         dict(targets)
         if isinstance(targets, Mapping)
         else {f"T{k + 1}" if len(targets) > 1 else "T": p for k, p in enumerate(targets)}
     )
+    _draw_trajectories(ax, trajectories, colours)
+    if movers is not None:
+        _draw_movers(ax, np.asarray(movers, dtype=float), mover_radius)
+    if start is not None:
+        _draw_start(ax, start)
+    _draw_targets(ax, named_targets, goal_radius)
+    if extent is None and occupancy is not None:
+        height, width = np.asarray(occupancy).shape
+        extent = (0.0, float(width), 0.0, float(height))
+    if extent is not None:
+        ax.set_xlim(extent[0], extent[1])
+        ax.set_ylim(extent[2], extent[3])
+    ax.set_aspect("equal")
+    ax.set_xlabel("x (m)")
+    ax.set_ylabel("y (m)")
+    if title:
+        ax.set_title(title)
+    if trajectories and legend:
+        # Outside the map, to the right: eight episodes' entries would cover the scene.
+        ax.legend(loc="upper left", bbox_to_anchor=(1.02, 1.0), borderaxespad=0.0, fontsize="small")
+
+
+def _draw_trajectories(ax, trajectories: Mapping[str, np.ndarray], colours) -> None:
+    """Each trajectory ``[T, 2+]`` as a line in its style, with a dot at its end."""
     palette = dict(PAPER_COLOURS, **(colours or {}))
     styles = trajectory_styles(list(trajectories), palette)
     for k, (label, points) in enumerate(trajectories.items()):
@@ -241,23 +263,28 @@ def draw_topdown(
                 zorder=4,
                 gid="end",
             )
-    if movers is not None:
-        _draw_movers(ax, np.asarray(movers, dtype=float), mover_radius)
-    if start is not None:
-        ax.plot(
-            [start[0]],
-            [start[1]],
-            START_MARKER,
-            color=START_COLOUR,
-            markeredgecolor="black",
-            markeredgewidth=0.8,
-            markersize=11,
-            zorder=5,
-            gid="start",
-        )
-        ax.annotate(
-            "S", (start[0], start[1]), textcoords="offset points", xytext=(6, 6), weight="bold"
-        )
+
+
+def _draw_start(ax, start: Sequence[float]) -> None:
+    """The start marker, labelled "S"."""
+    ax.plot(
+        [start[0]],
+        [start[1]],
+        START_MARKER,
+        color=START_COLOUR,
+        markeredgecolor="black",
+        markeredgewidth=0.8,
+        markersize=11,
+        zorder=5,
+        gid="start",
+    )
+    ax.annotate("S", (start[0], start[1]), textcoords="offset points", xytext=(6, 6), weight="bold")
+
+
+def _draw_targets(ax, named_targets: Mapping[str, Sequence[float]], goal_radius) -> None:
+    """Each target as a labelled star, with a dashed circle of ``goal_radius`` if given."""
+    from matplotlib.patches import Circle as CirclePatch
+
     for label, point in named_targets.items():
         ax.plot(
             [point[0]],
@@ -275,20 +302,6 @@ def draw_topdown(
             ax.add_patch(
                 CirclePatch(tuple(point[:2]), goal_radius, fill=False, color=GOAL_COLOUR, ls="--")
             )
-    if extent is None and occupancy is not None:
-        height, width = np.asarray(occupancy).shape
-        extent = (0.0, float(width), 0.0, float(height))
-    if extent is not None:
-        ax.set_xlim(extent[0], extent[1])
-        ax.set_ylim(extent[2], extent[3])
-    ax.set_aspect("equal")
-    ax.set_xlabel("x (m)")
-    ax.set_ylabel("y (m)")
-    if title:
-        ax.set_title(title)
-    if trajectories and legend:
-        # Outside the map, to the right: eight episodes' entries would cover the scene.
-        ax.legend(loc="upper left", bbox_to_anchor=(1.02, 1.0), borderaxespad=0.0, fontsize="small")
 
 
 MOVER_COLOUR = "0.35"  # the movers' tracks: grey, like the obstacles they are

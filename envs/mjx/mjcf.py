@@ -55,73 +55,15 @@ def _f(*values: float) -> str:
 
 def scene_xml(config: SceneConfig) -> str:
     """The MJCF text of the scene described by ``config.layout`` and ``config.robot``."""
-    layout, robot = config.layout, config.robot
-    size, height, wall = layout.arena_size, layout.obstacle_height, layout.wall_thickness
-    half = size / 2
-    z_robot = robot.radius  # the sphere rests on the floor; sensors sit at its centre
+    layout = config.layout
+    half = layout.arena_size / 2
     dt = config.physics_timestep
     kv_lin = config.servo_gain * ROBOT_MASS / dt
     kv_yaw = config.servo_gain * ROBOT_YAW_INERTIA / dt
-    obstacle = f'group="{GROUP_OBSTACLE}" {_OBSTACLE_BITS} condim="1"'
-    mover = f'group="{GROUP_MOVER}" {_OBSTACLE_BITS} condim="1"'
-    visual = f'group="{GROUP_VISUAL}" {_NO_COLLISION} mass="0"'
-
-    lines = [
-        f'<geom name="floor" type="plane" pos="{_f(half, half, 0)}" '
-        f'size="{_f(half + wall, half + wall, 0.1)}" material="floor" group="{GROUP_FLOOR}" '
-        f"{_NO_COLLISION}/>"
-    ]
-    walls = (
-        ("wall_south", half, -wall / 2, half + wall, wall / 2),
-        ("wall_north", half, size + wall / 2, half + wall, wall / 2),
-        ("wall_west", -wall / 2, half, wall / 2, half),
-        ("wall_east", size + wall / 2, half, wall / 2, half),
-    )
-    for name, x, y, hx, hy in walls:
-        lines.append(
-            f'<geom name="{name}" type="box" pos="{_f(x, y, height / 2)}" '
-            f'size="{_f(hx, hy, height / 2)}" material="wall" {obstacle}/>'
-        )
-    for i, (cx, cy, sx, sy) in enumerate(layout.boxes):
-        lines.append(
-            f'<geom name="box{i}" type="box" pos="{_f(cx, cy, height / 2)}" '
-            f'size="{_f(sx / 2, sy / 2, height / 2)}" material="obstacle" {obstacle}/>'
-        )
-    points = {"S": layout.start, **{f"P{k + 1}": p for k, p in enumerate(layout.waypoints)}}
-    for name, (px, py) in points.items():
-        lines.append(
-            f'<site name="{name}" pos="{_f(px, py, 0.01)}" size="{_f(robot.goal_radius, 0.005)}" '
-            f'type="cylinder" material="{"start" if name == "S" else "waypoint"}"/>'
-        )
-    for i, (mx, my) in enumerate(nominal_mover_positions(layout)):
-        lines.append(
-            f'<body name="mover{i}" mocap="true" pos="{_f(mx, my, MOVER_HALF_LENGTH)}">'
-            f'<geom name="mover{i}" type="capsule" '
-            f'size="{_f(layout.mover_radius, MOVER_HALF_LENGTH)}" material="mover" {mover}/>'
-            "</body>"
-        )
-    wheel_y = robot.wheel_separation / 2
-    sx, sy = layout.start
-    lines.append(
-        f'<body name="robot" pos="0 0 {_f(z_robot)}">'
-        f'<inertial pos="0 0 0" mass="{_f(ROBOT_MASS)}" '
-        f'diaginertia="{_f(ROBOT_YAW_INERTIA, ROBOT_YAW_INERTIA, ROBOT_YAW_INERTIA)}"/>'
-        '<joint name="x" type="slide" axis="1 0 0"/>'
-        '<joint name="y" type="slide" axis="0 1 0"/>'
-        '<joint name="yaw" type="hinge" axis="0 0 1"/>'
-        f'<geom name="robot" type="sphere" size="{_f(robot.radius)}" material="robot_shell" '
-        f'group="{GROUP_ROBOT}" {_ROBOT_BITS} condim="1" mass="0"/>'
-        f'<geom name="chassis" type="cylinder" size="{_f(robot.radius, 0.06)}" '
-        f'material="robot" {visual}/>'
-        f'<geom name="wheel_left" type="cylinder" pos="{_f(0, wheel_y, -0.1)}" '
-        f'euler="{_f(math.pi / 2, 0, 0)}" size="0.1 0.02" material="wheel" {visual}/>'
-        f'<geom name="wheel_right" type="cylinder" pos="{_f(0, -wheel_y, -0.1)}" '
-        f'euler="{_f(math.pi / 2, 0, 0)}" size="0.1 0.02" material="wheel" {visual}/>'
-        f'<geom name="heading" type="box" pos="{_f(robot.radius * 0.6, 0, 0.07)}" '
-        f'size="{_f(robot.radius * 0.4, 0.02, 0.01)}" material="heading" {visual}/>'
-        "</body>"
-    )
+    lines = [*_static_geoms(layout), *_marker_sites(config), *_mover_bodies(layout)]
+    lines.append(_robot_body(config))
     worldbody = "\n    ".join(lines)
+    sx, sy = layout.start
     return f"""<mujoco model="{layout.name}">
   <compiler angle="radian" autolimits="true"/>
   <option timestep="{_f(dt)}" integrator="implicitfast" gravity="0 0 0"
@@ -155,6 +97,85 @@ def scene_xml(config: SceneConfig) -> str:
   </keyframe>
 </mujoco>
 """
+
+
+def _static_geoms(layout: SceneLayout) -> list[str]:
+    """The floor, the four walls and the layout's boxes, one geom each."""
+    size, height, wall = layout.arena_size, layout.obstacle_height, layout.wall_thickness
+    half = size / 2
+    obstacle = f'group="{GROUP_OBSTACLE}" {_OBSTACLE_BITS} condim="1"'
+    lines = [
+        f'<geom name="floor" type="plane" pos="{_f(half, half, 0)}" '
+        f'size="{_f(half + wall, half + wall, 0.1)}" material="floor" group="{GROUP_FLOOR}" '
+        f"{_NO_COLLISION}/>"
+    ]
+    walls = (
+        ("wall_south", half, -wall / 2, half + wall, wall / 2),
+        ("wall_north", half, size + wall / 2, half + wall, wall / 2),
+        ("wall_west", -wall / 2, half, wall / 2, half),
+        ("wall_east", size + wall / 2, half, wall / 2, half),
+    )
+    for name, x, y, hx, hy in walls:
+        lines.append(
+            f'<geom name="{name}" type="box" pos="{_f(x, y, height / 2)}" '
+            f'size="{_f(hx, hy, height / 2)}" material="wall" {obstacle}/>'
+        )
+    for i, (cx, cy, sx, sy) in enumerate(layout.boxes):
+        lines.append(
+            f'<geom name="box{i}" type="box" pos="{_f(cx, cy, height / 2)}" '
+            f'size="{_f(sx / 2, sy / 2, height / 2)}" material="obstacle" {obstacle}/>'
+        )
+    return lines
+
+
+def _marker_sites(config: SceneConfig) -> list[str]:
+    """Sites (no collision) at the start and the tour's waypoints, of the goal radius."""
+    layout, robot = config.layout, config.robot
+    points = {"S": layout.start, **{f"P{k + 1}": p for k, p in enumerate(layout.waypoints)}}
+    return [
+        f'<site name="{name}" pos="{_f(px, py, 0.01)}" size="{_f(robot.goal_radius, 0.005)}" '
+        f'type="cylinder" material="{"start" if name == "S" else "waypoint"}"/>'
+        for name, (px, py) in points.items()
+    ]
+
+
+def _mover_bodies(layout: SceneLayout) -> list[str]:
+    """One mocap body with a capsule geom per mover, at its nominal position."""
+    mover = f'group="{GROUP_MOVER}" {_OBSTACLE_BITS} condim="1"'
+    return [
+        f'<body name="mover{i}" mocap="true" pos="{_f(mx, my, MOVER_HALF_LENGTH)}">'
+        f'<geom name="mover{i}" type="capsule" '
+        f'size="{_f(layout.mover_radius, MOVER_HALF_LENGTH)}" material="mover" {mover}/>'
+        "</body>"
+        for i, (mx, my) in enumerate(nominal_mover_positions(layout))
+    ]
+
+
+def _robot_body(config: SceneConfig) -> str:
+    """The robot: planar joints, the collision sphere and the visual chassis and wheels."""
+    robot = config.robot
+    z_robot = robot.radius  # the sphere rests on the floor; sensors sit at its centre
+    visual = f'group="{GROUP_VISUAL}" {_NO_COLLISION} mass="0"'
+    wheel_y = robot.wheel_separation / 2
+    return (
+        f'<body name="robot" pos="0 0 {_f(z_robot)}">'
+        f'<inertial pos="0 0 0" mass="{_f(ROBOT_MASS)}" '
+        f'diaginertia="{_f(ROBOT_YAW_INERTIA, ROBOT_YAW_INERTIA, ROBOT_YAW_INERTIA)}"/>'
+        '<joint name="x" type="slide" axis="1 0 0"/>'
+        '<joint name="y" type="slide" axis="0 1 0"/>'
+        '<joint name="yaw" type="hinge" axis="0 0 1"/>'
+        f'<geom name="robot" type="sphere" size="{_f(robot.radius)}" material="robot_shell" '
+        f'group="{GROUP_ROBOT}" {_ROBOT_BITS} condim="1" mass="0"/>'
+        f'<geom name="chassis" type="cylinder" size="{_f(robot.radius, 0.06)}" '
+        f'material="robot" {visual}/>'
+        f'<geom name="wheel_left" type="cylinder" pos="{_f(0, wheel_y, -0.1)}" '
+        f'euler="{_f(math.pi / 2, 0, 0)}" size="0.1 0.02" material="wheel" {visual}/>'
+        f'<geom name="wheel_right" type="cylinder" pos="{_f(0, -wheel_y, -0.1)}" '
+        f'euler="{_f(math.pi / 2, 0, 0)}" size="0.1 0.02" material="wheel" {visual}/>'
+        f'<geom name="heading" type="box" pos="{_f(robot.radius * 0.6, 0, 0.07)}" '
+        f'size="{_f(robot.radius * 0.4, 0.02, 0.01)}" material="heading" {visual}/>'
+        "</body>"
+    )
 
 
 def nominal_mover_positions(layout: SceneLayout) -> np.ndarray:
