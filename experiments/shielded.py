@@ -46,6 +46,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--points", type=int, default=8, help="samples along each arc (default 8)")
     p.add_argument("--episodes", type=int, default=None,
                    help="main-task episodes per seed (default: the run's own)")  # fmt: skip
+    p.add_argument("--validation", action="store_true",
+                   help="a bank of other episodes (other keys), to choose settings on "
+                   "before reporting them on the run's own bank")  # fmt: skip
     p.add_argument("--no-random-goals", action="store_true",
                    help="evaluate the main task only")  # fmt: skip
     p.add_argument("--out", default=None, help="where shield.json/.md go (default RUN_DIR)")
@@ -88,8 +91,16 @@ def row(name: str, env, results, shield: dict | None) -> dict[str, Any]:
     }
 
 
-def evaluate_run(run_dir: Path, configs, episodes: int | None, random_goals: bool):
-    """`{"main": [rows], "random_goals": [rows]}`: learned-only, then each of `configs`."""
+# Key offsets of the validation bank (`--validation`): other tours and random goals.
+VALIDATION_MAIN_KEY = 50_000
+VALIDATION_GOALS_OFFSET = 1
+
+
+def evaluate_run(
+    run_dir: Path, configs, episodes: int | None, random_goals: bool, validation: bool = False
+):
+    """`{"main": [rows], "random_goals": [rows]}`: learned-only, then each of `configs`;
+    on the run's own evaluation bank, or with `validation` on another one."""
     import jax
     import numpy as np
 
@@ -111,7 +122,9 @@ def evaluate_run(run_dir: Path, configs, episodes: int | None, random_goals: boo
     agent, params, _, _ = load_agent(run_dir, config, eval_env)
     seeds = run_seeds(config)
     robot = run_robot(config)
-    tasks = {"main": (eval_env, episodes or int(config["eval_episodes"]), 10_000 + seeds[0])}
+    main_key = (VALIDATION_MAIN_KEY if validation else 10_000) + seeds[0]
+    goals_key = report.EVAL_KEY + (VALIDATION_GOALS_OFFSET if validation else 0)
+    tasks = {"main": (eval_env, episodes or int(config["eval_episodes"]), main_key)}
     if random_goals and config.get("train_env_overrides", {}).get("task") == "random-goals":
         goals_env = envs.make(
             config["env"], **gamma, **overrides, **config.get("train_env_overrides", {})
@@ -120,7 +133,7 @@ def evaluate_run(run_dir: Path, configs, episodes: int | None, random_goals: boo
     out: dict[str, list] = {}
     for task, (env, count, base) in tasks.items():
         if base is None:
-            keys = np.stack([np.asarray(jax.random.PRNGKey(report.EVAL_KEY))] * len(seeds))
+            keys = np.stack([np.asarray(jax.random.PRNGKey(goals_key))] * len(seeds))
         else:
             keys = report._seed_keys(base, len(seeds))
         limit = report.episode_limit(env) + 1
@@ -182,13 +195,14 @@ def main(argv: list[str] | None = None) -> int:
         enable_compilation_cache()
         configs = shield_configs(args)
         run_dir, _, tables = evaluate_run(
-            Path(args.run_dir), configs, args.episodes, not args.no_random_goals
+            Path(args.run_dir), configs, args.episodes, not args.no_random_goals, args.validation
         )
         out = Path(args.out) if args.out else run_dir
         out.mkdir(parents=True, exist_ok=True)
-        (out / "shield.json").write_text(json.dumps(tables, indent=2))
+        name = "shield_validation" if args.validation else "shield"
+        (out / f"{name}.json").write_text(json.dumps(tables, indent=2))
         text = markdown(run_dir, tables)
-        (out / "shield.md").write_text(text)
+        (out / f"{name}.md").write_text(text)
         print(text)
         return 0
 
