@@ -20,15 +20,14 @@ QUICK = {"total_steps": 4_096, "num_envs": 8, "iterations_per_chunk": 64, "eval_
 # PPO's discount in the experiments (`experiments.common.agent_config` says why); the
 # DQN family keeps the paper's 0.95.
 PPO_GAMMA = 0.99
-# Env-step budgets per seed of the grid maps (Table 3). grid30 trains 1.2M steps: at 600k
-# NDDQN reached the target on 4 of 6 seeds under the shaped reward, at 1.2M on 6 of 6
-# (RESULTS.md, "Table 3 under the shaped reward").
+# Env-step budgets per seed of the grid maps (Table 3). grid30 needs twice grid20's per
+# cell to reach its target on every seed (RESULTS.md, "Table 3 under the shaped reward").
 GRID_BUDGETS = {10: 100_000, 20: 300_000, 30: 1_200_000}
 # Convergence on the grids: the moving training success (last 100 episodes) stays >= 0.75.
-# Training starts anywhere on the map with epsilon-greedy exploration, so success levels off
-# at 0.75-0.9 even when the greedy policy reaches the target from the map's start on every
-# seed (measured on Table 3's shaped runs); 0.9 was reached on grid20 only. The full budget
-# is trained either way, so every seed and algorithm is compared at equal env steps.
+# Training starts anywhere on the map with epsilon-greedy exploration, so training success
+# levels off below 1 even when the greedy policy reaches the target from the map's start.
+# The full budget is trained either way, so every seed and algorithm is compared at equal
+# env steps.
 GRID_THRESHOLD = 0.75
 # Default return thresholds of the ablation's "steps to threshold", per reward preset and
 # env family, on the logged task return (the reward without its shaping term). Grid maps
@@ -88,19 +87,17 @@ class Section:
 
 
 # The MJX scene experiments (e1, e2, generalise) sense with 17 front rays (11.25 degrees
-# apart) instead of the paper's 5 (45 degrees apart); `--rays 5` gives the paper's robot.
-# Measured (RESULTS.md, NDDQN unless said, the shaped reward): E2's tour 0.370 -> 0.480 (4
-# seeds, the only robot option of the E2 ablation whose interval clears the paper robot's)
-# and 0.388 -> 0.465 over 6 seeds (DQN 0.367 -> 0.493); E1's random 7-goal episodes
-# 0.854 -> 0.920 at 400k steps (6 seeds); scene-random's zero-shot E1 tour 0.83 -> 1.00 and
-# held-out pairs 0.99 -> 0.999 (6 seeds).
+# apart) instead of the paper's 5 (45 degrees apart): the one robot option of the E2
+# ablation that lifted the tour, and it lifts E1's random goals and scene-random's
+# zero-shot tour too (RESULTS.md, "E2 ablation", "E1 with 17 front rays").
+# `--rays 5` gives the paper's robot.
 SCENE_ROBOT = (("rays", 17),)
 # E1 stops when its policy is trusted, the budget a cap: a greedy evaluation every 5
 # chunks (20 000 env steps) of 32 tours from start poses jittered by up to 0.3 m and 0.5
 # rad, and 32 random 7-goal episodes, stopping once every seed completes >= 95 % of those
 # tours and reaches >= 98 % of its random goals, twice in a row (`nddqn_jax.greedy`;
-# docs/training.md). Measured (RESULTS.md, 6 seeds): with the tour from its fixed start
-# instead, runs stopped at 40k-120k steps with random goals 0.932 but start jitter 0.75.
+# docs/training.md). Jittered starts, because a rule on the fixed-start tour alone stopped
+# at policies that fail from a slightly moved start (RESULTS.md, "E1's stop rule").
 # `--stop-when none` trains the whole budget.
 E1_STOP = (
     ("eval_every", 5),
@@ -109,12 +106,9 @@ E1_STOP = (
     ("stop_when", "success=0.95,goals_per_leg=0.98,consecutive=2"),
 )
 # E1's learner: 2 gradient updates per iteration of 16 env steps (8 replayed samples per
-# env step) instead of the experiments' 4. Measured (RESULTS.md, "E1: the fastest
-# configuration to the stop rule"; 3 seeds per configuration, one command at a time):
-# the stop rule fired at 207k env steps on average instead of 247k, after 36 s of
-# training instead of 69 s, 48 s end to end instead of 80 s, with random goals 0.970 and
-# jittered tours 0.990 (4 updates: 0.955, 0.980). `--updates-per-iteration 4` gives the
-# learner of every other experiment back.
+# env step) instead of the experiments' 4: the fastest configuration to the stop rule, at
+# the same policies (RESULTS.md, "E1: the fastest configuration to the stop rule").
+# `--updates-per-iteration 4` gives the learner of every other experiment back.
 E1_LEARNER = (("updates_per_iteration", 2),)
 E1 = ExperimentDefaults(
     name="e1",
@@ -122,9 +116,9 @@ E1 = ExperimentDefaults(
     total_steps=400_000,
     eval_episodes=100,
     # A training episode chains 7 random goals, so even a policy that tours perfectly
-    # when greedy sees ~20 % of training episodes fail through exploration; 0.6 marks
-    # the jump of the learning curve (measured: runs/e1, 400k steps). Train the whole
-    # budget rather than stopping there.
+    # when greedy sees a share of its training episodes fail through exploration; 0.6
+    # marks the jump of the learning curve. Train the whole budget rather than stopping
+    # there.
     threshold=0.6,
     stop_at_threshold=False,
     train_env_overrides=(("task", "random-goals"),),
@@ -184,27 +178,20 @@ GENERALISE_ENVS = ("scene-random", "scene-random-movers")
 
 # The grid maps train from random starts (exploring starts: a random free cell and
 # heading, the map's own target; `envs.grid.GridConfig.task`) and are evaluated from the
-# map's start. Measured (NDDQN, grid30, shaped reward, 600k steps, 3 seeds): 0/3 greedy
-# policies reach the target when training always starts at the map's start, 2/3 from
-# random starts. Under the policy-invariant shaping nothing pulls an agent that has never
-# reached the target towards it; random starts put it near the target often. Mixing in the
-# map's own start (`GridConfig.map_start_fraction`) was measured and is off: with a quarter
-# of the episodes there, PPO on grid20 (gamma 0.99, 300k steps, 6 seeds) reached the target
-# from the map's start on 4 of 6 seeds instead of 1, but NDDQN on grid30 (1.2M steps)
-# on 5 of 6 with SPL 0.45, against 6 of 6 with SPL 0.75 without (docs/reward.md).
+# map's start. Under the policy-invariant shaping nothing pulls an agent that has never
+# reached the target towards it; random starts put it near the target often. Mixing in
+# the map's own start (`GridConfig.map_start_fraction`) helps PPO on grid20 but costs
+# NDDQN on grid30 its shortest paths, so it is off (docs/reward.md).
 GRID_TRAIN_TASK = (("task", "random-starts"),)
 GRID_EVAL_TASK = (("task", "fixed"),)
 # grid30 stops when its policy is trusted, the 1.2M-step budget a cap: a greedy
 # evaluation every 5 chunks (20 000 env steps) of 32 episodes from the map's start under
 # range noise sigma = 0.05 m (the final evaluation's middle noise level), and 32 from
 # random starts to the map's target (the training task), stopping once every seed
-# reaches the target in >= 90 % of each, twice in a row. Measured (RESULTS.md, "grid30:
-# the fastest configuration to a stop rule", 3 seeds per row): without the noise (all
-# 32 map-start episodes the same, required to succeed), runs stopped as soon but at
-# policies with worse paths and noise robustness (2 updates per iteration: SPL 0.52,
-# sigma = 0.05 m success 0.873; with the noise 0.74 and 0.960). The other sizes train
-# their whole budget: the rule was measured on grid30 only. `--stop-when none` trains the
-# whole budget.
+# reaches the target in >= 90 % of each, twice in a row. The noise keeps the 32 map-start
+# episodes distinct; without it the rule stops at policies with longer paths and less
+# robustness (RESULTS.md, "grid30: the fastest configuration to a stop rule"). The other
+# sizes train their whole budget. `--stop-when none` trains the whole budget.
 GRID_STOPS = {
     30: (
         ("eval_every", 5),
@@ -214,11 +201,9 @@ GRID_STOPS = {
     ),
 }
 # grid30's learner: 2 gradient updates per iteration of 16 env steps instead of 4, as
-# E1's. Measured under the rule above (same search, 3 seeds): it stopped at about the
-# same env steps (887k against 893k) in about half the training time (111 s against 202
-# s; 121 s end to end against 212 s), with the same policies (reached from the map's
-# start 3/3, SPL 0.74 against 0.78, sigma = 0.05 m success 0.960 against 0.947).
-# `--updates-per-iteration 4` gives the learner of the other grids back.
+# E1's: the same stop and policies in about half the training time (RESULTS.md, "grid30:
+# the fastest configuration to a stop rule"). `--updates-per-iteration 4` gives the
+# learner of the other grids back.
 GRID_LEARNERS = {30: (("updates_per_iteration", 2),)}
 
 
