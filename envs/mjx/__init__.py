@@ -10,7 +10,7 @@
 - ``envs.mjx.env``: ``MjxSceneEnv``, the brax env composing those four (``make_env``
   for the registry).
 
-``config <- mjcf <- geometry <- scene <- tasks, movers, transitions <- env``; the pictures and the HTML viewer are in
-``envs/render.py``. This package imports none of them, so that importing one module
-loads only what it needs.
+``config <- mjcf <- geometry <- scene <- tasks, movers, transitions <- env``; the
+pictures and the HTML viewer are in ``envs/render.py``. This package imports none of
+them, so that importing one module loads only what it needs.
 """

@@ -2,7 +2,7 @@
 
     python results/e1_default/tabulate.py main_job             # the main job on today's defaults
     python results/e1_default/tabulate.py main_job_slower_cpu  # the same commands on a slower CPU
-    python results/e1_default/tabulate.py jitter_rule          # 4 updates, the stop rule on jittered tours
+    python results/e1_default/tabulate.py jitter_rule          # 4 updates, jittered-tour rule
     python results/e1_default/tabulate.py fixed_start_rule     # 4 updates, the first rule tried
 
 In each folder, `seed<k>_eval.json` is the eval.json of `python -m experiments.e1 --seed
