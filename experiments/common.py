@@ -175,7 +175,11 @@ def experiment_help(defaults: ExperimentDefaults) -> dict[str, str]:
     for name, value in greedy.items():
         text[name] = shown[name](value)
     for name, value in learner.items():
-        text[name] = f"default {value} {where}, else {LEARNER_DEFAULTS[name]}"
+        generic = LEARNER_DEFAULTS[name]
+        if str(value) == str(generic).split(",")[0]:  # the experiment keeps the generic one
+            text[name] = f"default {generic}"
+        else:
+            text[name] = f"default {value} {where}, else {generic}"
     return text
 
 

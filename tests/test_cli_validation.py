@@ -302,8 +302,14 @@ def test_help_shows_the_learner_and_greedy_defaults_the_experiment_runs_with():
         assert expected in helps[name], (name, helps[name])
     assert "default 2 on e1, else 4" in helps["updates_per_iteration"]
     assert "default 32 on e1, else 16" in helps["eval_batch"]
-    e2_helps = {a.dest: a.help for a in common.build_parser(e2.DEFAULTS, "e2")._actions}
-    assert "(default 4)" in e2_helps["updates_per_iteration"]  # E2 keeps the generic learner
+    e2_helps = {
+        a.dest: " ".join(a.help.split())
+        for a in common.build_parser(e2.DEFAULTS, "e2")._actions
+        if a.help
+    }
+    assert "(default 4)" in e2_helps["updates_per_iteration"]  # E2 keeps the generic 4
+    assert "default 2000000 on e2, else 50000" in e2_helps["capacity"]  # and its own replay
+    assert "default 128 on e2, else 64" in e2_helps["batch_size"]
 
 
 def test_e1_docstring_says_it_stops_when_trusted():
