@@ -238,14 +238,7 @@ def render_rgb(
         linewidth=1.5,
         zorder=7,
     )
-    extent = drawing.get("extent")
-    if extent is None and occupancy is not None:
-        height, width = np.asarray(occupancy).shape
-        extent = (0.0, float(width), 0.0, float(height))
-    if extent is not None:
-        ax.set_xlim(extent[0], extent[1])
-        ax.set_ylim(extent[2], extent[3])
-    ax.set_aspect("equal")
+    render.set_extent(ax, drawing.get("extent"), occupancy)
     ax.set_axis_off()
     canvas.draw()
     return np.array(canvas.buffer_rgba())[..., :3]

@@ -225,13 +225,7 @@ def draw_topdown(
     if start is not None:
         _draw_start(ax, start)
     _draw_targets(ax, named_targets, goal_radius)
-    if extent is None and occupancy is not None:
-        height, width = np.asarray(occupancy).shape
-        extent = (0.0, float(width), 0.0, float(height))
-    if extent is not None:
-        ax.set_xlim(extent[0], extent[1])
-        ax.set_ylim(extent[2], extent[3])
-    ax.set_aspect("equal")
+    set_extent(ax, extent, occupancy)
     ax.set_xlabel("x (m)")
     ax.set_ylabel("y (m)")
     if title:
@@ -239,6 +233,19 @@ def draw_topdown(
     if trajectories and legend:
         # Outside the map, to the right: eight episodes' entries would cover the scene.
         ax.legend(loc="upper left", bbox_to_anchor=(1.02, 1.0), borderaxespad=0.0, fontsize="small")
+
+
+def set_extent(ax, extent, occupancy=None) -> None:
+    """Limit ``ax`` to ``extent`` ``(xmin, xmax, ymin, ymax)`` (default: a grid's
+    ``occupancy [H, W]`` at one cell per metre; neither: matplotlib's own limits) and
+    draw it to scale."""
+    if extent is None and occupancy is not None:
+        height, width = np.asarray(occupancy).shape
+        extent = (0.0, float(width), 0.0, float(height))
+    if extent is not None:
+        ax.set_xlim(extent[0], extent[1])
+        ax.set_ylim(extent[2], extent[3])
+    ax.set_aspect("equal")
 
 
 def _draw_trajectories(ax, trajectories: Mapping[str, np.ndarray], colours) -> None:

@@ -61,10 +61,10 @@ def measure(run_dir, mixes, num_envs: int, steps: int, radius: float) -> list[di
 
     import envs
     from experiments import robot_options
-    from experiments.export import load_agent, read_run
+    from experiments.export import load_agent, read_run, run_reward
 
     run_dir, config = read_run(run_dir)
-    gamma = {"reward": config.get("reward", "shaped"), "shaping_gamma": config["agent"]["gamma"]}
+    gamma = run_reward(config)
     base = {**gamma, **config.get("env_overrides", {}), **config.get("train_env_overrides", {})}
     rows = []
     for movers, clutter in mixes:

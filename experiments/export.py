@@ -292,6 +292,12 @@ def run_robot(config: dict[str, Any]):
     return robot
 
 
+def run_reward(config: dict[str, Any]) -> dict[str, Any]:
+    """The env overrides of a run's reward (`reward`, and the shaping's discount, the
+    learner's own), from its config.json: what every env built to evaluate it takes."""
+    return {"reward": config.get("reward", "shaped"), "shaping_gamma": config["agent"]["gamma"]}
+
+
 def run_seeds(config: dict[str, Any]) -> list[int]:
     run = config.get("run", {})
     base = int(run.get("seed", 0))

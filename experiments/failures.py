@@ -207,7 +207,7 @@ def examine(args) -> tuple[Path, dict]:
     import envs
     from envs import lookahead
     from experiments import report
-    from experiments.export import action_spec, load_agent, read_run, run_seeds
+    from experiments.export import action_spec, load_agent, read_run, run_reward, run_seeds
 
     run_dir, config = read_run(args.run_dir)
     seeds = run_seeds(config)
@@ -217,7 +217,7 @@ def examine(args) -> tuple[Path, dict]:
     if min(args.episodes, args.count, args.steps, args.horizon) < 1:
         raise ValueError("--episodes, --count, --steps and --horizon must be >= 1")
     name = args.env or config.get("eval_env") or config["env"]
-    gamma = {"reward": config.get("reward", "shaped"), "shaping_gamma": config["agent"]["gamma"]}
+    gamma = run_reward(config)
     env = envs.make(name, **gamma, **config.get("env_overrides", {}), task="tour")
     agent, params, _, _ = load_agent(run_dir, config, env)
     params = jax.tree_util.tree_map(lambda x: x[seeds.index(seed)], params)

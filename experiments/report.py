@@ -6,14 +6,7 @@ The work lives in `experiments.eval_metrics` (numpy metrics, collision classes),
 (summary.md, comparison.md) and `envs.jitter` (the jittered start); this module
 keeps their names together for the pipeline, the CLIs and the tests.
 
-Definitions (docs/metrics.md), per evaluation episode: *time* is steps × the env's
-`action_duration` (1 s by default); *path length*
-the sum of travelled arc lengths; a *turn* a maximal run of steps with ω ≠ 0;
-*average curvature* the mean |ω|/v over the steps; *length ratio* the path length
-over the shortest collision-free path of the map (A* under the robot's radius; grid
-maps only); *SPL* success × shortest / max(path, shortest). Path metrics are
-averaged over successful episodes (a crash's short path is not a good path); rates
-and returns over all episodes. Across seeds: mean and sample standard deviation.
+The metrics' definitions: `experiments.eval_metrics` and docs/metrics.md.
 """
 
 from envs.jitter import jittered_reset

@@ -106,12 +106,12 @@ def evaluate_run(
 
     import envs
     from experiments import report
-    from experiments.export import load_agent, read_run, run_robot, run_seeds
+    from experiments.export import load_agent, read_run, run_reward, run_robot, run_seeds
     from nddqn_jax import shield as shield_layer
     from nddqn_jax.evaluate import make_evaluate
 
     run_dir, config = read_run(run_dir)
-    gamma = {"reward": config.get("reward", "shaped"), "shaping_gamma": config["agent"]["gamma"]}
+    gamma = run_reward(config)
     overrides = config.get("env_overrides", {})
     eval_env = envs.make(
         config.get("eval_env") or config["env"],
