@@ -1,5 +1,9 @@
 """The shared differential-drive robot: kinematics, sensors, observation, path metrics.
 
+The configuration lives in ``envs/robot_config.py``, the pure arc geometry in
+``envs/kinematics.py`` and the path metrics in ``envs/path_metrics.py``; this module
+re-exports their names, so ``envs.robot`` stays the one API of the robot.
+
 Everything here is a pure, jittable function of arrays and knows nothing about the
 world's geometry. A scene (the grid maps, the MJX arenas) supplies two callables,
 
@@ -64,193 +68,42 @@ Path metrics (those of the paper's tables), accumulated per episode in ``PathMet
 
 from __future__ import annotations
 
-import dataclasses
-import math
 from collections.abc import Callable
 from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
 
-from envs import validation
+from envs.kinematics import (  # noqa: F401  (re-exported: envs.robot is the robot's API)
+    arc_min_distance,
+    body_to_wheel,
+    integrate_arc,
+    wheel_to_body,
+    wrap_angle,
+)
+from envs.path_metrics import (  # noqa: F401  (re-exported)
+    OUTCOME_COLLISION,
+    OUTCOME_NAMES,
+    OUTCOME_RUNNING,
+    OUTCOME_SUCCESS,
+    OUTCOME_TIMEOUT,
+    PathMetrics,
+    average_curvature,
+    elapsed_time,
+    update_path_metrics,
+)
 from envs.reward import RewardConfig, RewardParts, potential, reward_parts
-from envs.validation import check, check_field_types
-
-# Outcome codes of PathMetrics.outcome.
-OUTCOME_RUNNING = 0
-OUTCOME_SUCCESS = 1
-OUTCOME_COLLISION = 2
-OUTCOME_TIMEOUT = 3
-OUTCOME_NAMES = ("running", "success", "collision", "timeout")
-
-# RobotConfig.max_episode_steps' default; with max_episode_time set it may stay so.
-DEFAULT_MAX_EPISODE_STEPS = 800
-
-# Below this |ω| the arc formulas switch to their straight-line limit.
-_OMEGA_EPS = 1e-6
+from envs.robot_config import DEFAULT_MAX_EPISODE_STEPS, RobotConfig, action_set  # noqa: F401
+from envs.validation import check
 
 RangesFn = Callable[[jax.Array], jax.Array]
 CollidesFn = Callable[[jax.Array], jax.Array]
 DistanceFn = Callable[[jax.Array], jax.Array]
 
 
-@dataclasses.dataclass(frozen=True)
-class RobotConfig:
-    """The robot, its actions and sensors, and the episode limits (the paper's Table 2).
-
-    Attributes:
-      wheel_separation: ``W_p`` in metres, for wheel <-> body speed conversions.
-      radius: body (a disc seen from above) radius in metres.
-      speed: forward speed ``v`` of every action, m/s (unused when ``speeds`` is set).
-      omegas: angular speed ``ω`` of each action, rad/s, REP-103 sign (left is +):
-        forward, left, right, quick left, quick right.
-      speeds: None (every action drives at ``speed``) or one forward speed per entry
-        of ``omegas``, m/s, each >= 0 and at least one > 0 (a 0 is a stop, or a turn
-        on the spot). ``action_set("paper-stop")`` gives the paper's five plus a stop.
-      action_duration: seconds each action is held.
-      num_substeps: collision checks along each action's arc (the last one is the end
-        pose); 8 puts them 0.1 m apart at 0.8 m/s, so a 0.2 m disc can clip an
-        obstacle corner by at most ~6 mm unseen.
-      sensor_angles: range sensor directions relative to the heading, radians.
-      max_range: sensor range cap in metres.
-      range_noise_std: std of Gaussian noise added to the observed ranges, metres.
-      goal_radius: the target is reached within this distance of its centre, metres.
-      safe_distance: surface-to-obstacle clearance of the safe state, metres.
-      max_episode_steps: time-out (truncation) after this many steps.
-      distance_scale: the observed target distance is divided by this (metres); scenes
-        set it to their size so the feature stays near [0, 1].
-      range_frames: ``k >= 1``, how many range frames the observation holds (the
-        current one and the ``k - 1`` before it, module docstring).
-      max_episode_time: None, or the time-out in seconds: the episode is truncated
-        after ``round(max_episode_time / action_duration)`` steps. ``max_episode_steps``
-        must then be left at its default (800) or equal that count.
-        ``episode_step_limit`` is the step limit in force either way.
-    """
-
-    wheel_separation: float = 0.4
-    radius: float = 0.2
-    speed: float = 0.8
-    omegas: tuple[float, ...] = (0.0, 0.5, -0.5, 1.0, -1.0)
-    action_duration: float = 1.0
-    num_substeps: int = 8
-    sensor_angles: tuple[float, ...] = (-math.pi / 2, -math.pi / 4, 0.0, math.pi / 4, math.pi / 2)
-    max_range: float = 4.0
-    range_noise_std: float = 0.0
-    goal_radius: float = 0.5
-    safe_distance: float = 0.5
-    max_episode_steps: int = DEFAULT_MAX_EPISODE_STEPS
-    distance_scale: float = 10.0
-    speeds: tuple[float, ...] | None = None
-    range_frames: int = 1
-    max_episode_time: float | None = None
-
-    def __post_init__(self):
-        check_field_types(self)
-        # Tuples keep the config hashable (it is a static argument of jitted code).
-        object.__setattr__(self, "omegas", tuple(float(w) for w in self.omegas))
-        object.__setattr__(self, "sensor_angles", tuple(float(a) for a in self.sensor_angles))
-        if self.speeds is not None:
-            object.__setattr__(self, "speeds", tuple(float(v) for v in self.speeds))
-        check(
-            self.wheel_separation > 0, f"wheel_separation must be > 0, got {self.wheel_separation}"
-        )
-        check(self.radius > 0, f"radius must be > 0, got {self.radius}")
-        check(self.speed >= 0, f"speed must be >= 0, got {self.speed}")
-        check(len(self.omegas) >= 1, "omegas must name at least one action")
-        check(
-            all(math.isfinite(w) for w in self.omegas), f"omegas must be finite, got {self.omegas}"
-        )
-        check(self.action_duration > 0, f"action_duration must be > 0, got {self.action_duration}")
-        check(
-            isinstance(self.num_substeps, int) and self.num_substeps >= 1,
-            f"num_substeps must be an int >= 1, got {self.num_substeps!r}",
-        )
-        check(len(self.sensor_angles) >= 1, "sensor_angles must name at least one sensor")
-        check(self.max_range > 0, f"max_range must be > 0, got {self.max_range}")
-        check(
-            self.range_noise_std >= 0, f"range_noise_std must be >= 0, got {self.range_noise_std}"
-        )
-        check(self.goal_radius > 0, f"goal_radius must be > 0, got {self.goal_radius}")
-        check(self.safe_distance >= 0, f"safe_distance must be >= 0, got {self.safe_distance}")
-        check(
-            isinstance(self.max_episode_steps, int) and self.max_episode_steps >= 1,
-            f"max_episode_steps must be an int >= 1, got {self.max_episode_steps!r}",
-        )
-        check(self.distance_scale > 0, f"distance_scale must be > 0, got {self.distance_scale}")
-        validation.check_action_speeds(self)
-        validation.int_at_least(self, "range_frames", 1)
-        validation.check_episode_time(self, DEFAULT_MAX_EPISODE_STEPS)
-
-    @property
-    def num_actions(self) -> int:
-        return len(self.omegas)
-
-    @property
-    def num_sensors(self) -> int:
-        return len(self.sensor_angles)
-
-    @property
-    def num_ranges(self) -> int:
-        """``R = range_frames * S``: the range entries at the start of the observation."""
-        return self.range_frames * self.num_sensors
-
-    @property
-    def observation_size(self) -> int:
-        return self.num_ranges + 5
-
-    @property
-    def action_speeds(self) -> tuple[float, ...]:
-        """The forward speed ``v`` of each action, m/s (``speeds``, else ``speed`` each)."""
-        return self.speeds if self.speeds is not None else (self.speed,) * self.num_actions
-
-    @property
-    def speed_scale(self) -> float:
-        """The divisor of the observed previous ``v``: the largest action speed."""
-        return max(max(self.action_speeds), 1e-12)
-
-    @property
-    def episode_step_limit(self) -> int:
-        """The time-out in steps: ``max_episode_time`` in steps when set, else
-        ``max_episode_steps``."""
-        if self.max_episode_time is None:
-            return self.max_episode_steps
-        return validation.episode_time_steps(self.max_episode_time, self.action_duration)
-
-    @property
-    def max_abs_omega(self) -> float:
-        return max(max(abs(w) for w in self.omegas), 1e-12)
-
-
-def action_set(name: str, speed: float = 0.8) -> dict[str, tuple[float, ...] | None]:
-    """``omegas`` and ``speeds`` of a named action set, as ``RobotConfig`` keywords:
-    ``paper`` (the default five at ``speed``) or ``paper-stop`` (those and a stop)."""
-    paper = (0.0, 0.5, -0.5, 1.0, -1.0)
-    sets = {"paper": (paper, None), "paper-stop": ((*paper, 0.0), (speed,) * 5 + (0.0,))}
-    check(name in sets, f"action set must be one of {sorted(sets)}, got {name!r}")
-    return dict(zip(("omegas", "speeds"), sets[name], strict=True))
-
-
 # ---------------------------------------------------------------------------
 # Kinematics
 # ---------------------------------------------------------------------------
-
-
-def wheel_to_body(
-    v_left: jax.Array, v_right: jax.Array, wheel_separation: float
-) -> tuple[jax.Array, jax.Array]:
-    """Wheel rim speeds -> body ``(v, ω)``: ``v = (v_r + v_l)/2``, ``ω = (v_r - v_l)/W_p``.
-
-    (The paper's eq. (1) drops ``W_p``.) Any matching shapes, f32.
-    """
-    return (v_right + v_left) / 2, (v_right - v_left) / wheel_separation
-
-
-def body_to_wheel(
-    v: jax.Array, omega: jax.Array, wheel_separation: float
-) -> tuple[jax.Array, jax.Array]:
-    """Body ``(v, ω)`` -> wheel rim speeds ``(v_l, v_r) = (v - ω W_p/2, v + ω W_p/2)``."""
-    half = omega * (wheel_separation / 2)
-    return v - half, v + half
 
 
 def action_table(config: RobotConfig) -> jax.Array:
@@ -266,35 +119,6 @@ def action_velocity(config: RobotConfig, action: jax.Array) -> tuple[jax.Array, 
     return vw[..., 0], vw[..., 1]
 
 
-def wrap_angle(angle: jax.Array) -> jax.Array:
-    """Angle into [-π, π)."""
-    return (angle + jnp.pi) % (2 * jnp.pi) - jnp.pi
-
-
-def integrate_arc(pose: jax.Array, v: jax.Array, omega: jax.Array, duration) -> jax.Array:
-    """Exact pose after holding ``(v, ω)`` for ``duration`` seconds (paper eq. (3)).
-
-    The robot moves along a circle of radius ``v/ω``; the displacement is the chord,
-    of length ``v t sinc(ω t / 2)`` along ``θ + ω t / 2``, which stays finite and exact
-    as ``ω -> 0`` (a straight line), so no branch is needed.
-
-    Args:
-      pose: ``[..., 3]`` f32 ``(x, y, θ)``.
-      v, omega: ``[...]`` f32 (broadcast against ``pose[..., 0]``).
-      duration: ``[...]`` f32 or a Python float, seconds.
-    Returns:
-      ``[..., 3]`` f32, θ wrapped to [-π, π).
-    """
-    x, y, theta = pose[..., 0], pose[..., 1], pose[..., 2]
-    turn = omega * duration
-    # jnp.sinc is the normalised sinc, sin(πx)/(πx).
-    chord = v * duration * jnp.sinc(turn / (2 * jnp.pi))
-    mid = theta + turn / 2
-    return jnp.stack(
-        [x + chord * jnp.cos(mid), y + chord * jnp.sin(mid), wrap_angle(theta + turn)], axis=-1
-    )
-
-
 def substep_times(config: RobotConfig) -> jax.Array:
     """``[K]`` f32: ``t_k = k * duration / K``, ``k = 1..K`` (the last is the end pose)."""
     k = jnp.arange(1, config.num_substeps + 1, dtype=jnp.float32)
@@ -307,48 +131,6 @@ def arc_poses(config: RobotConfig, pose: jax.Array, v: jax.Array, omega: jax.Arr
     ``pose: [3]``, ``v, omega: []`` f32.
     """
     return integrate_arc(pose[None, :], v, omega, substep_times(config))
-
-
-def arc_min_distance(
-    pose: jax.Array, v: jax.Array, omega: jax.Array, duration: jax.Array, point: jax.Array
-) -> jax.Array:
-    """Exact smallest distance from ``point`` to the arc travelled in ``[0, duration]``.
-
-    On a circle arc of centre ``c`` and radius ``|v/ω|`` the closest point to ``p`` is
-    the one in the direction of ``p - c`` if the arc sweeps that direction, else an
-    end point; the straight-line case (``|ω|`` tiny) is a point-segment distance.
-
-    Args:
-      pose: ``[3]`` f32 start pose; v, omega, duration: ``[]`` f32; point: ``[2]`` f32.
-    Returns:
-      ``[]`` f32 distance in metres.
-    """
-    start = pose[:2]
-    end = integrate_arc(pose, v, omega, duration)[:2]
-    end_dist = jnp.minimum(jnp.linalg.norm(point - start), jnp.linalg.norm(point - end))
-
-    # Straight segment.
-    seg = end - start
-    seg_len2 = jnp.dot(seg, seg)
-    along = jnp.clip(jnp.dot(point - start, seg) / jnp.maximum(seg_len2, 1e-12), 0.0, 1.0)
-    line_dist = jnp.linalg.norm(point - (start + along * seg))
-
-    # Circle arc; a safe ω keeps the unused branch finite under jnp.where.
-    theta = pose[2]
-    turning = jnp.abs(omega) > _OMEGA_EPS
-    safe_omega = jnp.where(turning, omega, 1.0)
-    rho = v / safe_omega  # signed radius; centre is to the left for rho > 0
-    centre = start + rho * jnp.stack([-jnp.sin(theta), jnp.cos(theta)])
-    offset = point - centre
-    sign = jnp.sign(safe_omega)
-    # Angle of the robot seen from the centre at t = 0, and how far it sweeps.
-    angle0 = theta - sign * (jnp.pi / 2)
-    angle_p = jnp.arctan2(offset[1], offset[0])
-    swept = (sign * (angle_p - angle0)) % (2 * jnp.pi)
-    inside = swept <= jnp.abs(safe_omega) * duration
-    circle_dist = jnp.abs(jnp.linalg.norm(offset) - jnp.abs(rho))
-    arc_dist = jnp.where(inside, jnp.minimum(circle_dist, end_dist), end_dist)
-    return jnp.where(turning, arc_dist, line_dist)
 
 
 # ---------------------------------------------------------------------------
@@ -420,66 +202,6 @@ def range_stack(ranges: jax.Array, frames: jax.Array | None) -> jax.Array:
 def is_safe(config: RobotConfig, ranges: jax.Array) -> jax.Array:
     """Safe state S: smallest range minus the body radius >= safe distance. ``[S] -> []`` bool."""
     return jnp.min(ranges, axis=-1) - config.radius >= config.safe_distance
-
-
-# ---------------------------------------------------------------------------
-# Path metrics
-# ---------------------------------------------------------------------------
-
-
-class PathMetrics(NamedTuple):
-    """Per-episode path metrics; definitions in the module docstring.
-
-    num_steps: ``[]`` i32; path_length: ``[]`` f32 metres; num_turns: ``[]`` i32;
-    curvature_sum: ``[]`` f32 sum of ``|ω|/v``; outcome: ``[]`` i32 (``OUTCOME_*``).
-    """
-
-    num_steps: jax.Array
-    path_length: jax.Array
-    num_turns: jax.Array
-    curvature_sum: jax.Array
-    outcome: jax.Array
-
-    @classmethod
-    def zeros(cls) -> PathMetrics:
-        i0, f0 = jnp.zeros((), jnp.int32), jnp.zeros((), jnp.float32)
-        return cls(i0, f0, i0, f0, jnp.full((), OUTCOME_RUNNING, jnp.int32))
-
-
-def update_path_metrics(
-    metrics: PathMetrics,
-    *,
-    v: jax.Array,
-    omega: jax.Array,
-    omega_tm1: jax.Array,
-    travelled: jax.Array,
-    outcome: jax.Array,
-) -> PathMetrics:
-    """Add one step: ``v, omega, omega_tm1, travelled`` ``[]`` f32; ``outcome`` ``[]`` i32.
-
-    A turn is counted when a run of ω ≠ 0 starts (ω_tm1 = 0 at an episode's start).
-    """
-    turning = omega != 0
-    starts_turn = turning & (omega_tm1 == 0)
-    curvature = jnp.where(v > 0, jnp.abs(omega) / jnp.where(v > 0, v, 1.0), 0.0)
-    return PathMetrics(
-        num_steps=metrics.num_steps + 1,
-        path_length=metrics.path_length + travelled,
-        num_turns=metrics.num_turns + starts_turn.astype(jnp.int32),
-        curvature_sum=metrics.curvature_sum + curvature,
-        outcome=outcome.astype(jnp.int32),
-    )
-
-
-def elapsed_time(config: RobotConfig, metrics: PathMetrics) -> jax.Array:
-    """Episode time in seconds: steps × action duration. ``[...]`` f32."""
-    return metrics.num_steps.astype(jnp.float32) * config.action_duration
-
-
-def average_curvature(metrics: PathMetrics) -> jax.Array:
-    """Mean ``|ω| / v`` over the steps (rad/m), 0 for an empty episode. ``[...]`` f32."""
-    steps = metrics.num_steps.astype(jnp.float32)
-    return jnp.where(steps > 0, metrics.curvature_sum / jnp.maximum(steps, 1.0), 0.0)
 
 
 # ---------------------------------------------------------------------------
