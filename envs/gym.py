@@ -114,7 +114,7 @@ def _scene_diagonal(env) -> float:
 def observation_space(env) -> spaces.Box:
     """The ``Box`` of a JAX env's observation (layout: ``envs/robot.py``); module docstring.
 
-    Raises ValueError if the env's observation size is not the robot's ``k S + 5``.
+    Raises ValueError if the env's observation size is not the robot's ``k S + M + 5``.
     """
     robot = env.config.robot
     size = robot.observation_size
@@ -122,11 +122,11 @@ def observation_space(env) -> spaces.Box:
         raise ValueError(
             f"observation size {env.observation_size} is not the robot layout's {size}"
         )
-    num_ranges = robot.num_ranges  # k frames of S ranges
+    num_ranges, num_rates = robot.num_ranges, robot.num_rates  # k S ranges, M rates
     # A hair above the exact bound: float32 rounding of the distance must stay inside.
     max_distance = _scene_diagonal(env) / robot.distance_scale * (1 + 1e-4)
-    low = np.concatenate([np.zeros(num_ranges + 1), [-1.0, -1.0, 0.0, -1.0]])
-    high = np.concatenate([np.ones(num_ranges), [max_distance, 1.0, 1.0, 1.0, 1.0]])
+    low = np.concatenate([np.zeros(num_ranges), -np.ones(num_rates), [0.0, -1.0, -1.0, 0.0, -1.0]])
+    high = np.concatenate([np.ones(num_ranges + num_rates), [max_distance, 1.0, 1.0, 1.0, 1.0]])
     return spaces.Box(low.astype(np.float32), high.astype(np.float32), (size,), np.float32)
 
 

@@ -53,7 +53,7 @@ class SearchResult(NamedTuple):
 
 
 def _bare_state(robot: rb.RobotConfig, pose: jax.Array) -> rb.RobotState:
-    past = robot.range_frames - 1  # the ranges do not move the robot: any frames do
+    past = robot.past_frames  # the ranges do not move the robot: any frames do
     return rb.RobotState(
         pose=pose,
         velocity=jnp.zeros((2,), jnp.float32),

@@ -37,8 +37,9 @@ Conventions of one step (one action held for ``action_duration`` seconds):
   default and why). The observation's distance feature is always the straight line; a
   geodesic ``distance_fn`` only changes the reward's potential.
 
-Observation layout (``O = R + 5`` float32 with ``R = k S`` range entries, ``k =
-range_frames``, 1 by default; this is the one place it is defined):
+Observation layout (``O = R + M + 5`` float32 with ``R = k S`` range entries, ``k =
+range_frames``, 1 by default, and ``M = S`` range rates with ``range_rate``, else 0;
+this is the one place it is defined):
 
 ====================  ========================================================
 index                 content
@@ -47,12 +48,20 @@ index                 content
                       frame ``j`` (``j = 0..k-1``, entries ``jS .. jS+S-1``)
                       holds the ranges observed ``j`` steps ago (frame 0 the
                       current ones); after a reset every frame is the first
-``R``                 distance to the target / ``distance_scale`` (eq. 17)
-``R+1``, ``R+2``      ``sin θ'``, ``cos θ'``: bearing of the target relative to
+``R .. R+M-1``        range rates: ray ``i``'s frame-0 entry minus the entry
+                      it had one step before, in [-1, 1] (the change in
+                      metres over ``max_range``; 0 after a reset)
+``R+M``               distance to the target / ``distance_scale`` (eq. 17)
+``R+M+1``, ``+2``     ``sin θ'``, ``cos θ'``: bearing of the target relative to
                       the heading, ``atan2``-based (eq. 18 without its bug)
-``R+3``, ``R+4``      previous action's ``v / max v``, ``ω / max|ω|`` (zeros
+``R+M+3``, ``+4``     previous action's ``v / max v``, ``ω / max|ω|`` (zeros
                       after a reset): the robot's "current speed"
 ====================  ========================================================
+
+The robot keeps ``RobotConfig.past_frames`` past scans (``k - 1``, at least one with
+the range rate) in ``RobotState.frames``; the rate is computed from the scaled,
+clipped entries, so it is exactly what a reader of two consecutive observations' first
+frames would compute.
 
 Path metrics (those of the paper's tables), accumulated per episode in ``PathMetrics``:
 
@@ -173,18 +182,22 @@ def observation(
     """The agent's observation; the layout is in this module's docstring.
 
     Args:
-      pose: ``[3]`` f32; target: ``[2]`` f32; ranges: ``[R]`` f32 metres (as seen,
-      i.e. noisy), ``R = k S``: the ``k = range_frames`` frames newest first
-      (``range_stack``; the ``[S]`` current ranges when ``k = 1``); last_velocity:
-      ``[2]`` f32 previous action's ``(v, ω)``.
+      pose: ``[3]`` f32; target: ``[2]`` f32; ranges: ``[(P + 1) S]`` f32 metres (as
+      seen, i.e. noisy): the current scan and the ``P = past_frames`` kept ones, newest
+      first (``range_stack``; the ``[S]`` current ranges when ``P = 0``);
+      last_velocity: ``[2]`` f32 previous action's ``(v, ω)``.
     Returns:
-      ``[O]`` f32 with ``O = R + 5``.
+      ``[O]`` f32 with ``O = R + M + 5``.
     """
     bearing = target_bearing(pose, target)
     speed_scale = jnp.asarray([config.speed_scale, config.max_abs_omega], jnp.float32)
+    scaled = jnp.clip(ranges / config.max_range, 0.0, 1.0)
+    s = config.num_sensors
+    rates = scaled[:s] - scaled[s : 2 * s] if config.range_rate else scaled[:0]
     return jnp.concatenate(
         [
-            jnp.clip(ranges / config.max_range, 0.0, 1.0),
+            scaled[: config.num_ranges],
+            rates,
             (target_distance(pose, target) / config.distance_scale)[None],
             jnp.sin(bearing)[None],
             jnp.cos(bearing)[None],
@@ -194,8 +207,8 @@ def observation(
 
 
 def range_stack(ranges: jax.Array, frames: jax.Array | None) -> jax.Array:
-    """The observation's range block ``[k S]``: the current ``ranges [S]``, then the
-    past ``frames [k-1, S]`` (``RobotState.frames``, newest first; None when ``k = 1``)."""
+    """The kept scans ``[(P + 1) S]``: the current ``ranges [S]``, then the past
+    ``frames [P, S]`` (``RobotState.frames``, newest first; None when ``P = 0``)."""
     return ranges if frames is None else jnp.concatenate([ranges, frames.reshape(-1)])
 
 
@@ -216,10 +229,10 @@ class RobotState(NamedTuple):
     after a reset); distance: ``[]`` f32 to the current target, the ``d`` of the
     progress and shaping terms (geodesic or Euclidean, as the scene's ``distance_fn``
     gives it); safe: ``[]`` bool safe state at ``pose``; metrics: ``PathMetrics`` of
-    the episode so far; frames: ``[k-1, S]`` f32 the observed (noisy) ranges of the
-    last ``k - 1`` steps, newest first, for the next observation's range frames
-    (``k = range_frames``); None when ``k = 1`` (no leaf, so the state's pytree is
-    the one-frame robot's).
+    the episode so far; frames: ``[P, S]`` f32 the observed (noisy) ranges of the
+    last ``P = past_frames`` steps, newest first, for the next observation's range
+    frames and rates; None when ``P = 0`` (no leaf, so the state's pytree is the
+    one-frame robot's).
     """
 
     pose: jax.Array
@@ -236,7 +249,7 @@ class StepResult(NamedTuple):
     state: the new ``RobotState``; obs: ``[O]`` f32; reward: ``[]`` f32; parts:
     ``RewardParts``; terminated: ``[]`` bool (collision or success: no bootstrap);
     truncated: ``[]`` bool (time-out without termination: bootstrap); collided,
-    reached: ``[]`` bool; ranges: ``[R]`` f32 the observation's range frames in metres
+    reached: ``[]`` bool; ranges: ``[(P + 1) S]`` f32 the kept scans in metres
     (``range_stack``: the observed, noisy ranges at the new pose, then the past
     frames), so a scene that switches targets can rebuild the observation.
     """
@@ -276,7 +289,7 @@ def robot_reset(
     ranges = ranges_fn(pose)
     velocity = jnp.zeros((2,), jnp.float32)
     seen = noisy_ranges(config, ranges, key)
-    past = config.range_frames - 1
+    past = config.past_frames
     # Every past frame is the first one.
     frames = None if past == 0 else jnp.broadcast_to(seen, (past, seen.shape[-1]))
     state = RobotState(
@@ -440,10 +453,10 @@ def finish_step(
     )
     velocity = jnp.stack([v, omega]).astype(jnp.float32)
     seen = noisy_ranges(config, true_ranges, key)
-    past = config.range_frames - 1
+    past = config.past_frames
     check((past > 0) == (state.frames is not None), f"RobotState.frames: {past} frames needed")
     stack = range_stack(seen, state.frames)
-    # The next step's past frames: this one's first k - 1.
+    # The next step's past frames: the first P scans of this one's stack.
     frames = None if past == 0 else stack[: past * seen.shape[-1]].reshape(past, -1)
     new_state = RobotState(stop_pose, velocity, distance_t, safe_t, metrics, frames)
     return StepResult(

@@ -42,7 +42,11 @@ class RobotConfig:
       distance_scale: the observed target distance is divided by this (metres); scenes
         set it to their size so the feature stays near [0, 1].
       range_frames: ``k >= 1``, how many range frames the observation holds (the
-        current one and the ``k - 1`` before it, module docstring).
+        current one and the ``k - 1`` before it, ``envs/robot.py``'s docstring).
+      range_rate: whether the observation also holds each ray's range rate, the
+        change of its (clipped, observed) range since the previous step over the
+        largest change one step can show (``max_range``), in [-1, 1]: motion seen
+        in one observation, which stacked frames only give implicitly.
       max_episode_time: None, or the time-out in seconds: the episode is truncated
         after ``round(max_episode_time / action_duration)`` steps. ``max_episode_steps``
         must then be left at its default (800) or equal that count.
@@ -65,6 +69,7 @@ class RobotConfig:
     speeds: tuple[float, ...] | None = None
     range_frames: int = 1
     max_episode_time: float | None = None
+    range_rate: bool = False
 
     def __post_init__(self):
         check_field_types(self)
@@ -101,6 +106,7 @@ class RobotConfig:
         check(self.distance_scale > 0, f"distance_scale must be > 0, got {self.distance_scale}")
         validation.check_action_speeds(self)
         validation.int_at_least(self, "range_frames", 1)
+        validation.boolean(self, "range_rate")
         validation.check_episode_time(self, DEFAULT_MAX_EPISODE_STEPS)
 
     @property
@@ -117,8 +123,19 @@ class RobotConfig:
         return self.range_frames * self.num_sensors
 
     @property
+    def num_rates(self) -> int:
+        """``M``: the range-rate entries after the range frames (``S`` or 0)."""
+        return self.num_sensors if self.range_rate else 0
+
+    @property
+    def past_frames(self) -> int:
+        """Past scans the robot keeps between steps: ``k - 1``, and at least one for
+        the range rate."""
+        return max(self.range_frames - 1, 1 if self.range_rate else 0)
+
+    @property
     def observation_size(self) -> int:
-        return self.num_ranges + 5
+        return self.num_ranges + self.num_rates + 5
 
     @property
     def action_speeds(self) -> tuple[float, ...]:

@@ -73,6 +73,22 @@ def observation_spec(robot) -> dict[str, Any]:
                 }
             )
     s = frames * len(angles)
+    rates = int(getattr(robot, "num_rates", 0))
+    for k, angle in enumerate(angles[:rates]):
+        fields.append(
+            {
+                "index": s + k,
+                "name": f"range_rate_{k}",
+                "angle_rad": angle,
+                "angle_deg": round(math.degrees(angle), 6),
+                "unit": "m",
+                "scale": float(robot.max_range),
+                "range": [-1.0, 1.0],
+                "description": f"range_{k} minus the range_{k} observed one step before "
+                "(both / max_range and clipped; 0 at the first step)",
+            }
+        )
+    s += rates
     fields += [
         {
             "index": s,
@@ -123,7 +139,8 @@ def observation_spec(robot) -> dict[str, Any]:
         "fields": fields,
         "sensor_angles_rad": angles,
         "range_frames": frames,
-        "num_ranges": s,
+        "num_ranges": frames * len(angles),
+        "range_rate": bool(rates),
         "max_range": float(robot.max_range),
         "range_noise_std": float(robot.range_noise_std),
         "distance_scale": float(robot.distance_scale),

@@ -1,6 +1,6 @@
 """The experiments' robot and mover options: their CLI flags and the env overrides they give.
 
-`add_options(parser)` adds `--range-frames`, `--action-duration`, `--rays`, `--fan`,
+`add_options(parser)` adds `--range-frames`, `--range-rate`, `--action-duration`, `--rays`, `--fan`,
 `--action-set`, `--mover-speed` and `--train-movers` to an experiment's parser
 (`experiments.common`); `env_overrides(args, env_name)` checks them and returns the
 `envs.make` overrides they stand for (fields of the env's `RobotConfig`, and of an E2
@@ -22,7 +22,7 @@ from typing import Any
 # The options of this module, as `argparse` dests (all default to None: the env's own).
 OPTIONS = (
     "range_frames", "action_duration", "rays", "fan", "action_set", "mover_speed",
-    "train_movers", "train_clutter",
+    "train_movers", "train_clutter", "range_rate",
 )  # fmt: skip
 # The options that change the training env only (config.json's train_only_overrides),
 # and the scenes each applies to (whose movers are drawn at random places).
@@ -48,6 +48,13 @@ def add_options(parser: argparse.ArgumentParser, own: dict[str, Any] | None = No
         metavar="K",
         help="range frames in the observation: the current ranges and the K - 1 before "
         "them (default 1; docs/observation.md)",
+    )
+    parser.add_argument(
+        "--range-rate",
+        action=argparse.BooleanOptionalAction,
+        default=None,
+        help="each ray's range rate in the observation: its change since the previous "
+        "step (default off; docs/observation.md)",
     )
     parser.add_argument(
         "--action-duration",
@@ -139,6 +146,8 @@ def env_overrides(args: argparse.Namespace, env_name: str) -> dict[str, Any]:
         if frames < 1:
             raise ValueError(f"--range-frames must be >= 1, got {frames}")
         overrides["range_frames"] = frames
+    if given["range_rate"] is not None:
+        overrides["range_rate"] = bool(given["range_rate"])
     duration = given["action_duration"]
     if duration is not None:
         if not (math.isfinite(duration) and duration > 0):

@@ -54,18 +54,34 @@ class EvalResult(NamedTuple):
 
 
 def noisy_observation(
-    obs: jax.Array, key: jax.Array, noise_std, num_ranges: int, max_range: float
+    obs: jax.Array,
+    key: jax.Array,
+    noise_std,
+    num_ranges: int,
+    max_range: float,
+    num_rates: int = 0,
 ) -> jax.Array:
     """`obs [..., O]` with Gaussian noise of std `noise_std` metres on its first
     `num_ranges` entries (ranges / `max_range`, every range frame:
     `RobotConfig.num_ranges`), clipped to [0, 1]: the observation the env itself gives
     with `RobotConfig.range_noise_std = noise_std` (same draw from `key`; with several
     range frames each step draws fresh noise for the past frames too, where the env
-    keeps the noise a frame was observed with); unchanged when `noise_std` is 0."""
-    noise = jax.random.normal(key, obs[..., :num_ranges].shape, obs.dtype)
+    keeps the noise a frame was observed with); unchanged when `noise_std` is 0.
+    With `num_rates` (= S) range rates after the ranges, the previous scan (frame 0
+    minus the rate) gets a fresh draw too and the rates are recomputed from the two
+    noisy scans, as the env computes them."""
     scale = jnp.asarray(noise_std, obs.dtype) / max_range
-    ranges = jnp.clip(obs[..., :num_ranges] + noise * scale, 0.0, 1.0)
-    return jnp.where(noise_std > 0, obs.at[..., :num_ranges].set(ranges), obs)
+    clean = obs[..., :num_ranges]
+    noise = jax.random.normal(key, clean.shape, obs.dtype)
+    ranges = jnp.clip(clean + noise * scale, 0.0, 1.0)
+    noisy = obs.at[..., :num_ranges].set(ranges)
+    if num_rates:
+        previous = obs[..., :num_rates] - obs[..., num_ranges : num_ranges + num_rates]
+        fresh = jax.random.normal(jax.random.fold_in(key, 1), previous.shape, obs.dtype)
+        previous = jnp.clip(previous + fresh * scale, 0.0, 1.0)
+        rates = ranges[..., :num_rates] - previous
+        noisy = noisy.at[..., num_ranges : num_ranges + num_rates].set(rates)
+    return jnp.where(noise_std > 0, noisy, obs)
 
 
 def make_evaluate(
@@ -113,7 +129,9 @@ def make_evaluate(
     def observe(obs: jax.Array, key: jax.Array, noise_std) -> jax.Array:
         if robot is None:  # an env without the robot's sensors: nothing to perturb
             return obs
-        return noisy_observation(obs, key, noise_std, robot.num_ranges, robot.max_range)
+        return noisy_observation(
+            obs, key, noise_std, robot.num_ranges, robot.max_range, robot.num_rates
+        )
 
     def movers_of(state) -> jax.Array | None:
         movers = state.info.get("movers")

@@ -230,6 +230,7 @@ class Policy:
         target_bearing,
         last_v: float = 0.0,
         last_omega: float = 0.0,
+        previous_ranges=None,
     ) -> np.ndarray:
         """The observation vector `[O]` float32, built as the envs build it.
 
@@ -246,6 +247,9 @@ class Policy:
           target_bearing: radians, the target's direction minus the heading
             (positive when the target is to the left).
           last_v, last_omega: the previous command (m/s, rad/s); 0, 0 at the start.
+          previous_ranges: `[S]` metres, the scan of the previous step, needed (and
+            only accepted) when `metadata["observation"]["range_rate"]` is true; at
+            an episode's start pass the current scan again (the rates are then 0).
         """
         spec = self.metadata["observation"]
         max_range = float(spec["max_range"])
@@ -258,9 +262,12 @@ class Policy:
                 f"expected {count} ranges ({per}at {spec['sensor_angles_rad']} rad), got {r.size}"
             )
         r = np.where(np.isfinite(r), r, max_range)
+        scaled = np.clip(r / max_range, 0.0, 1.0)
+        rates = self._range_rates(scaled[: len(spec["sensor_angles_rad"])], previous_ranges)
         obs = np.concatenate(
             [
-                np.clip(r / max_range, 0.0, 1.0),
+                scaled,
+                rates,
                 [float(target_distance) / float(spec["distance_scale"])],
                 [math.sin(float(target_bearing)), math.cos(float(target_bearing))],
                 [
@@ -270,6 +277,26 @@ class Policy:
             ]
         )
         return obs.astype(np.float32)
+
+    def _range_rates(self, current: np.ndarray, previous_ranges) -> np.ndarray:
+        """`[M]`: the current scan's scaled entries minus the previous scan's (module
+        `envs.robot`'s observation layout); empty without the range rate."""
+        spec = self.metadata["observation"]
+        if not spec.get("range_rate", False):
+            if previous_ranges is not None:
+                raise PolicyError("previous_ranges given, but this policy takes no range rates")
+            return np.zeros(0)
+        if previous_ranges is None:
+            raise PolicyError(
+                "this policy takes range rates: pass previous_ranges (the last step's scan; "
+                "the current one at an episode's start)"
+            )
+        max_range = float(spec["max_range"])
+        p = np.asarray(previous_ranges, dtype=np.float64).reshape(-1)
+        if p.size != current.size:
+            raise PolicyError(f"expected {current.size} previous_ranges, got {p.size}")
+        p = np.where(np.isfinite(p), p, max_range)
+        return current - np.clip(p / max_range, 0.0, 1.0)
 
     # -- files ---------------------------------------------------------------------
 

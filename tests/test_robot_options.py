@@ -120,6 +120,12 @@ def test_range_frames_survive_the_tours_waypoint_switch():
     np.testing.assert_array_equal(obs2[:, :S], obs1[:, :S])
     np.testing.assert_array_equal(obs2[1:, S : 2 * S], obs1[:-1, :S])
     np.testing.assert_array_equal(obs2[0, S : 2 * S], obs1[0, :S])
+    # The range rates too (envs.robot's layout: after the frames), across the switch.
+    obs3, waypoint3, _ = run(envs.make("e1", range_rate=True))
+    np.testing.assert_array_equal(waypoint3, waypoint1)
+    np.testing.assert_array_equal(obs3[:, 2 * S :], obs1[:, S:])
+    np.testing.assert_allclose(obs3[1:, S : 2 * S], obs1[1:, :S] - obs1[:-1, :S], atol=1e-6)
+    np.testing.assert_array_equal(obs3[0, S : 2 * S], 0.0)
 
 
 def test_one_frame_state_is_unchanged():

@@ -171,7 +171,9 @@ def motion_robot(robot):
 
 # RobotConfig fields newer than the pool fingerprint: left out of it at these values,
 # so the cached pools of robots that do not set them keep their names.
-_NEWER_FIELDS = {"speeds": None, "range_frames": 1, "max_episode_time": None}
+_NEWER_FIELDS = {
+    "speeds": None, "range_frames": 1, "max_episode_time": None, "range_rate": False,
+}  # fmt: skip
 
 
 def _fingerprint_fields(robot) -> dict:
