@@ -10,6 +10,10 @@ scores 1 000 per target reached plus its progress, the drop of the geodesic dist
 the current target over the static layout (`planning.scene_distance_field`, one field
 per tour target), so the planner goes around boxes rather than into them. The first
 action of the best sequence is taken; the others are planned again at the next step.
+With ``progress="euclidean"`` the progress is the drop of the straight-line distance to
+the state's own current target instead, so the planner works on any task of the MJX
+scenes (random goals too) without distance fields: a short-sighted teacher of
+avoidance (``nddqn_jax.teacher``) rather than a tour planner.
 
 It is a cap, not a learner: it knows the movers' states and the future. The tour
 success it reaches with the paper's actions is what the E2 learners are measured
@@ -51,26 +55,41 @@ def make_lookahead(
     horizon: int = 3,
     fields: np.ndarray | None = None,
     resolution: float = planning.FIELD_RESOLUTION,
+    progress: str = "geodesic",
 ):
     """`act(state) -> [] i32` for one (unbatched) state of `env` (an MJX scene on its
-    `tour` task); vmap it for a batch. `fields`: `tour_fields(env)` (computed if None).
+    `tour` task, or any task with `progress="euclidean"`); vmap it for a batch.
+    `fields`: `tour_fields(env)` (computed if None; geodesic progress only).
     `act.first_action_scores(state) -> [A]` gives the best score after each first
     action (which actions still had a collision-free continuation)."""
     if horizon < 1:
         raise ValueError(f"horizon must be >= 1, got {horizon}")
-    if getattr(env.config, "task", None) != "tour":
-        raise ValueError("the look-ahead planner needs the tour task (its targets are known)")
+    if progress not in ("geodesic", "euclidean"):
+        raise ValueError(f"progress must be 'geodesic' or 'euclidean', got {progress!r}")
+    if progress == "geodesic" and getattr(env.config, "task", None) != "tour":
+        raise ValueError(
+            "the look-ahead planner's geodesic progress needs the tour task (its targets "
+            "are known); progress='euclidean' works on any task"
+        )
     if env.config.robot.range_noise_std > 0:
         raise ValueError("the look-ahead planner needs deterministic steps (range_noise_std = 0)")
-    fields = jnp.asarray(tour_fields(env, resolution) if fields is None else fields)
-    last_leg = fields.shape[0] - 1
     sequences = jnp.asarray(
         list(itertools.product(range(env.action_size), repeat=horizon)), jnp.int32
     )  # [K, H]
 
-    def distance(state) -> jax.Array:
-        leg = jnp.minimum(state.info["task"].leg, last_leg)
-        return field_lookup(fields, state.info["robot"].pose[:2], resolution, leg)
+    if progress == "euclidean":
+
+        def distance(state) -> jax.Array:
+            pose, target = state.info["robot"].pose, state.info["task"].target
+            return jnp.linalg.norm(target - pose[:2])
+
+    else:
+        fields = jnp.asarray(tour_fields(env, resolution) if fields is None else fields)
+        last_leg = fields.shape[0] - 1
+
+        def distance(state) -> jax.Array:
+            leg = jnp.minimum(state.info["task"].leg, last_leg)
+            return field_lookup(fields, state.info["robot"].pose[:2], resolution, leg)
 
     def score(state, sequence) -> jax.Array:
         def body(carry, action):
