@@ -117,3 +117,26 @@ def test_env_bench_compares_envs_side_by_side():
         assert ratio["env_steps_per_s"] == pytest.approx(rate[1] / rate[0])
     with pytest.raises(ValueError, match="grids with grids"):
         bench_env.run(parser.parse_args(["--env", "grid10,e1", "--gym-steps", "0"]))
+
+
+def test_env_bench_measures_the_training_env_of_the_robot_options(monkeypatch):
+    """`--rays 17 --train-movers 6` measures E2's training env (17 rays, 6 movers), not
+    the scene's own, and skips the C peer (which builds the scene's own robot)."""
+    import argparse
+
+    import envs
+    from experiments.bench import env as bench_env
+
+    made = []
+    real_make = envs.make
+    monkeypatch.setattr(envs, "make", lambda *a, **k: made.append(k) or real_make(*a, **k))
+    parser = argparse.ArgumentParser()
+    bench_env.add_arguments(parser)
+    args = parser.parse_args(
+        "--env e2 --num-envs 2 --steps 2 --repeats 1 --gym-steps 0 --mode kinematic "
+        "--rays 17 --train-movers 6".split()
+    )
+    out = bench_env.run(args)
+    assert out["overrides"]["num_movers"] == 6 and len(out["overrides"]["sensor_angles"]) == 17
+    assert made and made[-1]["num_movers"] == 6 and len(made[-1]["sensor_angles"]) == 17
+    assert all(r["peer"] is None for r in out["results"])

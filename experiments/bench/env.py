@@ -18,6 +18,10 @@ ray calls for kinematic mode) as the peer, with the ratio ours / peer.
 against E1, say): a side-by-side figure that a drift of the machine's load touches
 less than two separate calls.
 
+The experiments' robot and mover options (`--rays 17 --train-movers 6`, say: E2's
+training env; `experiments/robot_options.py`) change the env measured; the C peer and
+the gymnasium adapter are then skipped (they build the scene's own robot).
+
 Last, every env (and mode) is stepped through the gymnasium adapter (`envs.gym`), one
 env at a time from a Python loop: the cost of a Gazebo-style loop with our env, and
 the factor the batched, jitted rollout gains over it.
@@ -66,6 +70,20 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         action="store_true",
         help="MJX scenes only: skip the MuJoCo C peer (experiments/bench/mjx_peer.py)",
     )
+    from experiments import robot_options
+
+    robot_options.add_options(parser)
+
+
+def env_overrides(args, env_name: str) -> dict:
+    """The `envs.make` overrides of the robot and mover options in `args` (the
+    training env's, `--train-movers` included); empty without any."""
+    from experiments import robot_options
+
+    return {
+        **robot_options.env_overrides(args, env_name),
+        **robot_options.train_overrides(args, env_name),
+    }
 
 
 def _rollout_fn(env, num_envs: int, num_steps: int, devices):
@@ -134,7 +152,8 @@ def _measure(env_name: str, mode, num_envs: int, args, all_devices) -> dict:
     import envs
     from experiments.bench.timing import time_call
 
-    env = envs.make(env_name, mode=mode) if mode else envs.make(env_name)
+    overrides = env_overrides(args, env_name)
+    env = envs.make(env_name, **({"mode": mode} if mode else {}), **overrides)
     devices = all_devices if num_envs % len(all_devices) == 0 else all_devices[:1]
     rollout, shard = _rollout_fn(env, num_envs, args.steps, devices)
     keys = jax.random.split(jax.random.key(args.seed), num_envs)
@@ -157,7 +176,7 @@ def _measure(env_name: str, mode, num_envs: int, args, all_devices) -> dict:
     call()
     cpu_s = time.process_time() - cpu_start
     peer = None
-    if not env_name.startswith("grid") and not args.no_peer:
+    if not env_name.startswith("grid") and not args.no_peer and not overrides:
         from experiments.bench.mjx_peer import peer_steps_per_second
 
         peer = peer_steps_per_second(env_name, mode, num_envs, num_steps=10, threads=2)
@@ -258,14 +277,14 @@ def _report(name: str, results: list[dict], modes, args) -> dict:
             ]
         )
     gym_rows = []
-    if args.gym_steps > 0:
+    if args.gym_steps > 0 and not env_overrides(args, name):
         for mode in modes:
             sps = gym_steps_per_second(name, mode, args.gym_steps, args.seed)
             best = max(r["env_steps_per_s"] for r in results if r["mode"] == mode)
             gym_rows.append(
                 {"mode": mode, "env_steps_per_s": sps, "ours_best_over_gym": best / sps}
             )
-    print(f"env: {name}")
+    print(f"env: {name}" + (f" {env_overrides(args, name)}" if env_overrides(args, name) else ""))
     print_table(
         [
             "mode",
@@ -289,4 +308,9 @@ def _report(name: str, results: list[dict], modes, args) -> dict:
         )
     for r in results:
         del r["env"]
-    return {"env": name, "results": results, "gym_adapter": gym_rows}
+    return {
+        "env": name,
+        "overrides": env_overrides(args, name),
+        "results": results,
+        "gym_adapter": gym_rows,
+    }
