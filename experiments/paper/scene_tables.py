@@ -143,8 +143,9 @@ def algorithm_table(out: Path, columns: Mapping[str, str]) -> list[str]:
     names = {"threshold": first.get("threshold", 0.0), "seeds": len(first["seeds"])}
     lines = ["| evaluation | " + " | ".join(evals) + " |", "|---|" + "---|" * len(evals)]
     for name, cell in TABLE4_ROWS:
-        cells = " | ".join(cell(e) for e in evals.values())
-        lines.append(f"| {name.format(**names)} | {cells} |")
+        cells = [cell(e) for e in evals.values()]
+        if any(c != MISSING for c in cells):  # rows no run has (E1's mover classes) are left out
+            lines.append(f"| {name.format(**names)} | {' | '.join(cells)} |")
     return lines
 
 

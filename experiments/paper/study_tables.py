@@ -98,8 +98,8 @@ def table5(out: Path, key: str, grid: bool, threshold: float | None = None) -> l
 def _rate_cell(part: Mapping[str, Any] | None) -> str:
     if part is None:
         return MISSING
-    mean, low, high, _ = rate_mean_ci(m["success_rate"] for m in part["per_seed"])
-    return f"{mean:.2f} [{low:.2f}, {high:.2f}]"
+    mean, low, high, n = rate_mean_ci(m["success_rate"] for m in part["per_seed"])
+    return f"{mean:.2f} [{low:.2f}, {high:.2f}]" if n > 1 else f"{mean:.2f} (n={n}, no CI)"
 
 
 def generalise_row(out: Path, key: str, name: str, algo: str, sections: Sequence[str]) -> str:
