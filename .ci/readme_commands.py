@@ -34,6 +34,7 @@ SMOKE_OPTIONS = {
     "experiments.generalise": EXPERIMENT,
     "experiments.grid": EXPERIMENT,
     "experiments.ablation": EXPERIMENT,
+    "experiments.paper": ("--quick",),
     "experiments.oracle": ("--quick",),
     "experiments.shielded": ("--episodes", "2", "--no-random-goals", "--depth", "2"),
     "experiments.failures": ("--episodes", "4", "--count", "1", "--steps", "2", "--horizon", "1"),

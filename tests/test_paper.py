@@ -75,7 +75,11 @@ def test_no_hand_typed_table_is_left(page, capsys):
     offset, loose = 0, []
     for line in page[:end].split("\n"):
         inside = any(a <= offset < b for a, b in spans)
-        if line.startswith("|") and not inside and not overview <= offset < page.index("\n\n", overview):  # fmt: skip
+        if (
+            line.startswith("|")
+            and not inside
+            and not overview <= offset < page.index("\n\n", overview)
+        ):
             loose.append(line)
         offset += len(line) + 1
     assert loose == []

@@ -98,7 +98,9 @@ def render(target: Target, out: Path, opts: Options, part: str | None, shown: st
         lines += [*target.parts[name].table(out, opts), ""]
     if opts.flags:
         lines.append(f"- added to every run: `{' '.join(opts.flags)}`")
-    keys = targets.keys_of(targets.all_runs(target, out, dataclasses.replace(opts, quick=False), parts))  # fmt: skip
+    keys = targets.keys_of(
+        targets.all_runs(target, out, dataclasses.replace(opts, quick=False), parts)
+    )
     lines += files.provenance_lines(out, target.name, keys, command_text(target, opts, part, shown))
     return "\n".join(lines) + "\n"
 
@@ -112,7 +114,9 @@ def make(target: Target, out: Path, args, shown: str, sources=None) -> str:
     parts = [args.part] if args.part else list(target.parts)
     if not args.tables_only:
         if files.read_record(out, target.name) is None:
-            files.write_record(out, target.name, {k: getattr(opts, k) for k in ("seeds", "reward", "quick")})  # fmt: skip
+            files.write_record(
+                out, target.name, {k: getattr(opts, k) for k in ("seeds", "reward", "quick")}
+            )
         launch.run_missing(out, targets.all_runs(target, out, opts, parts), opts.quick)
     text = render(target, out, opts, args.part, shown)
     if not args.tables_only:
@@ -135,7 +139,13 @@ def main(argv: list[str] | None = None) -> int:
             return 0
         sources = {"e1": out / "table4", "e2": out / "e2", "grid": out / "table3"}
         for name in PAPER:
-            text = make(TARGETS[name], out / name, args, f"{shown}/{name}", sources if name == "generalise" else None)  # fmt: skip
+            text = make(
+                TARGETS[name],
+                out / name,
+                args,
+                f"{shown}/{name}",
+                sources if name == "generalise" else None,
+            )
             print(f"## {name}\n\n{text}")
         return 0
     except (ValueError, FileNotFoundError, launch.RunFailed) as err:

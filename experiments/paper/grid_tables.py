@@ -39,7 +39,9 @@ TABLE3_HEAD = (
 def history(path: Path) -> list[dict[str, Any]]:
     ints = ("chunk", "seed")
     with path.open() as f:
-        return [{k: int(v) if k in ints else float(v) for k, v in r.items()} for r in csv.DictReader(f)]  # fmt: skip
+        return [
+            {k: int(v) if k in ints else float(v) for k, v in r.items()} for r in csv.DictReader(f)
+        ]
 
 
 def _mean(values) -> float:
@@ -51,7 +53,10 @@ def _pairs_cells(pairs: Mapping[str, Any] | None) -> list[str]:
         return [MISSING, MISSING]
     low, high = pairs["pooled"]["success_wilson95"]
     rates = _mean(m["success_rate"] for m in pairs["per_seed"])
-    return [f"{rates:.2f} [{low:.2f}, {high:.2f}]", f"{_mean(m['spl'] for m in pairs['per_seed']):.2f}"]  # fmt: skip
+    return [
+        f"{rates:.2f} [{low:.2f}, {high:.2f}]",
+        f"{_mean(m['spl'] for m in pairs['per_seed']):.2f}",
+    ]
 
 
 def table3_row(out: Path, size: int, algo: str) -> str | None:

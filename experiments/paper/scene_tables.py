@@ -74,7 +74,11 @@ def main_job(out: Path, keys: Sequence[str]) -> list[str]:
             lines.append(_pooled_row(name, parts))
         else:
             lines.append(f"| {name} | {MISSING} | {MISSING} | {MISSING} |")
-    lines += ["", "| seed | stopped by | at env steps | training s | end to end s |", "|---|---|---|---|---|"]  # fmt: skip
+    lines += [
+        "",
+        "| seed | stopped by | at env steps | training s | end to end s |",
+        "|---|---|---|---|---|",
+    ]
     for key, e in runs:
         at = e.get("stopped_at") or {"env_steps": e["train_env_steps"], "wall_s": e["train_wall_s"]}
         path = files.find(out, key, "time.txt")
@@ -179,6 +183,7 @@ def ablation_table(out: Path, rows: Sequence[Sequence[Any]], seeds: int) -> list
     head = (
         "| movers | frames | interval s | sensors | tour success, mean over seeds [95 %] "
         "| pooled tours [95 % Wilson] | per leg | 7 random goals "
-        f"| collisions static / mover seen / unseen | `python -m experiments.e2 --seeds {seeds}` plus |"
+        "| collisions static / mover seen / unseen "
+        f"| `python -m experiments.e2 --seeds {seeds}` plus |"
     )
     return [head, "|" + "---|" * 10, *(ablation_row(out, spec) for spec in rows)]

@@ -29,7 +29,14 @@ from experiments.paper import files
 from experiments.paper.scene_tables import MISSING, section
 from experiments.stats import format_ci, rate_mean_ci, steps_to_threshold, summarize_steps
 
-LABELS = {"nddqn": "NDDQN", "no-nstep": "−N-step", "no-per": "−PER", "no-double": "−DQL", "dqn": "DQN", "ppo": "PPO"}  # fmt: skip
+LABELS = {
+    "nddqn": "NDDQN",
+    "no-nstep": "−N-step",
+    "no-per": "−PER",
+    "no-double": "−DQL",
+    "dqn": "DQN",
+    "ppo": "PPO",
+}
 
 
 def _spaced(text: str) -> str:
@@ -77,8 +84,13 @@ def table5(out: Path, key: str, grid: bool, threshold: float | None = None) -> l
     where = out / key
     own = json.loads((where / "ablation.json").read_text())["return_threshold"]
     at = own if threshold is None else threshold
-    head = ["configuration", "final return", f"env steps to return ≥ {at:g}", "greedy success",
-            "seeds completing the main task"]  # fmt: skip
+    head = [
+        "configuration",
+        "final return",
+        f"env steps to return ≥ {at:g}",
+        "greedy success",
+        "seeds completing the main task",
+    ]
     head += ["SPL (mean over seeds)"] if grid else ["random 7-goal episodes [95 % Wilson]"]
     seeds = json.loads((where / "ablation.json").read_text()).get("cli", {}).get("seeds")
     head += [f"wall-clock, {seeds} seeds" if seeds else "wall-clock"]

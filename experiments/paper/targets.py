@@ -12,6 +12,7 @@ from __future__ import annotations
 import dataclasses
 from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
+
 from experiments.paper import grid_tables, scene_tables, study_tables
 from experiments.paper.launch import Run
 
@@ -109,15 +110,20 @@ TABLE4 = Target(
     },
 )
 
-RAYS_COLUMNS = {"5 front rays (the paper's; Table 4 above)": "e1/nddqn", "17 front rays": "e1_17rays/nddqn"}  # fmt: skip
+RAYS_COLUMNS = {
+    "5 front rays (the paper's; Table 4 above)": "e1/nddqn",
+    "17 front rays": "e1_17rays/nddqn",
+}
 E1_RAYS = Target(
     "e1-rays",
     "E1 NDDQN with the paper's 5 front rays against 17, the whole budget",
     6,
     {
         "": Part(
-            lambda out, opts: [_e1_run("e1/nddqn", "nddqn", opts)]
-            + ([] if opts.quick else [_e1_run("e1_17rays/nddqn", "nddqn", opts, "17")]),
+            lambda out, opts: (
+                [_e1_run("e1/nddqn", "nddqn", opts)]
+                + ([] if opts.quick else [_e1_run("e1_17rays/nddqn", "nddqn", opts, "17")])
+            ),
             lambda out, opts: scene_tables.algorithm_table(out, RAYS_COLUMNS),
         )
     },
@@ -126,9 +132,7 @@ E1_RAYS = Target(
 
 def _e2_part(folder: str, extra: tuple[str, ...]) -> Part:
     return Part(
-        lambda out, opts: [
-            _scene_run("e2", f"{folder}/{a}", a, opts, extra) for a in _algos(opts)
-        ],
+        lambda out, opts: [_scene_run("e2", f"{folder}/{a}", a, opts, extra) for a in _algos(opts)],
         lambda out, opts: scene_tables.algorithm_table(out, _columns(folder)),
     )
 
@@ -183,19 +187,24 @@ SCENE_TRAINED = {
 NDDQN_ONLY = {"e2-train6"}
 SCENE_SECTIONS = ("e1_tour", "e2_tour", "held_out")
 GRID_SECTIONS = ("fixed_map", "held_out")
-SCENE_HEAD = "| trained on | algorithm | seeds | E1 tour | E2 tour | held-out layouts, random pairs | held-out SPL |"  # fmt: skip
-GRID_HEAD = "| trained on | algorithm | seeds | the committed map | held-out pool, random pairs | held-out SPL |"  # fmt: skip
+SCENE_HEAD = (
+    "| trained on | algorithm | seeds | E1 tour | E2 tour | held-out layouts, random pairs "
+    "| held-out SPL |"
+)
+GRID_HEAD = (
+    "| trained on | algorithm | seeds | the committed map | held-out pool, random pairs "
+    "| held-out SPL |"
+)
 
 
-def _policy(group: str, key: str, out: Path, opts: Options, make: Callable[[], Run]):
+def _policy(group: str, key: str, out: Path, opts: Options, make: Run):
     """(the run directory of a policy to evaluate, the run that trains it or None).
 
     A policy comes from `opts.sources[group]` (another table's folder, under `all`)
     when given, else from this table's own `policies/` folder, trained here."""
     if group in opts.sources:
         return opts.sources[group] / key, None
-    run = make()
-    return out / "policies" / key, dataclasses.replace(run, key=f"policies/{key}")
+    return out / "policies" / key, dataclasses.replace(make, key=f"policies/{key}")
 
 
 def _evaluate(key: str, policy: Path, source: Run | None) -> list[Run]:
@@ -211,11 +220,19 @@ def _scene_generalise_runs(out: Path, opts: Options) -> list[Run]:
         pool = ("--algo", algo, *_common(opts))
         runs.append(Run(f"scene-random_{algo}", "experiments.generalise", (*pool, *PAPER_ROBOT)))
         runs.append(Run(f"scene-random-17rays_{algo}", "experiments.generalise", pool))
-        e1 = _policy("e1", f"e1/{algo}", out, opts, lambda: _e1_run("", algo, opts))
-        e2 = _policy("e2", f"e2/{algo}", out, opts, lambda: _scene_run("e2", "", algo, opts, PAPER_ROBOT))  # fmt: skip
+        e1 = _policy("e1", f"e1/{algo}", out, opts, _e1_run("", algo, opts))
+        e2 = _policy("e2", f"e2/{algo}", out, opts, _scene_run("e2", "", algo, opts, PAPER_ROBOT))
         runs += _evaluate(f"e1_{algo}", *e1) + _evaluate(f"e2_{algo}", *e2)
-    crowd = Run("", "experiments.e2", ("--algo", "nddqn", *_common(opts), *PAPER_ROBOT, "--train-movers", "6"))  # fmt: skip
-    runs += _evaluate("e2-train6_nddqn", out / "policies" / "e2-train6", dataclasses.replace(crowd, key="policies/e2-train6"))  # fmt: skip
+    crowd = Run(
+        "",
+        "experiments.e2",
+        ("--algo", "nddqn", *_common(opts), *PAPER_ROBOT, "--train-movers", "6"),
+    )
+    runs += _evaluate(
+        "e2-train6_nddqn",
+        out / "policies" / "e2-train6",
+        dataclasses.replace(crowd, key="policies/e2-train6"),
+    )
     return runs
 
 
@@ -225,7 +242,7 @@ def _grid_generalise_runs(out: Path, opts: Options) -> list[Run]:
         for algo in _algos(opts):
             pool = ("--env", f"grid{size}-random", "--algo", algo, *_common(opts))
             runs.append(Run(f"grid{size}-random_{algo}", "experiments.generalise", pool))
-            fixed = _policy("grid", f"grid{size}/{algo}", out, opts, lambda: _grid_run(size, algo, opts))  # fmt: skip
+            fixed = _policy("grid", f"grid{size}/{algo}", out, opts, _grid_run(size, algo, opts))
             runs += _evaluate(f"grid{size}_{algo}", *fixed)
     return runs
 
@@ -242,8 +259,14 @@ def _scene_generalise_table(out: Path, opts: Options) -> list[str]:
 def _grid_generalise_table(out: Path, opts: Options) -> list[str]:
     rows = []
     for size in (10, 20, 30):
-        for trained, name in ((f"grid{size}", f"grid{size} (the committed map)"), (f"grid{size}-random", f"grid{size}-random pool")):  # fmt: skip
-            rows += [study_tables.generalise_row(out, f"{trained}_{a}", name, a, GRID_SECTIONS) for a in ALGOS]  # fmt: skip
+        for trained, name in (
+            (f"grid{size}", f"grid{size} (the committed map)"),
+            (f"grid{size}-random", f"grid{size}-random pool"),
+        ):
+            rows += [
+                study_tables.generalise_row(out, f"{trained}_{a}", name, a, GRID_SECTIONS)
+                for a in ALGOS
+            ]
     return [GRID_HEAD, "|" + "---|" * 6, *rows]
 
 
