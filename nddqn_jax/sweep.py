@@ -27,6 +27,7 @@ import numpy as np
 
 from nddqn_jax import train
 from nddqn_jax.agents import dqn
+from nddqn_jax.agents.agent import Agent
 
 SWEEPABLE = dqn.TRACEABLE_FIELDS
 
@@ -132,7 +133,7 @@ def make_sweep(
     combos: Sequence[Mapping[str, float]],
     num_seeds: int,
     seed: int,
-) -> tuple[dqn.Agent, Any]:
+) -> tuple[Agent, Any]:
     """(agent, init_inputs) that train every combination × seed in one call.
 
     `train.run(agent, RunConfig(num_seeds=len(combos) * num_seeds, seed=seed, ...),

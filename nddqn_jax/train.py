@@ -27,7 +27,7 @@ import jax
 import numpy as np
 
 from nddqn_jax import bookkeeping
-from nddqn_jax.agents.dqn import Agent
+from nddqn_jax.agents.agent import Agent
 from nddqn_jax.bookkeeping import EPISODE_FIELDS, METRIC_FIELDS, HostBook, converged_at
 from nddqn_jax.distributed import (
     CPU_COMPILER_OPTIONS,

@@ -14,8 +14,9 @@ import rlax
 from brax.envs.base import State
 
 import envs
-from nddqn_jax import networks, train
-from nddqn_jax.agents import dqn, ppo
+from nddqn_jax import episodes, networks, train
+from nddqn_jax.agents import agent as agent_types
+from nddqn_jax.agents import ppo, ppo_math
 from nddqn_jax.evaluate import make_evaluate
 
 # ---------------------------------------------------------------------------
@@ -72,11 +73,11 @@ def random_rollout(seed: int, steps: int = 40, num_envs: int = 3):
     )
 
 
-def as_rollout(data) -> ppo.Rollout:
+def as_rollout(data) -> ppo_math.Rollout:
     f32 = lambda x: jnp.asarray(x, jnp.float32)
     steps, num_envs = data["reward"].shape
     zeros = jnp.zeros((steps, num_envs), jnp.float32)
-    return ppo.Rollout(
+    return ppo_math.Rollout(
         obs=zeros[..., None],
         action=jnp.zeros((steps, num_envs), jnp.int32),
         log_prob=zeros,
@@ -99,7 +100,7 @@ def test_rollout_advantages_match_slow_reference(seed, jit):
     data = random_rollout(seed)
     assert data["truncated"].any() and data["terminated"].any()
     gamma, lam, scale = 0.95, 0.9, 0.5
-    fn = lambda r, lv, fv: ppo.rollout_advantages(r, lv, fv, gamma, lam, scale)
+    fn = lambda r, lv, fv: ppo_math.rollout_advantages(r, lv, fv, gamma, lam, scale)
     fn = jax.jit(fn) if jit else fn
     advantages, targets = fn(
         as_rollout(data),
@@ -128,7 +129,7 @@ def test_gae_matches_rlax_without_timeouts():
     data = random_rollout(5, steps=50, num_envs=4)
     terminated = data["terminated"] | data["truncated"]
     gamma, lam = 0.99, 0.95
-    got = ppo.gae_advantages(
+    got = ppo_math.gae_advantages(
         jnp.asarray(data["reward"], jnp.float32),
         jnp.asarray(data["value"], jnp.float32),
         jnp.asarray(data["next_value"], jnp.float32),
@@ -157,7 +158,7 @@ def test_gae_hand_case_timeout_bootstraps_termination_does_not():
     bootstrap = jnp.array([10.0, 3.0, 99.0])  # 99 must be ignored (termination)
     terminated = jnp.array([False, False, True])
     done = jnp.array([True, False, True])
-    got = ppo.gae_advantages(reward, value, bootstrap, terminated, done, 0.5, 1.0)
+    got = ppo_math.gae_advantages(reward, value, bootstrap, terminated, done, 0.5, 1.0)
     # t=2: 4; t=1: 2 + 0.5 * 3 + 0.5 * (A_2 - 0.5 * 0 ... ) = delta_1 + 0.5 * A_2
     #   delta_1 = 2 + 0.5 * 3 - 0 = 3.5, A_1 = 3.5 + 0.5 * 4 = 5.5
     # t=0: delta_0 = 1 + 0.5 * 10 = 6, and the recursion stops at the time-out.
@@ -167,7 +168,7 @@ def test_gae_hand_case_timeout_bootstraps_termination_does_not():
 def test_gae_rejects_mismatched_shapes():
     x = jnp.zeros(4)
     with pytest.raises(ValueError, match="share one"):
-        ppo.gae_advantages(x, x, jnp.zeros(3), x > 0, x > 0, 0.9, 0.9)
+        ppo_math.gae_advantages(x, x, jnp.zeros(3), x > 0, x > 0, 0.9, 0.9)
 
 
 # ---------------------------------------------------------------------------
@@ -180,9 +181,9 @@ def test_clipped_surrogate_hand_case_and_gradients():
     advantage = jnp.array([1.0, 1.0, -1.0, -1.0])
     old_log_prob = jnp.zeros(4)
     # min(rho A, clip(rho) A): 1.2 (clipped), 0.5, -1.5, -0.8 (clipped); mean -0.15.
-    loss = ppo.clipped_surrogate_loss(jnp.log(ratio), old_log_prob, advantage, 0.2)
+    loss = ppo_math.clipped_surrogate_loss(jnp.log(ratio), old_log_prob, advantage, 0.2)
     np.testing.assert_allclose(float(loss), 0.15, rtol=1e-6)
-    grad = jax.grad(ppo.clipped_surrogate_loss)(jnp.log(ratio), old_log_prob, advantage, 0.2)
+    grad = jax.grad(ppo_math.clipped_surrogate_loss)(jnp.log(ratio), old_log_prob, advantage, 0.2)
     # Clipped terms pass no gradient; the others give d(-rho A / 4)/d log rho = -rho A / 4.
     np.testing.assert_allclose(np.asarray(grad), [0.0, -0.125, 0.375, 0.0], rtol=1e-6)
 
@@ -191,20 +192,20 @@ def test_value_loss_hand_cases():
     value, old, target = jnp.array([2.0, 1.2]), jnp.array([1.0, 1.0]), jnp.array([3.0, 0.0])
     # Sample 0: (2 - 3)^2 = 1 unclipped, clipped value 1.5 -> 2.25; the max wins.
     # Sample 1: inside the clip range, both are 1.44.
-    clipped = ppo.value_loss(value, old, target, 0.5)
+    clipped = ppo_math.value_loss(value, old, target, 0.5)
     np.testing.assert_allclose(float(clipped), 0.5 * (2.25 + 1.44) / 2, rtol=1e-6)
-    plain = ppo.value_loss(value, old, target, None)
+    plain = ppo_math.value_loss(value, old, target, None)
     np.testing.assert_allclose(float(plain), 0.5 * (1.0 + 1.44) / 2, rtol=1e-6)
 
 
 def test_entropy_log_prob_and_normalize():
     logits = jnp.array([[0.0, 0.0, 0.0, 0.0], [100.0, 0.0, 0.0, 0.0]])
     np.testing.assert_allclose(
-        np.asarray(ppo.categorical_entropy(logits)), [math.log(4), 0.0], atol=1e-5
+        np.asarray(ppo_math.categorical_entropy(logits)), [math.log(4), 0.0], atol=1e-5
     )
-    log_p = ppo.action_log_prob(jnp.log(jnp.array([[0.1, 0.2, 0.7]])), jnp.array([2]))
+    log_p = ppo_math.action_log_prob(jnp.log(jnp.array([[0.1, 0.2, 0.7]])), jnp.array([2]))
     np.testing.assert_allclose(np.asarray(log_p), [math.log(0.7)], rtol=1e-6)
-    x = ppo.normalize(jnp.array([1.0, 2.0, 3.0, 6.0]))
+    x = ppo_math.normalize(jnp.array([1.0, 2.0, 3.0, 6.0]))
     np.testing.assert_allclose([float(jnp.mean(x)), float(jnp.std(x))], [0.0, 1.0], atol=1e-6)
 
 
@@ -448,7 +449,7 @@ def _small_config(**overrides) -> ppo.PPOConfig:
 
 def test_agent_shapes_and_train_chunk_traces_once(grid10, trace_counter):
     agent = ppo.make_train(_small_config(), grid10)
-    assert isinstance(agent, dqn.Agent)
+    assert isinstance(agent, agent_types.Agent)
     state = jax.jit(agent.init)(jax.random.PRNGKey(0))
     assert state.env_steps.dtype == jnp.int32 and state.num_updates.dtype == jnp.int32
     obs = state.env_state.obs
@@ -463,7 +464,8 @@ def test_agent_shapes_and_train_chunk_traces_once(grid10, trace_counter):
     for _ in range(3):
         state, metrics, records = chunk(state)
     assert counter.count == 1
-    assert isinstance(metrics, dqn.ChunkMetrics) and isinstance(records, dqn.EpisodeRecords)
+    assert isinstance(metrics, agent_types.ChunkMetrics)
+    assert isinstance(records, episodes.EpisodeRecords)
     assert records.done.shape == (2 * 16, 4)
     assert int(metrics.env_steps) == 3 * 2 * 16 * 4
     assert int(metrics.num_updates) == 3 * 2 * 2 * 2
