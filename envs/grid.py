@@ -5,20 +5,21 @@ target cells, the distance-field lookup) is ``envs/grid_geometry.py``: 1 m squar
 cells, ``occupancy[j, i]`` spanning ``[i, i+1] × [j, j+1]`` (row 0 at y = 0), border
 walls included; the robot starts at the centre of the lower-left interior cell
 ``(1, 1)``, heading at the target, the centre of the upper-right interior cell.
-Imports run one way: ``grid_geometry <- planning <- maps, map_files <- grid``.
+Imports run one way: ``grid_geometry <- planning, lattice_search <- maps, map_files <- grid``.
 
 Layouts: ``grid10``, ``grid20``, ``grid30`` are committed, seeded layouts stored in
 ``envs/maps/`` with their solvability certificate (``fewest_steps`` found by a search
-over the robot's own actions, ``shortest_length`` from an 8-connected A* on the map
-inflated by the robot radius; see ``envs/planning.py``). Random mode (``grid10-random``,
-...) draws, at every reset, one of ``num_maps`` layouts generated and checked solvable
-the same way when the env is built (cached on disk; ``map_seed`` picks the pool). No
-pool holds the committed layout of its size; ``held_out=True`` gives the held-out pool
-of the same settings, drawn from a separate seed stream and sharing no layout with the
-training pool (``envs.maps.random_pool``). A pool is used because certifying a layout
-needs a search that does not fit inside a jitted step. A user's map file (text or
-PNG, ``GridConfig.map_path``, env ``grid-file``) is read, validated and certified by
-``envs/map_files.py``, with its own start and target cells.
+over the robot's own actions, ``envs/lattice_search.py``; ``shortest_length`` from an
+8-connected A* on the map inflated by the robot radius, ``envs/planning.py``). Random
+mode (``grid10-random``, ...) draws, at every reset, one of ``num_maps`` layouts
+generated and checked solvable the same way when the env is built (cached on disk;
+``map_seed`` picks the pool). No pool holds the committed layout of its size;
+``held_out=True`` gives the held-out pool of the same settings, drawn from a separate
+seed stream and sharing no layout with the training pool (``envs.maps.random_pool``). A
+pool is used because certifying a layout needs a search that does not fit inside a
+jitted step. A user's map file (text or PNG, ``GridConfig.map_path``, env ``grid-file``)
+is read, validated and certified by ``envs/map_files.py``, with its own start and target
+cells.
 
 Episodes and auto-reset: ``GridEnv`` follows ``brax.envs.base.Env`` (``reset(key)``,
 ``step(state, action)`` for one env; ``jax.vmap`` them for a batch). The time-out is

@@ -14,8 +14,8 @@ grid vertex nearest its centre, the only ones it can overlap. Outside the map co
 as occupied. ``field_lookup`` reads a distance field (``envs/planning.py``) by
 bilinear interpolation.
 
-The bottom of the grid modules' imports: ``grid_geometry <- planning <- maps,
-map_files <- grid`` (the env).
+The bottom of the grid modules' imports: ``grid_geometry <- planning, lattice_search <-
+maps, map_files <- grid`` (the env).
 """
 
 from __future__ import annotations

@@ -21,7 +21,7 @@ target's centre, as on the committed maps.
 
 Every map is checked: each side between ``MIN_SIDE`` and ``MAX_SIDE`` cells, a
 single start and target on free cells, and a plan found by the robot's own lattice
-search (``planning.lattice_search``, for the robot's disc and within its episode
+search (``lattice_search.lattice_search``, for the robot's disc and within its episode
 time-out) plus a finite A* length (``planning.shortest_path_length``). Any problem
 raises a one-line ``ValueError`` that starts with the file name and says why.
 """
@@ -35,7 +35,7 @@ from pathlib import Path
 
 import numpy as np
 
-from envs import maps, planning
+from envs import lattice_search, maps, planning
 from envs import robot as rb
 
 MIN_SIDE = 3
@@ -237,7 +237,7 @@ def load_map(
     length = planning.shortest_path_length(occupancy, pose[:2], goal, radius=robot.radius)
     if not math.isfinite(length):
         raise _fail(path, unreachable)
-    result = planning.lattice_search(occupancy, pose, goal, motion)
+    result = lattice_search.lattice_search(occupancy, pose, goal, motion)
     if result.fewest_steps is None:
         raise _fail(path, unreachable)
     return FileLayout(

@@ -1,5 +1,5 @@
-"""envs/grid.py, envs/grid_geometry.py, envs/planning.py, envs/maps: geometry vs brute force,
-maps, env contract."""
+"""envs/grid.py, envs/grid_geometry.py, envs/planning.py, envs/lattice_search.py, envs/maps:
+geometry vs brute force, maps, env contract."""
 
 from __future__ import annotations
 
@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 import envs
-from envs import grid, grid_geometry, maps, planning
+from envs import grid, grid_geometry, lattice_search, maps, planning
 from envs import robot as rb
 from envs.reward import RewardConfig
 
@@ -302,7 +302,7 @@ def test_planners_closed_forms_on_an_open_map():
     occ = walled(10, 10)
     start, target = grid_geometry.start_pose(occ.shape), grid_geometry.target_point(occ.shape)
     # Straight at the target: 7√2 m, reached once within 0.5 m, 0.8 m per step.
-    result = planning.lattice_search(occ, start, target, CFG)
+    result = lattice_search.lattice_search(occ, start, target, CFG)
     assert result.fewest_steps == math.ceil((7 * math.sqrt(2) - 0.5) / 0.8) == 12
     assert len(result.actions) == 12
     length = planning.shortest_path_length(occ, start[:2], target, radius=CFG.radius)
@@ -310,7 +310,7 @@ def test_planners_closed_forms_on_an_open_map():
     # A wall with no gap: no plan, no path.
     blocked = occ.copy()
     blocked[5, :] = True
-    assert planning.lattice_search(blocked, start, target, CFG).fewest_steps is None
+    assert lattice_search.lattice_search(blocked, start, target, CFG).fewest_steps is None
     assert planning.shortest_path_length(blocked, start[:2], target, radius=CFG.radius) == math.inf
 
 

@@ -28,7 +28,7 @@ import numpy as np
 import pytest
 
 import envs
-from envs import grid_geometry, planning
+from envs import grid_geometry, lattice_search, planning
 from envs import robot as rb
 from envs.mjx import config as scene_config
 from envs.mjx.env import MjxSceneEnv
@@ -100,7 +100,7 @@ def build(name: str):
 @pytest.fixture(scope="module")
 def tour_plan():
     """The lattice planner's tour of E1's static layout (E2 shares it)."""
-    return planning.layout_tour_plan(
+    return lattice_search.layout_tour_plan(
         scene_config.default_config("e1").layout, scene_config.default_config().robot
     )
 

@@ -24,7 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from envs import grid_geometry as geometry
-from envs import planning
+from envs import lattice_search, planning
 from envs import robot as rb
 
 MAPS_DIR = Path(__file__).resolve().parent
@@ -185,7 +185,7 @@ def certify(
     """Run both planners; a ``GridLayout`` if the robot can solve it, else None."""
     robot = motion_robot(robot)
     shape = occupancy.shape
-    result = planning.lattice_search(
+    result = lattice_search.lattice_search(
         occupancy, geometry.start_pose(shape), geometry.target_point(shape), robot
     )
     if result.fewest_steps is None:
