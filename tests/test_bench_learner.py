@@ -1,4 +1,5 @@
-"""experiments/bench/learner.py: the FLOP count, the rows, the ratio, the flag plumbing."""
+"""experiments/bench/learner.py and learner_profile.py: the FLOP count, the rows, the ratio,
+the flag plumbing, the profile's pieces."""
 
 from __future__ import annotations
 
@@ -7,7 +8,7 @@ import argparse
 import jax
 import pytest
 
-from experiments.bench import SUBCOMMANDS, learner
+from experiments.bench import SUBCOMMANDS, learner, learner_profile
 from nddqn_jax import networks
 
 
@@ -103,13 +104,12 @@ def test_pieces_from_hlo_metadata():
 
     x = jax.numpy.ones((5, 3))
     hlo = jax.jit(jax.grad(loss)).lower(params, x).compile().as_text()
-    sources = learner._hlo_sources(hlo)
-    pieces = {learner.piece_of(name, source) for name, source in sources.items()}
+    sources = learner_profile._hlo_sources(hlo)
+    pieces = {learner_profile.piece_of(name, source) for name, source in sources.items()}
     assert "backward (online net, s)" in pieces
-    assert learner.piece_of("copy.3", None) == "copies (loop-carried buffers)"
-    assert learner.piece_of("x", ("", "/a/nddqn_jax/sum_tree.py", "update.<locals>.f")) == (
+    assert learner_profile.piece_of("copy.3", None) == "copies (loop-carried buffers)"
+    assert learner_profile.piece_of("x", ("", "/a/nddqn_jax/sum_tree.py", "update.<locals>.f")) == (
         "priority write-back (sum-tree update)"
     )
-    assert learner.piece_of("x", ("", "/a/nddqn_jax/replay.py", "sample.<locals>.<lambda>")) == (
-        "replay gather"
-    )
+    gather = ("", "/a/nddqn_jax/replay.py", "sample.<locals>.<lambda>")
+    assert learner_profile.piece_of("x", gather) == "replay gather"

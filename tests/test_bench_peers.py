@@ -16,7 +16,7 @@ import sys
 
 import pytest
 
-from experiments.bench import peers
+from experiments.bench import peers, train_peers
 from experiments.bench import train as bench_train
 
 TORCH_INSTALLED = importlib.util.find_spec("torch") is not None
@@ -71,7 +71,8 @@ def test_unknown_peer_is_rejected():
 
 def test_importing_the_bench_does_not_import_torch():
     code = (
-        "import sys, experiments.bench.train, experiments.bench.peers; "
+        "import sys, experiments.bench.train, experiments.bench.train_peers, "
+        "experiments.bench.peers; "
         "print('torch' in sys.modules)"
     )
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
@@ -86,35 +87,35 @@ def _threshold_run(reached_s, wall_s, stopped_by, cap=3000.0):
 
 
 def test_unreached_peer_counts_at_the_time_it_ran_not_at_the_cap():
-    ours = bench_train._threshold_summary(
+    ours = train_peers._threshold_summary(
         [_threshold_run(40.0, 40.0, "threshold"), _threshold_run(50.0, 50.0, "threshold")]
     )
     assert ours["all_reached"] and ours["median_wall_s"] == 45.0
     # One peer seed stopped by its env-step budget after 900 s, one by the cap at 3000 s:
     # their times to the threshold are > 900 and > 3000, so the median bound is 1950 s.
-    peer = bench_train._threshold_summary(
+    peer = train_peers._threshold_summary(
         [_threshold_run(None, 900.0, "budget"), _threshold_run(None, 3000.0, "cap")]
     )
     assert peer["reached"] == "0/2" and not peer["all_reached"]
     assert peer["median_wall_s"] == 1950.0
     assert peer["unreached_stopped_by"] == ["budget", "cap"]
-    ratio = bench_train._threshold_ratio(ours, peer)
+    ratio = train_peers._threshold_ratio(ours, peer)
     assert ratio["peer_over_ours_wall"] == pytest.approx(1950.0 / 45.0)
     assert ratio["ratio_kind"].startswith("lower bound")
     assert "budget" in ratio["ratio_kind"] and "cap" in ratio["ratio_kind"]
     # Both stopped by the budget, well before the cap: the bound is theirs, not 3000 s.
-    budget_only = bench_train._threshold_summary(
+    budget_only = train_peers._threshold_summary(
         [_threshold_run(None, 875.0, "budget"), _threshold_run(None, 968.0, "budget")]
     )
     assert budget_only["median_wall_s"] == 921.5
-    assert "cap" not in bench_train._threshold_ratio(ours, budget_only)["ratio_kind"]
+    assert "cap" not in train_peers._threshold_ratio(ours, budget_only)["ratio_kind"]
     # A peer that reached it on one seed: that seed counts at its time to the threshold.
-    mixed = bench_train._threshold_summary(
+    mixed = train_peers._threshold_summary(
         [_threshold_run(300.0, 300.0, "threshold"), _threshold_run(None, 900.0, "budget")]
     )
     assert mixed["median_wall_s"] == 600.0 and mixed["min_wall_s"] == mixed["max_wall_s"] == 300.0
-    ours_unreached = bench_train._threshold_summary([_threshold_run(None, 60.0, "budget")])
-    assert bench_train._threshold_ratio(ours_unreached, mixed)["peer_over_ours_wall"] is None
+    ours_unreached = train_peers._threshold_summary([_threshold_run(None, 60.0, "budget")])
+    assert train_peers._threshold_ratio(ours_unreached, mixed)["peer_over_ours_wall"] is None
 
 
 def _probe(seconds: float) -> dict:
@@ -134,7 +135,7 @@ def test_run_pinned_gives_each_call_a_core_of_its_own_in_a_fresh_process():
     if len(os.sched_getaffinity(0)) < 2:
         pytest.skip("needs 2 cores")
     calls = [(_probe, {"seconds": s}) for s in (0.6, 0.2, 0.2)]
-    out = bench_train.run_pinned(calls, jobs=2)
+    out = train_peers.run_pinned(calls, jobs=2)
     assert [r["seconds"] for r in out] == [0.6, 0.2, 0.2]  # the order of the calls
     assert len({r["pid"] for r in out} | {os.getpid()}) == 4  # a fresh process each
     for r in out:
@@ -149,10 +150,10 @@ def test_run_pinned_gives_each_call_a_core_of_its_own_in_a_fresh_process():
         for i, a in enumerate(out) for b in out[i + 1 :]
     )  # fmt: skip
     # One job: in this process, unpinned.
-    alone = bench_train.run_pinned(calls[:1], jobs=1)
+    alone = train_peers.run_pinned(calls[:1], jobs=1)
     assert alone[0]["pid"] == os.getpid() and alone[0]["core"] is None
     with pytest.raises(ValueError, match="core"):
-        bench_train.run_pinned(calls, jobs=len(os.sched_getaffinity(0)) + 1)
+        train_peers.run_pinned(calls, jobs=len(os.sched_getaffinity(0)) + 1)
 
 
 class _FakeEnv:
@@ -290,20 +291,20 @@ def _cli_agent(experiment: str, argv: list[str]):
 
 @pytest.mark.parametrize("env_name", ["grid30", "grid10", "e1"])
 def test_threshold_runs_time_the_agent_the_experiments_command_line_trains(env_name):
-    config, _ = bench_train._threshold_config(env_name, None)
+    config, _ = train_peers._threshold_config(env_name, None)
     assert config == _cli_agent(env_name, [])
-    forced, _ = bench_train._threshold_config(env_name, 4)
+    forced, _ = train_peers._threshold_config(env_name, 4)
     assert forced == _cli_agent(env_name, ["--updates-per-iteration", "4"])
     # The peers' update-to-data ratio: 16 envs per iteration, so one update every 8 env
     # steps at 2 updates per iteration and every 4 at 4.
-    assert bench_train.peer_train_freq(forced) == 4
-    assert bench_train.peer_train_freq(config) == 16 // config.updates_per_iteration
+    assert train_peers.peer_train_freq(forced) == 4
+    assert train_peers.peer_train_freq(config) == 16 // config.updates_per_iteration
     assert (config.updates_per_iteration == 2) == (env_name != "grid10")
 
 
 def test_threshold_updates_per_iteration_must_be_positive():
     with pytest.raises(SystemExit, match="--updates-per-iteration must be >= 1"):
-        bench_train._check_peer_args(
+        train_peers._check_peer_args(
             _bench_args(
                 ["--peers", "sb3", "--peer-mode", "threshold", "--updates-per-iteration", "0"]
             )  # fmt: skip

@@ -30,8 +30,9 @@ Each row has updates/s (median over `--repeats` rounds), wall and CPU ms per upd
 ceiling (the row's updates/s over the ceiling's, same process) and the same ratio in
 CPU time (less sensitive to other load on the machine).
 
-`--profile` (on by default) adds where the learner's time goes: one K-update call under
-`jax.profiler.trace` in one more subprocess (flags: the first setting plus
+`--profile` (on by default) adds where the learner's time goes
+(`experiments.bench.learner_profile`): one K-update call under `jax.profiler.trace` in
+one more subprocess (flags: the first setting plus
 `--xla_cpu_enable_xprof_traceme=true`), each XLA thunk's self time attributed to a piece
 of the update by the compiled HLO's metadata (the innermost source line and whether
 it is inside the gradient's `jvp`/`transpose`): replay sample (sum-tree descent) and
@@ -43,19 +44,16 @@ profiler slows every thunk down.
 from __future__ import annotations
 
 import argparse
-import collections
 import dataclasses
-import glob
 import json
 import os
-import re
 import statistics
 import subprocess
 import sys
-import tempfile
 import time
 
-from experiments.bench.timing import print_table
+from experiments.bench import learner_profile
+from experiments.bench.timing import print_table, wall_and_cpu
 
 DEFAULT_FLAGS = "default;--xla_cpu_multi_thread_eigen=false"
 TRACEME_FLAG = "--xla_cpu_enable_xprof_traceme=true"
@@ -229,12 +227,6 @@ def _plain_copy_calls(args, box, options: dict) -> dict:
     return {"learner, default copies": learner, "train_chunk, default copies": train_chunk}
 
 
-def _timed(fn) -> tuple[float, float]:
-    wall, cpu = time.perf_counter(), time.process_time()
-    fn()
-    return time.perf_counter() - wall, time.process_time() - cpu
-
-
 def _filled_state(agent):
     """A state past learning_starts: compile train_chunk, run it until replay is full
     enough that every later chunk does all its updates. -> (state, jitted chunk)."""
@@ -292,7 +284,7 @@ def measure_rows(args) -> dict:
     for _ in range(args.repeats):
         for name, fn in calls.items():
             before = int(box[0].num_updates)
-            samples[name].append(_timed(fn))
+            samples[name].append(wall_and_cpu(fn))
             if name != "ceiling":
                 counts[name].append(int(box[0].num_updates) - before)
     ceiling_wall = statistics.median(w for w, _ in samples["ceiling"])
@@ -342,109 +334,10 @@ def measure_rows(args) -> dict:
     }
 
 
-# ---------------------------------------------------------------------------------------
-# The profile: where the learner's time goes, by XLA thunk
-
-
-def _hlo_sources(hlo_text: str) -> dict[str, tuple[str, str, str]]:
-    """{instruction name: (op_name, innermost source file, function)} of compiled HLO
-    text (its FileNames / FunctionNames / FileLocations / StackFrames tables)."""
-    tables: dict[str, dict[int, str]] = {}
-    section = None
-    for line in hlo_text.splitlines():
-        if line in ("FileNames", "FunctionNames", "FileLocations", "StackFrames"):
-            section = line
-            tables[section] = {}
-            continue
-        if section:
-            if not line.strip():
-                section = None
-                continue
-            index, _, rest = line.partition(" ")
-            tables[section][int(index)] = rest.strip().strip('"')
-    files, functions = tables.get("FileNames", {}), tables.get("FunctionNames", {})
-    locations = {}
-    for index, text in tables.get("FileLocations", {}).items():
-        fields = dict(re.findall(r"(\w+)=(\d+)", text))
-        locations[index] = (
-            files.get(int(fields.get("file_name_id", 0)), ""),
-            functions.get(int(fields.get("function_name_id", 0)), ""),
-        )
-    frames = {}
-    for index, text in tables.get("StackFrames", {}).items():
-        fields = dict(re.findall(r"(\w+)=(\d+)", text))
-        frames[index] = locations.get(int(fields.get("file_location_id", 0)), ("", ""))
-    sources = {}
-    for line in hlo_text.splitlines():
-        m = re.match(r"\s*(?:ROOT )?%?([\w.\-]+) = (.*)", line)
-        if not m:
-            continue
-        op = re.search(r'op_name="([^"]*)"', m.group(2))
-        frame = re.search(r"stack_frame_id=(\d+)", m.group(2))
-        file, function = frames.get(int(frame.group(1)), ("", "")) if frame else ("", "")
-        sources[m.group(1)] = (op.group(1) if op else "", file, function)
-    return sources
-
-
-def piece_of(name: str, source: tuple[str, str, str] | None) -> str:
-    """The piece of the update an XLA thunk belongs to, from its HLO metadata."""
-    op, file, function = source or ("", "", "")
-    base = file.rsplit("/", 1)[-1]
-    if not file:
-        return "copies (loop-carried buffers)" if name.startswith("copy") else "other"
-    if base == "networks.py":
-        if "transpose(" in op:
-            return "backward (online net, s)"
-        if "jvp(" in op:
-            return "forward (online net, s)"
-        return "forwards on s' (online + target)"
-    if base == "sum_tree.py":
-        if function.split(".")[0] in ("update", "_last_occurrence", "_parent"):
-            return "priority write-back (sum-tree update)"
-        return "replay sample (sum-tree descent)"
-    if base == "replay.py":
-        if function == "sample.<locals>.<lambda>":
-            return "replay gather"
-        if function == "update_priorities":
-            return "priority write-back (sum-tree update)"
-        return "replay sample (IS weights)"
-    if base == "losses.py":
-        return "TD targets + loss"
-    if "optax" in file:
-        if function.startswith("incremental_update"):
-            return "target update (soft)"
-        return "Adam + apply_updates"
-    return "other"
-
-
-def _self_times(profile) -> collections.Counter:
-    """Self time (ns, children excluded) of every XLA thunk event, summed by name."""
-    totals: collections.Counter = collections.Counter()
-    for plane in profile.planes:
-        if plane.name != "/host:CPU":
-            continue
-        for line in plane.lines:
-            if line.name == "python":
-                continue
-            events = sorted(
-                {(e.start_ns, e.end_ns, e.name) for e in line.events if e.duration_ns > 0}
-            )
-            open_: list[list] = []  # [end, name, child time, duration]
-            for start, end, name in [*events, (float("inf"), float("inf"), None)]:
-                while open_ and open_[-1][0] <= start:  # close what ended before `start`
-                    _, done, child, duration = open_.pop()
-                    totals[done] += duration - child
-                    if open_:
-                        open_[-1][2] += duration
-                if name is not None:
-                    open_.append([end, name, 0.0, end - start])
-    return totals
-
-
 def profile_pieces(args) -> dict:
-    """One K-update learner call under the profiler, thunk self times by piece."""
+    """One K-update learner call under the profiler, thunk self times by piece
+    (`experiments.bench.learner_profile`)."""
     import jax
-    from jax.profiler import ProfileData
 
     from nddqn_jax import train
 
@@ -453,46 +346,7 @@ def profile_pieces(args) -> dict:
     state, _ = _filled_state(agent)
     compiled = jax.jit(agent.learn_only, static_argnums=1).lower(state, K)
     compiled = compiled.compile(train.compiler_options())
-    hlo = compiled.as_text()
-    sources = _hlo_sources(hlo)
-    shapes = dict(re.findall(r"^\s*(?:ROOT )?%?([\w.\-]+) = (\S+) ", hlo, flags=re.M))
-    jax.block_until_ready(compiled(state))
-    unprofiled_s, _ = _timed(lambda: jax.block_until_ready(compiled(state)))
-    with tempfile.TemporaryDirectory() as log_dir:
-        with jax.profiler.trace(log_dir):
-            profiled_s, _ = _timed(lambda: jax.block_until_ready(compiled(state)))
-        paths = glob.glob(os.path.join(log_dir, "**", "*.xplane.pb"), recursive=True)
-        if not paths:
-            return {"skipped": "the profiler wrote no trace"}
-        profile = ProfileData.from_file(paths[0])
-        thunks = _self_times(profile)
-    pieces: collections.Counter = collections.Counter()
-    for name, ns in thunks.items():
-        if name.startswith(("ThunkExecutor", "ThreadpoolListener", "end:")):
-            continue  # the executor's own spans (waits) and end markers
-        pieces[piece_of(name, sources.get(name))] += ns
-    total = sum(pieces.values())
-    if not total:
-        return {"skipped": "no XLA thunk events in the trace (traceme flag not read?)"}
-    return {
-        "xla_flags": os.environ.get("XLA_FLAGS", ""),
-        "ms_per_update_unprofiled": 1e3 * unprofiled_s / K,
-        "ms_per_update_profiled": 1e3 * profiled_s / K,
-        "pieces": [
-            {"piece": piece, "ms_per_update": ns / 1e6 / K, "share": ns / total}
-            for piece, ns in pieces.most_common()
-        ],
-        "top_thunks": [
-            {
-                "thunk": name,
-                "shape": shapes.get(name, ""),
-                "ms_per_update": ns / 1e6 / K,
-                "piece": piece_of(name, sources.get(name)),
-            }
-            for name, ns in thunks.most_common(14)
-            if not name.startswith(("ThunkExecutor", "ThreadpoolListener"))
-        ][:10],
-    }
+    return learner_profile.profile_call(compiled, state, K)
 
 
 # ---------------------------------------------------------------------------------------

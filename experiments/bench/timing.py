@@ -28,6 +28,13 @@ def time_call(fn: Callable[[], Any], *, warmup: int = 2, repeats: int = 7) -> di
     return summarize(samples)
 
 
+def wall_and_cpu(fn: Callable[[], Any]) -> tuple[float, float]:
+    """(wall seconds, process CPU seconds, all threads) of one call of `fn`."""
+    wall, cpu = time.perf_counter(), time.process_time()
+    fn()
+    return time.perf_counter() - wall, time.process_time() - cpu
+
+
 def summarize(samples: Sequence[float]) -> dict[str, float]:
     """Median, min, max and interquartile spread of timed `samples` (seconds)."""
     samples = sorted(samples)
