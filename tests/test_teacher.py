@@ -91,3 +91,43 @@ def test_label_buffer_masks_until_a_batch_is_held():
     ready = teacher.sample(buffer, jax.random.key(0), 4)
     np.testing.assert_array_equal(np.asarray(ready.mask), 1.0)
     assert set(np.asarray(ready.action).tolist()) <= {1, 2}
+
+
+def test_teacher_off_adds_nothing_and_on_teaches_its_labels():
+    """teacher_weight = 0: no label ring in the state (the program is the plain
+    learner's). > 0: every iteration adds `teacher_envs` labels, and a heavy weight
+    makes the greedy action agree with the teacher on the kept labels."""
+    from nddqn_jax.agents import dqn
+
+    env = envs.make("e1", task="random-goals")
+    small = dict(
+        num_envs=8, iterations_per_chunk=40, learning_starts=64, batch_size=32, capacity=4096
+    )
+    plain = dqn.make_train(dqn.preset("nddqn", **small), env)
+    assert plain.init(jax.random.key(0)).labels == ()
+
+    config = dqn.preset(
+        "nddqn",
+        **small,
+        teacher_weight=100.0,
+        teacher_envs=4,
+        teacher_horizon=2,
+        teacher_batch=16,
+        teacher_capacity=2048,
+    )
+    agent = dqn.make_train(config, env)
+    state = agent.init(jax.random.key(0))
+    chunk = jax.jit(agent.train_chunk)
+    for _ in range(6):
+        state, metrics, _ = chunk(state)
+    ring = state.labels
+    assert int(ring.size) == 6 * 40 * 4
+    kept = np.asarray(ring.storage.mask[: int(ring.size)]) > 0
+    assert kept.sum() >= 20  # states near obstacles where the choice mattered
+    obs = ring.storage.obs[: int(ring.size)][kept]
+    greedy = np.asarray(agent.greedy_action(state.params, obs))
+    agree = float(np.mean(greedy == np.asarray(ring.storage.action[: int(ring.size)])[kept]))
+    assert agree > 0.7, agree
+    assert not bool(metrics.nonfinite)
+    with pytest.raises(ValueError, match="teacher_envs"):
+        dqn.preset("nddqn", num_envs=4, teacher_envs=5)

@@ -43,7 +43,7 @@ import jax
 import jax.numpy as jnp
 import optax
 
-from nddqn_jax import losses, networks, replay, returns
+from nddqn_jax import losses, networks, replay, returns, teacher
 from nddqn_jax.agents.agent import Agent, ChunkMetrics
 from nddqn_jax.agents.dqn_config import TRACEABLE_FIELDS, DQNConfig, preset, traced_values
 from nddqn_jax.episodes import EpisodeRecords, episode_totals, outcome_code, task_reward
@@ -83,6 +83,9 @@ class TrainState(NamedTuple):
     # The traced hyper-parameters of a sweep ({name: [] f32}, `traced_values`); empty
     # (no leaves, so no change to the program or the checkpoints) otherwise.
     hparams: Any = ()
+    # The teacher's label ring (`nddqn_jax.teacher`) with `teacher_weight > 0`; empty
+    # (no leaves) otherwise.
+    labels: Any = ()
 
 
 def epsilon_schedule(config: DQNConfig) -> optax.Schedule:
@@ -179,6 +182,12 @@ def make_train(config: DQNConfig, env, traced=()) -> Agent:
     batch_size = config.batch_size
     env_reset = jax.vmap(env.reset)
     env_step = jax.vmap(env.step)
+    teaching = config.teacher_weight > 0
+    labeller = (
+        teacher.make_labeller(env, config.teacher_envs, config.teacher_horizon)
+        if teaching
+        else None
+    )
 
     def example_transition() -> returns.Transition:
         obs = jnp.zeros((obs_size,), jnp.float32)
@@ -232,6 +241,11 @@ def make_train(config: DQNConfig, env, traced=()) -> Agent:
             episode_return=jnp.zeros((num_envs,), jnp.float32),
             episode_length=jnp.zeros((num_envs,), jnp.int32),
             hparams=hparams if traced else (),
+            labels=(
+                teacher.init_buffer(config.teacher_capacity, config.teacher_batch, obs_size)
+                if teaching
+                else ()
+            ),
         )
 
     def q_values(params, obs):
@@ -241,7 +255,7 @@ def make_train(config: DQNConfig, env, traced=()) -> Agent:
         """obs [..., O] f32 -> [...] i32, the argmax action."""
         return jnp.argmax(q_net.apply_fn(params, obs), axis=-1).astype(jnp.int32)
 
-    def loss_fn(params, batch: returns.Transition, weights, target):
+    def loss_fn(params, batch: returns.Transition, weights, target, labels=None):
         # Only the Q(s_t) pass is differentiated: forwarding next_obs through the
         # online net inside the gradient (even under stop_gradient, as one concatenated
         # batch) makes the backward matmuls run over 2B rows instead of B, about 40 %
@@ -250,6 +264,12 @@ def make_train(config: DQNConfig, env, traced=()) -> Agent:
         loss, abs_td = losses.td_loss(
             q_tm1, batch.action, target, weights, config.loss, config.huber_delta
         )
+        if labels is not None:  # the teacher's labels: DQfD's margin loss beside the TD loss
+            q_labels = q_net.apply_fn(params, labels.obs)
+            margin = teacher.margin_loss(
+                q_labels, labels.action, labels.mask, config.teacher_margin
+            )
+            loss = loss + config.teacher_weight * margin
         return loss, (abs_td, jnp.all(jnp.isfinite(q_tm1)))
 
     def bootstrap_targets(params, target_params, batch: returns.Transition):
@@ -259,13 +279,18 @@ def make_train(config: DQNConfig, env, traced=()) -> Agent:
         target = td_targets(config, q_next_target, q_next_online, batch.reward, batch.discount)
         return target, jnp.all(jnp.isfinite(q_next_target))
 
-    def gradient_update(carry, key, beta, hparams):
-        """One sampled batch: TD loss, Adam step, new priorities, soft target update."""
+    def gradient_update(carry, key, beta, hparams, label_buffer=()):
+        """One sampled batch: TD loss (and the teacher's margin loss over a batch of
+        `label_buffer`, when teaching), Adam step, new priorities, soft target update."""
         params, target_params, opt_state, buffer = carry
+        labels = None
+        if teaching:
+            key, label_key = jax.random.split(key)
+            labels = teacher.sample(label_buffer, label_key, config.teacher_batch)
         batch, indices, weights = replay.sample(buffer, key, batch_size, beta)
         target, target_finite = bootstrap_targets(params, target_params, batch)
         (loss, (abs_td, finite)), grads = jax.value_and_grad(loss_fn, has_aux=True)(
-            params, batch, weights, target
+            params, batch, weights, target, labels
         )
         finite = finite & target_finite
         # optax's Adam raises a float to an i32 step count, which strict dtype
@@ -286,11 +311,11 @@ def make_train(config: DQNConfig, env, traced=()) -> Agent:
         finite = finite & jnp.isfinite(loss) & jnp.all(jnp.isfinite(abs_td))
         return (params, target_params, opt_state, buffer), (loss, jnp.mean(abs_td), finite)
 
-    def gradient_updates(carry, key, beta, hparams, num_updates: int):
+    def gradient_updates(carry, key, beta, hparams, num_updates: int, label_buffer=()):
         """`num_updates` `gradient_update`s in one scan, each with its own key ->
         (carry, (loss [K], mean |TD| [K], finite [K]))."""
         keys = jax.random.split(key, num_updates)
-        update = lambda c, k: gradient_update(c, k, beta, hparams)  # noqa: E731
+        update = lambda c, k: gradient_update(c, k, beta, hparams, label_buffer)  # noqa: E731
         return jax.lax.scan(update, carry, keys)
 
     def learn_only(state: TrainState, num_updates: int):
@@ -304,7 +329,7 @@ def make_train(config: DQNConfig, env, traced=()) -> Agent:
         beta = beta_at(state.hparams, state.env_steps)
         carry = (state.params, state.target_params, state.opt_state, state.replay)
         (params, target_params, opt_state, buffer), stats = gradient_updates(
-            carry, learn_key, beta, state.hparams, num_updates
+            carry, learn_key, beta, state.hparams, num_updates, state.labels
         )
         state = state._replace(
             params=params,
@@ -351,7 +376,7 @@ def make_train(config: DQNConfig, env, traced=()) -> Agent:
         )
         return nstep, buffer
 
-    def learn(state: TrainState, buffer, beta, key: jax.Array):
+    def learn(state: TrainState, buffer, beta, key: jax.Array, label_buffer=()):
         """`updates_per_iteration` gradient updates once replay holds enough transitions.
 
         Returns ((params, target_params, opt_state, buffer), loss sum, |TD| sum, all
@@ -364,7 +389,7 @@ def make_train(config: DQNConfig, env, traced=()) -> Agent:
 
         def run(carry):
             carry, (loss, abs_td, finite) = gradient_updates(
-                carry, key, beta, state.hparams, num_updates
+                carry, key, beta, state.hparams, num_updates, label_buffer
             )
             return carry, jnp.sum(loss), jnp.sum(abs_td), jnp.all(finite), num_updates
 
@@ -388,14 +413,21 @@ def make_train(config: DQNConfig, env, traced=()) -> Agent:
             jnp.where(done, 0, episode_length),
         )
 
+    def label(state: TrainState):
+        """The teacher's labels of this iteration's states into their ring (teaching only)."""
+        if not teaching:
+            return state.labels
+        return replay.add(state.labels, labeller(state.env_state, state.env_state.obs))
+
     def iteration(state: TrainState, _):
         key, explore_key, action_key, learn_key = jax.random.split(state.key, 4)
+        label_buffer = label(state)
         env_state, action, epsilon = act(state, explore_key, action_key)
         nstep, buffer = store(state, env_state, action)
         env_steps = state.env_steps + num_envs
         beta = beta_at(state.hparams, env_steps)
         (params, target_params, opt_state, buffer), loss_sum, abs_td_sum, finite, count = learn(
-            state, buffer, beta, learn_key
+            state, buffer, beta, learn_key, label_buffer
         )
         records, episode_return, episode_length = record(state, env_state)
         new_state = TrainState(
@@ -411,6 +443,7 @@ def make_train(config: DQNConfig, env, traced=()) -> Agent:
             episode_return=episode_return,
             episode_length=episode_length,
             hparams=state.hparams,
+            labels=label_buffer,
         )
         return new_state, (records, (loss_sum, abs_td_sum, count, finite, epsilon, beta))
 

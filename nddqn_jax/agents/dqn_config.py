@@ -28,6 +28,13 @@ class DQNConfig:
 
     Step counts (`epsilon_decay_steps`, `beta_steps`, `learning_starts`) are in
     environment steps summed over all envs of one seed.
+
+    The `teacher_*` fields add the privileged teacher (`nddqn_jax.teacher`): with
+    `teacher_weight > 0`, each iteration labels the `teacher_envs` most threatened envs
+    with the look-ahead planner over `teacher_horizon` actions, keeps the labels in a
+    ring of `teacher_capacity`, and every gradient update adds `teacher_weight` times
+    DQfD's margin loss (margin `teacher_margin`) over `teacher_batch` of them. 0 (the
+    default) leaves the learner's program exactly as without these fields.
     """
 
     double: bool = True
@@ -54,6 +61,12 @@ class DQNConfig:
     updates_per_iteration: int = 4
     learning_starts: int = 1_000
     iterations_per_chunk: int = 250
+    teacher_weight: float = 0.0
+    teacher_envs: int = 4
+    teacher_horizon: int = 2
+    teacher_margin: float = 5.0
+    teacher_batch: int = 32
+    teacher_capacity: int = 100_000
 
     def __post_init__(self):
         v.hidden_sizes_tuple(self)
@@ -82,6 +95,28 @@ class DQNConfig:
         v.check(
             self.num_envs <= self.capacity,
             f"num_envs ({self.num_envs}) must be <= capacity ({self.capacity})",
+        )
+        self._check_teacher()
+
+    def _check_teacher(self) -> None:
+        v.check(
+            isinstance(self.teacher_weight, int | float) and self.teacher_weight >= 0,
+            f"teacher_weight must be a number >= 0, got {self.teacher_weight!r}",
+        )
+        v.check(
+            isinstance(self.teacher_margin, int | float) and self.teacher_margin >= 0,
+            f"teacher_margin must be a number >= 0, got {self.teacher_margin!r}",
+        )
+        for name in ("teacher_envs", "teacher_horizon", "teacher_batch", "teacher_capacity"):
+            v.int_at_least(self, name, 1)
+        v.check(
+            self.teacher_envs <= self.num_envs,
+            f"teacher_envs ({self.teacher_envs}) must be <= num_envs ({self.num_envs})",
+        )
+        v.check(
+            self.teacher_batch <= self.teacher_capacity,
+            f"teacher_batch ({self.teacher_batch}) must be <= teacher_capacity "
+            f"({self.teacher_capacity})",
         )
 
     @property
