@@ -46,14 +46,14 @@ import time
 from pathlib import Path
 from typing import Any
 
-from experiments import cli, stats
-from experiments.common import (
+from experiments import cli, resume, stats
+from experiments.agent_options import (
     GREEDY_OPTIONS,
-    add_greedy_options,
     agent_config,
     greedy_run_config,
     greedy_spec_options,
 )
+from experiments.options import add_greedy_options
 from experiments.defaults import (  # noqa: F401  (re-exported: older imports)
     DEFAULT_RETURN_THRESHOLDS,
     QUICK,
@@ -313,8 +313,8 @@ def run_ablation(args, session: cli.Session | None = None, given: set[str] = fro
             raise FileNotFoundError(
                 "--resume needs the --out directory of an earlier study (with its ablation.json)"
             )
-        _, saved = cli.read_saved_options(Path(args.out), ("ablation.json",))
-        args = cli.resume_options(
+        _, saved = resume.read_saved_options(Path(args.out), ("ablation.json",))
+        args = resume.resume_options(
             args, given, saved_options(saved), Path(args.out), may_change=("return_threshold",)
         )
     if args.env not in envs.list_envs():

@@ -1,4 +1,4 @@
-"""Command-line plumbing shared by the experiment CLIs: help, given options, signals, resume.
+"""Command-line plumbing shared by the experiment CLIs: parsing, help, signals, exit codes.
 
 Every CLI (`e1`, `e2`, `grid`, `ablation`) runs its body inside `run_cli`, which
 - installs one `nddqn_jax.train.StopSignals` for the whole command, so that Ctrl-C or
@@ -14,20 +14,16 @@ Every CLI (`e1`, `e2`, `grid`, `ablation`) runs its body inside `run_cli`, which
   (`Parser`), instead of the usage block.
 - prints warnings as one line (`warning: ...`), without their source line.
 
-`--resume --out DIR` continues a run with the options it was started with: they are
-read back from the run's own file (`config.json`, or the study's `study.json` /
-`ablation.json`); an option given on the command line that contradicts them is a
-one-line error naming the option (`resume_options`).
+What `--resume --out DIR` reads back is `experiments.resume`'s.
 """
 
 from __future__ import annotations
 
 import argparse
 import difflib
-import json
 import sys
 import warnings
-from collections.abc import Callable, Iterable, Mapping
+from collections.abc import Callable, Iterable
 from pathlib import Path
 from typing import Any
 
@@ -130,53 +126,6 @@ FLAGS = {"capacity": "--replay-capacity"}
 
 def option_name(dest: str) -> str:
     return FLAGS.get(dest, "--" + dest.replace("_", "-"))
-
-
-def read_saved_options(out: Path, files: Iterable[str]) -> tuple[Path, dict[str, Any]]:
-    """(path, contents) of the first of `files` in run directory `out`."""
-    if not out.is_dir():
-        raise FileNotFoundError(f"--resume: {out} is not a directory")
-    for name in files:
-        path = out / name
-        if path.is_file():
-            try:
-                return path, json.loads(path.read_text())
-            except json.JSONDecodeError as err:
-                raise ValueError(f"--resume: {path} is not valid JSON ({err})") from None
-    raise FileNotFoundError(
-        f"--resume: {out} holds no {' or '.join(files)}, so it is not a run this command wrote"
-    )
-
-
-def resume_options(
-    args: argparse.Namespace,
-    given: set[str],
-    saved: Mapping[str, Any],
-    where: Path,
-    may_change: Iterable[str] = (),
-) -> argparse.Namespace:
-    """`args` with the run-shaping options replaced by the `saved` ones.
-
-    An option in `given` (written on the command line) whose value differs from the
-    saved one raises ValueError naming it, unless it is in `may_change`.
-    """
-    may_change = set(may_change)
-    values = vars(args).copy()
-    for dest, saved_value in saved.items():
-        if dest in given and dest not in may_change and values.get(dest) != saved_value:
-            raise ValueError(
-                f"{option_name(dest)} {_show(values.get(dest))} contradicts the run in {where} "
-                f"({_show(saved_value)}); leave it out to continue the run with its own options"
-            )
-        if dest not in given or dest not in may_change:
-            values[dest] = saved_value
-    return argparse.Namespace(**values)
-
-
-def _show(value: Any) -> str:
-    if isinstance(value, list | tuple):
-        return " ".join(map(str, value))
-    return str(value)
 
 
 class Session:

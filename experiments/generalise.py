@@ -52,7 +52,8 @@ from pathlib import Path
 
 from experiments import cli as cli_tools
 from experiments import robot_options
-from experiments.common import build_parser, main
+from experiments.common import main
+from experiments.options import build_parser
 from experiments.defaults import GENERALISE as DEFAULTS
 from experiments.defaults import (
     GENERALISE_ENVS,

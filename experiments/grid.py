@@ -10,7 +10,8 @@ from __future__ import annotations
 
 import argparse
 
-from experiments.common import experiment_help, main
+from experiments.common import main
+from experiments.options import experiment_help
 from experiments.defaults import GRID_BUDGETS, grid_defaults, grid_size
 
 BUDGETS = GRID_BUDGETS  # older name

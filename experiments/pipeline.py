@@ -1,8 +1,12 @@
-"""One run from a spec to its outputs: build the envs, train, evaluate, write the report.
+"""One run from its config to its outputs: build the envs, train, evaluate, write the report.
 
-`train_and_evaluate(session, spec, out)` is the one training pipeline: a single
-experiment (`experiments.common`), each algorithm of `--algo all` and each
-configuration of the ablation (`experiments.ablation`) are a `RunSpec` passed to it.
+`run(session, defaults, config)` is one experiment run: `run_spec` turns the
+experiment's defaults and its `experiments.config.ExperimentConfig` into a `RunSpec`,
+and `train_and_evaluate(session, spec, out)` is the one training pipeline: a single
+experiment run, each algorithm of `--algo all` (`experiments.common`), each
+combination of a sweep (`experiments.sweeps`, which trains them jointly and evaluates
+each with `evaluate_and_report`) and each configuration of the ablation
+(`experiments.ablation`) are a `RunSpec` passed to it.
 It writes `config.json` (what `--resume` reads back), trains with `nddqn_jax.train.run`
 (continuing from the newest checkpoint when resuming), evaluates greedily and writes
 `eval.json`, `eval_paths.npz` and, unless `report=False`, the figures and
@@ -16,10 +20,13 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import time
 from pathlib import Path
 from typing import Any
 
-from experiments import cli
+from experiments import agent_options, cli, robot_options
+from experiments.config import ExperimentConfig
+from experiments.defaults import QUICK, ExperimentDefaults, same_experiment_env
 
 
 @dataclasses.dataclass(frozen=True)
@@ -101,6 +108,86 @@ class RunSpec:
         if self.cli is not None:
             config["cli"] = self.cli
         return config
+
+
+def default_out(defaults: ExperimentDefaults) -> Path:
+    """Where a run goes without --out: runs/<experiment>/<time>."""
+    return Path("runs") / defaults.name / time.strftime("%Y%m%d-%H%M%S")
+
+
+def run(session: cli.Session, defaults: ExperimentDefaults, config: ExperimentConfig) -> int:
+    """One algorithm's run of the experiment: `config` to a `RunSpec`, then the pipeline."""
+    spec = run_spec(defaults, config)
+    out = Path(config.out) if config.out else default_out(defaults)
+    train_and_evaluate(
+        session,
+        spec,
+        out,
+        resume=bool(config.resume),
+        progress=not config.no_progress,
+        tensorboard=bool(config.tensorboard),
+    )
+    return 0
+
+
+def run_spec(defaults: ExperimentDefaults, config: ExperimentConfig) -> RunSpec:
+    """The `RunSpec` of one algorithm's run; ValueError (one line) on robot options or a
+    map the env cannot take (the other options were checked by `ExperimentConfig`)."""
+    from nddqn_jax import train
+
+    sizes = dict(
+        total_steps=config.total_steps,
+        num_envs=config.num_envs,
+        eval_episodes=config.eval_episodes,
+    )
+    if config.quick:
+        sizes.update({k: v for k, v in QUICK.items() if k in sizes})
+    # Everything that validates cheaply comes before building the envs (MJX: slow).
+    total = sizes["total_steps"]
+    env_overrides = {}
+    if config.mode is not None and not config.env.startswith("grid"):
+        env_overrides["mode"] = config.mode
+    if config.map is not None:
+        if not config.env.startswith("grid"):
+            raise ValueError(f"--map needs a grid env, got --env {config.env}")
+        env_overrides["map_path"] = config.map
+    env_overrides.update(robot_options.env_overrides(config, config.env))
+    # The scene-specific task overrides apply (E2's variants count as E2).
+    same_env = same_experiment_env(config.env, defaults.env)
+    agent = agent_options.agent_config(
+        defaults, config.algo, total, sizes["num_envs"], config.quick, config.learner()
+    )
+    return RunSpec(
+        experiment=defaults.name,
+        env=config.env,
+        env_overrides=env_overrides,
+        train_env_overrides=dict(defaults.train_env_overrides) if same_env else {},
+        eval_env_overrides=dict(defaults.eval_env_overrides) if same_env else {},
+        algo=config.algo,
+        agent=agent,
+        run=train.RunConfig(
+            total_env_steps=total,
+            num_seeds=config.seeds,
+            seed=config.seed,
+            success_threshold=config.threshold,
+            stop_at_threshold=defaults.stop_at_threshold,
+            **agent_options.greedy_run_config(config),
+        ),
+        eval_episodes=sizes["eval_episodes"],
+        quick=config.quick,
+        cli=config.run_options(),
+        label=config.env + (f" ({Path(config.map).name})" if config.map is not None else ""),
+        reward=config.reward,
+        extra_evaluations=not config.quick,
+        eval_env=defaults.eval_env,
+        # --quick evaluates each section on the quick main evaluation's episode count.
+        sections=tuple(
+            dataclasses.replace(s, episodes=QUICK["eval_episodes"]) if config.quick else s
+            for s in defaults.sections
+        ),
+        train_only_overrides=robot_options.train_overrides(config, config.env),
+        **agent_options.greedy_spec_options(config),
+    )
 
 
 def make_env(session: cli.Session, name: str, **overrides: Any):

@@ -1,6 +1,6 @@
 """`--sweep FIELD=V1,V2 ...`: every combination × every seed in one compiled training call.
 
-`run(session, defaults, args)` trains the grid of values (`nddqn_jax.sweep`) as one
+`run(session, defaults, options)` trains the grid of values (`nddqn_jax.sweep`) as one
 `nddqn_jax.train.run` whose row axis is combinations × seeds (one compiled call, sharded over
 the devices as seeds are), then writes each combination's outputs as a run of it
 alone would have them:
@@ -18,7 +18,9 @@ alone would have them:
 Early stopping on the training threshold is off, as for `--algo all`, so that every
 combination trains the same budget and equals its own single run; `--stop-when`
 (which would stop all combinations at once), `--tensorboard`, `--algo all` and PPO are
-refused. A γ sweep is refused under the shaped reward (`nddqn_jax.sweep.check_gamma`).
+refused (`experiments.config.sweep_grid`, checked with the other options). A γ sweep
+is refused under the shaped reward (`nddqn_jax.sweep.check_gamma`). This module
+depends on the pipeline and the config; `experiments.common` dispatches `--sweep` here.
 """
 
 from __future__ import annotations
@@ -30,7 +32,9 @@ import math
 from pathlib import Path
 from typing import Any
 
-from experiments import cli, stats
+from experiments import cli, pipeline, stats
+from experiments.config import ExperimentConfig, sweep_grid
+from experiments.defaults import ExperimentDefaults
 
 TABLE_FIELDS = (
     "combination",
@@ -48,54 +52,28 @@ TABLE_FIELDS = (
 )
 
 
-def check_options(args) -> dict[str, tuple[float, ...]]:
-    """The sweep's grid from `args.sweep`; ValueError (one line) on what cannot be swept."""
-    from nddqn_jax import sweep
-
-    if args.algo == "all":
-        raise ValueError("--sweep trains one algorithm at a time; --algo all cannot be swept")
-    if args.algo == "ppo":
-        raise ValueError("--sweep trains the DQN family (nddqn, its ablations, dqn), not PPO")
-    if getattr(args, "stop_when", None) is not None:
-        raise ValueError(
-            "--stop-when is refused with --sweep: it would stop every combination at once"
-        )
-    if getattr(args, "tensorboard", False):
-        raise ValueError("--tensorboard is not supported with --sweep (metrics.csv is written)")
-    grid = sweep.parse(args.sweep)
-    if "learning_rate" in grid and getattr(args, "learning_rate", None) is not None:
-        raise ValueError(
-            "--learning-rate and --sweep learning_rate=... both set the learning rate; "
-            "give one of them"
-        )
-    if "gamma" in grid and args.reward == "shaped":
-        raise ValueError(sweep.gamma_refusal())
-    return grid
-
-
-def run(session: cli.Session, defaults, args) -> int:
-    """Train and evaluate the sweep of `args` (see the module docstring)."""
-    from experiments import common, pipeline
+def run(session: cli.Session, defaults: ExperimentDefaults, options: ExperimentConfig) -> int:
+    """Train and evaluate the sweep of `options` (see the module docstring)."""
     from nddqn_jax import checkpoint, sweep, train
     from nddqn_jax.agents import dqn
     from nddqn_jax.logs import CsvLog
     from nddqn_jax.runtime import is_main_process
 
-    grid = check_options(args)
+    grid = sweep_grid(options)
     equal_budget = dataclasses.replace(defaults, stop_at_threshold=False)
-    spec = common.run_spec(equal_budget, args)
+    spec = pipeline.run_spec(equal_budget, options)
     combos = sweep.combinations(grid)
     configs = sweep.configs(spec.agent, combos)
     names = [sweep.combination_name(c) for c in combos]
     num_seeds, seed = spec.run.num_seeds, spec.run.seed
-    out = Path(args.out) if args.out else common._default_out(defaults)
+    out = Path(options.out) if options.out else pipeline.default_out(defaults)
     main_process = is_main_process()
     if main_process:
         out.mkdir(parents=True, exist_ok=True)
-        if not args.resume:
-            options = {**common._run_options(args), "sweep": list(args.sweep)}
+        if not options.resume:
+            recorded = {**options.run_options(), "sweep": list(options.sweep)}
             record = {"experiment": defaults.name, "grid": grid, "combinations": names}
-            (out / "sweep.json").write_text(json.dumps({**record, "cli": options}, indent=2))
+            (out / "sweep.json").write_text(json.dumps({**record, "cli": recorded}, indent=2))
     session.out = out
     session.check("before training (nothing trained yet)")
 
@@ -109,7 +87,7 @@ def run(session: cli.Session, defaults, args) -> int:
     agent, inputs = sweep.make_sweep(spec.agent, env, combos, num_seeds, seed)
     joint = dataclasses.replace(spec.run, num_seeds=len(combos) * num_seeds)
     train_dir = out / "train"
-    from_checkpoint = args.resume and checkpoint.latest(train_dir / "checkpoints") is not None
+    from_checkpoint = options.resume and checkpoint.latest(train_dir / "checkpoints") is not None
     joint_spec = dataclasses.replace(spec, run=joint, cli=None)
     if main_process:
         train_dir.mkdir(parents=True, exist_ok=True)
@@ -131,7 +109,7 @@ def run(session: cli.Session, defaults, args) -> int:
             joint,
             train_dir,
             resume=from_checkpoint,
-            progress=not args.no_progress,
+            progress=not options.no_progress,
             metadata={"algo": spec.algo, "sweep": grid},
             init_inputs=inputs,
             **hooks,
