@@ -154,7 +154,7 @@ def test_comparison_table_is_mean_and_ci_over_seeds(tmp_path):
 
 def test_algo_all_trains_each_algorithm_in_its_own_directory(tmp_path, monkeypatch):
     """The `--algo all` loop of experiments.common, with training replaced by a stub."""
-    from experiments import cli, common
+    from experiments import cli, common, config
 
     calls = []
 
@@ -167,7 +167,7 @@ def test_algo_all_trains_each_algorithm_in_its_own_directory(tmp_path, monkeypat
     defaults = common.ExperimentDefaults(name="grid", env="grid10", total_steps=1000)
     parser = common.build_parser(defaults, "test")
     args = parser.parse_args(["--algo", "all", "--seeds", "2", "--out", str(tmp_path)])
-    assert common._run_all(cli.Session("test"), defaults, args) == 0
+    assert common.run_all(cli.Session("test"), defaults, config.from_args(defaults, args)) == 0
     # Every algorithm, in its own sub-directory, with early stopping off (equal budgets).
     assert calls == [(a, tmp_path / a, False, 2) for a in common.COMPARED_ALGOS]
     text = (tmp_path / "comparison.md").read_text()

@@ -279,13 +279,12 @@ def test_settings_from_our_config():
 
 def _cli_agent(experiment: str, argv: list[str]):
     """The agent config the experiment's own command line trains (its run spec)."""
-    from experiments import common
+    from experiments import common, config
     from experiments.defaults import experiment_defaults
 
     defaults = experiment_defaults(experiment)
     args = common.build_parser(defaults, "test").parse_args(argv)
-    common.fill_defaults(defaults, args)
-    return common.run_spec(defaults, args).agent
+    return common.run_spec(defaults, config.from_args(defaults, args)).agent
 
 
 @pytest.mark.parametrize("env_name", ["grid30", "grid10", "e1"])

@@ -188,10 +188,9 @@ def test_eval_paths_hold_the_movers_of_an_e2_evaluation(tmp_path):
 
 
 def _spec(defaults, argv):
-    from experiments import common
+    from experiments import common, config
 
-    args = common.build_parser(defaults, "test").parse_args(argv)
-    common.fill_defaults(defaults, args)
+    args = config.from_args(defaults, common.build_parser(defaults, "test").parse_args(argv))
     return args, common.run_spec(defaults, args)
 
 
@@ -291,7 +290,7 @@ def test_e1_learns_with_2_updates_per_iteration_unless_told():
 
 
 def test_algo_all_gives_e1s_learner_to_the_dqn_family_only(tmp_path, monkeypatch):
-    from experiments import cli, common, report
+    from experiments import cli, common, config, report
     from experiments.defaults import E1
 
     seen = {}
@@ -303,20 +302,20 @@ def test_algo_all_gives_e1s_learner_to_the_dqn_family_only(tmp_path, monkeypatch
     monkeypatch.setattr(common, "_run", run)
     monkeypatch.setattr(report, "write_comparison", lambda *a, **k: "")
     args = common.build_parser(E1, "test").parse_args(["--algo", "all", "--out", str(tmp_path)])
-    common.fill_defaults(E1, args)
-    common._run_all(cli.Session("test"), E1, args)
+    args = config.from_args(E1, args)
+    common.run_all(cli.Session("test"), E1, args)
     assert seen == {"nddqn": 2, "dqn": 2, "ppo": None}
     # A resumed study: each algorithm keeps what its own config.json records.
     (tmp_path / "dqn").mkdir()
     saved = {"algo": "dqn", "agent": {"learning_rate": 5e-4, "batch_size": 64,
              "updates_per_iteration": 4}, "cli": {}}  # fmt: skip
     (tmp_path / "dqn" / "config.json").write_text(json.dumps(saved))
-    args.resume = True
-    common._run_all(cli.Session("test"), E1, args)
+    args = args.replace(resume=True)
+    common.run_all(cli.Session("test"), E1, args)
     assert seen == {"nddqn": 2, "dqn": 4, "ppo": None}
     # Given on the command line: the DQN family trains with it, PPO with its own.
     argv = ["--algo", "all", "--updates-per-iteration", "3", "--out", str(tmp_path / "new")]
     args = common.build_parser(E1, "test").parse_args(argv)
-    common.fill_defaults(E1, args)
-    common._run_all(cli.Session("test"), E1, args)
+    args = config.from_args(E1, args)
+    common.run_all(cli.Session("test"), E1, args)
     assert seen == {"nddqn": 3, "dqn": 3, "ppo": None}

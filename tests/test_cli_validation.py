@@ -294,7 +294,7 @@ def test_closest_prefers_the_fewest_edits_then_the_same_length():
 
 def test_help_shows_the_learner_and_greedy_defaults_the_experiment_runs_with():
     """`python -m experiments.e1 --help` says 2 updates per iteration and batches of 32:
-    the values `fill_defaults` gives e1 (E1_LEARNER, E1_STOP), not the generic ones."""
+    the values `experiments.config.from_args` gives e1 (E1_LEARNER, E1_STOP), not the generic ones."""
     parser = common.build_parser(E1, "e1")
     helps = {action.dest: " ".join(action.help.split()) for action in parser._actions}
     for name, value in (*E1.learner, *E1.greedy):

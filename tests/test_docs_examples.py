@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from experiments import common, robot_options
+from experiments import common, config, robot_options
 from experiments import export as export_cli
 from experiments.defaults import E1
 from nddqn_jax.export import Policy
@@ -29,8 +29,7 @@ RUN = Path("runs/e1/demo")  # where docs/deployment.md's commands write the poli
 
 def default_policy() -> Policy:
     """A random policy with the observation and actions of e1's default run."""
-    args = common.build_parser(E1, "").parse_args([])
-    common.fill_defaults(E1, args)
+    args = config.from_args(E1, common.build_parser(E1, "").parse_args([]))
     overrides = robot_options.env_overrides(args, args.env)
     robot = export_cli.run_robot({"env": args.env, "env_overrides": overrides})
     meta = export_cli.policy_metadata(robot, algo=args.algo)

@@ -26,6 +26,7 @@ import pytest
 
 import envs
 from experiments import common, report
+from experiments import config as experiment_config
 from nddqn_jax import checkpoint, greedy, train
 from nddqn_jax.agents import dqn
 from nddqn_jax.evaluate import make_evaluate
@@ -168,12 +169,12 @@ def test_eval_noise_option_reaches_the_run_spec(tmp_path, capsys):
 
     parser = common.build_parser(grid_defaults(10), "", grid_cli._add_options)
     args = parser.parse_args(["--eval-every", "2", "--eval-noise", "0.05"])
-    common.fill_defaults(grid_defaults(10), args)
+    args = experiment_config.from_args(grid_defaults(10), args)
     spec = common.run_spec(grid_defaults(10), args)
     assert spec.greedy_noise == 0.05 and spec.config_json()["greedy_noise"] == 0.05
     assert spec.cli["eval_noise"] == 0.05  # read back by --resume
     args = parser.parse_args(["--eval-noise", "0.05", "--eval-every", "0"])
-    common.fill_defaults(grid_defaults(10), args)
+    args = experiment_config.from_args(grid_defaults(10), args)
     assert common.run_spec(grid_defaults(10), args).greedy_noise == 0.0  # no evaluations
     argv = ["--quick", "--no-progress", "--out", str(tmp_path / "run"), "--eval-every", "1",
             "--eval-noise", "-0.05", "--devices", str(jax.local_device_count())]  # fmt: skip
