@@ -2,7 +2,7 @@
 
 Trains NDDQN, `no-nstep`, `no-per`, `no-double` and baseline DQN (`presets.PRESETS`;
 the paper's NDDQN, −N-step, −PER, −DQL and DQN, as the tables label them) with
-identical hyperparameters (`experiments.common.agent_config` with each preset) and
+identical hyperparameters (`experiments.agent_options.agent_config` with each preset) and
 the same env-step budget; the seeds of one configuration are trained together in one
 compiled call (`nddqn_jax.train.run`). Every configuration trains the whole budget (no
 early stop), then each seed is evaluated greedily (`experiments.report`), in a
@@ -53,7 +53,6 @@ from experiments.agent_options import (
     greedy_run_config,
     greedy_spec_options,
 )
-from experiments.options import add_greedy_options
 from experiments.defaults import (  # noqa: F401  (re-exported: older imports)
     DEFAULT_RETURN_THRESHOLDS,
     QUICK,
@@ -61,6 +60,7 @@ from experiments.defaults import (  # noqa: F401  (re-exported: older imports)
     default_return_threshold,
     experiment_defaults,
 )
+from experiments.options import add_greedy_options
 from nddqn_jax.presets import canonical, label
 
 training_exit = cli.training_exit

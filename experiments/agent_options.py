@@ -32,6 +32,7 @@ LEARNER_DEFAULTS = {
     "capacity": "50000, the paper's",
 }
 
+
 def agent_config(
     defaults: ExperimentDefaults,
     algo: str,

@@ -139,4 +139,3 @@ def run_all(session: cli.Session, defaults: ExperimentDefaults, options: Experim
 def _run(session: cli.Session, defaults: ExperimentDefaults, options: ExperimentConfig) -> int:
     """One algorithm's run (`experiments.pipeline.run`; a name the tests replace)."""
     return pipeline.run(session, defaults, options)
-

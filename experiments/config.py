@@ -169,9 +169,7 @@ class ExperimentConfig:
         if unknown:
             raise ValueError(f"unknown robot options {sorted(unknown)}")
         if self.env not in envs.list_envs():
-            raise ValueError(
-                f"unknown env {self.env!r}; registered: {', '.join(envs.list_envs())}"
-            )
+            raise ValueError(f"unknown env {self.env!r}; registered: {', '.join(envs.list_envs())}")
         agent_options.learner_options(self)
         if self.sweep:
             sweep_grid(self)

@@ -17,7 +17,7 @@ from typing import Any
 COMPARED_ALGOS = ("nddqn", "dqn", "ppo")
 # `--quick`: a tiny smoke-test budget (any size given explicitly on the command line wins).
 QUICK = {"total_steps": 4_096, "num_envs": 8, "iterations_per_chunk": 64, "eval_episodes": 8}
-# PPO's discount in the experiments (`experiments.common.agent_config` says why); the
+# PPO's discount in the experiments (`experiments.agent_options.agent_config` says why); the
 # DQN family keeps the paper's 0.95.
 PPO_GAMMA = 0.99
 # Env-step budgets per seed of the grid maps (Table 3). grid30 needs twice grid20's per
@@ -67,10 +67,10 @@ class ExperimentDefaults:
     robot_options: tuple[tuple[str, Any], ...] = ()
     # The greedy evaluation during training and its stop rule (`eval_every`,
     # `eval_batch`, `stop_when`, as the command line spells them) on its own scenes when
-    # the command line leaves them out (`experiments.common.fill_defaults`).
+    # the command line leaves them out (`experiments.config.from_args`).
     greedy: tuple[tuple[str, Any], ...] = ()
-    # The DQN family's learner options (`experiments.common.LEARNER_OPTIONS`) on its own
-    # scenes when the command line leaves them out (`fill_defaults`; PPO keeps its own).
+    # The DQN family's learner options (`experiments.agent_options.LEARNER_OPTIONS`) on its
+    # own scenes when the command line leaves them out (`from_args`; PPO keeps its own).
     learner: tuple[tuple[str, Any], ...] = ()
 
 

@@ -53,7 +53,6 @@ from pathlib import Path
 from experiments import cli as cli_tools
 from experiments import robot_options
 from experiments.common import main
-from experiments.options import build_parser
 from experiments.defaults import GENERALISE as DEFAULTS
 from experiments.defaults import (
     GENERALISE_ENVS,
@@ -62,6 +61,7 @@ from experiments.defaults import (
     generalise_defaults,
     generalise_family,
 )
+from experiments.options import build_parser
 
 # What `--policy-from` takes besides the run: where to write, how many episodes
 # (--quick), the devices, and the evaluation robot's mode and options (the

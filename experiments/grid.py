@@ -11,8 +11,8 @@ from __future__ import annotations
 import argparse
 
 from experiments.common import main
-from experiments.options import experiment_help
 from experiments.defaults import GRID_BUDGETS, grid_defaults, grid_size
+from experiments.options import experiment_help
 
 BUDGETS = GRID_BUDGETS  # older name
 

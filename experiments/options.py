@@ -156,7 +156,10 @@ def _add_run_options(p: argparse.ArgumentParser, shown: Mapping[str, str]) -> No
     )
     for name in ("seeds", "seed"):
         p.add_argument(
-            cli.option_name(name), type=int, default=field_default(name), help=help_text(name, shown)
+            cli.option_name(name),
+            type=int,
+            default=field_default(name),
+            help=help_text(name, shown),
         )
     for name, kind in (
         ("num_envs", int),

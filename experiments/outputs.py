@@ -7,7 +7,7 @@ The work lives in `experiments.run_dirs` (discovery, `Run`, evaluation episodes)
 What the notebooks (`notebooks/*.ipynb`) share. Host-side numpy, the standard library
 and `nddqn_jax.presets` only (no pandas, no JAX): nothing here trains or evaluates. A
 *run directory* is one that holds a `config.json`, as `python -m experiments.grid|e1|e2
---out DIR` writes it (see `experiments/common.py`); runs live under `runs/<experiment>/<time>/`.
+--out DIR` writes it (see `experiments/pipeline.py`); runs live under `runs/<experiment>/<time>/`.
 
 Where a notebook takes its runs from, first match wins:
 1. the value in its top cell (a run directory, a parent of several, or a glob);

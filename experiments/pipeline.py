@@ -255,15 +255,7 @@ def train_and_evaluate(
     if session.out is None:
         session.out = out
     if main_process:
-        run = spec.run
-        print(
-            f"{spec.experiment}: training {spec.algo} on {spec.label or spec.env} "
-            f"({run.num_seeds} seed(s), {spec.agent.num_envs} envs, budget "
-            f"{run.total_env_steps} steps/seed); outputs in {out}",
-            flush=True,
-        )
-        if resume and not from_checkpoint:
-            print(f"no checkpoint in {ckpt_dir} yet: training from the start", flush=True)
+        _announce(spec, out, fresh_resume=resume and not from_checkpoint)
     session.check("before training (nothing trained yet)")
     try:
         with tb.chunk_logger(out, tensorboard and main_process) as on_chunk:
@@ -290,6 +282,19 @@ def train_and_evaluate(
     if not main_process:
         return result, None
     return result, evaluate_and_report(session, spec, out, agent, env, eval_env, result, report)
+
+
+def _announce(spec: RunSpec, out: Path, fresh_resume: bool) -> None:
+    """The line that says what trains where (and that a resume finds no checkpoint yet)."""
+    run = spec.run
+    print(
+        f"{spec.experiment}: training {spec.algo} on {spec.label or spec.env} "
+        f"({run.num_seeds} seed(s), {spec.agent.num_envs} envs, budget "
+        f"{run.total_env_steps} steps/seed); outputs in {out}",
+        flush=True,
+    )
+    if fresh_resume:
+        print(f"no checkpoint in {out / 'checkpoints'} yet: training from the start", flush=True)
 
 
 def greedy_hook(session: cli.Session, spec: RunSpec, agent, env, eval_env):

@@ -56,7 +56,6 @@ def run(session: cli.Session, defaults: ExperimentDefaults, options: ExperimentC
     """Train and evaluate the sweep of `options` (see the module docstring)."""
     from nddqn_jax import checkpoint, sweep, train
     from nddqn_jax.agents import dqn
-    from nddqn_jax.logs import CsvLog
     from nddqn_jax.runtime import is_main_process
 
     grid = sweep_grid(options)
@@ -125,30 +124,41 @@ def run(session: cli.Session, defaults: ExperimentDefaults, options: ExperimentC
     with open(train_dir / "episodes.csv", newline="") as f:
         episodes = list(csv.DictReader(f))
     for c, (combo, config, name) in enumerate(zip(combos, configs, names, strict=True)):
-        sub = out / name
-        sub_spec = dataclasses.replace(spec, agent=config)
-        sub.mkdir(parents=True, exist_ok=True)
-        record = {**sub_spec.config_json(), "sweep": combo, "sweep_dir": str(out)}
-        (sub / "config.json").write_text(json.dumps(record, indent=2))
-        part = sweep.split(result, c, num_seeds, seed, out_dir=sub)
-        logs = [
-            ("metrics.csv", train.METRIC_FIELDS, part.history),
-            ("episodes.csv", train.EPISODE_FIELDS, sweep.split_rows(episodes, c, num_seeds, seed)),
-        ]
-        if part.greedy is not None:
-            from nddqn_jax.greedy import GREEDY_FIELDS
-
-            logs.append(("greedy.csv", GREEDY_FIELDS, part.greedy))
-        for file_name, fields, rows in logs:
-            log = CsvLog.open(sub / file_name, fields)
-            log.write(rows)
-            log.close()
+        part = _write_combination(out / name, out, spec, config, combo, result, episodes, c)
         # The combination's own (untraced) agent: the same network and greedy policy.
+        sub_spec = dataclasses.replace(spec, agent=config)
         sub_agent = dqn.make_train(config, env)
-        pipeline.evaluate_and_report(session, sub_spec, sub, sub_agent, env, eval_env, part)
+        pipeline.evaluate_and_report(session, sub_spec, out / name, sub_agent, env, eval_env, part)
     print(write_table(out, combos, names, spec.label or spec.env))
     print(f"sweep: {out / 'sweep.md'}")
     return 0
+
+
+def _write_combination(sub: Path, out: Path, spec, config, combo, result, episodes, c: int):
+    """Combination `c`'s config.json and training logs in `sub`, as its own run would
+    write them; returns its part of the joint `result` (`nddqn_jax.sweep.split`)."""
+    from nddqn_jax import sweep, train
+    from nddqn_jax.logs import CsvLog
+
+    num_seeds, seed = spec.run.num_seeds, spec.run.seed
+    sub.mkdir(parents=True, exist_ok=True)
+    record = {**dataclasses.replace(spec, agent=config).config_json(), "sweep": combo,
+              "sweep_dir": str(out)}  # fmt: skip
+    (sub / "config.json").write_text(json.dumps(record, indent=2))
+    part = sweep.split(result, c, num_seeds, seed, out_dir=sub)
+    logs = [
+        ("metrics.csv", train.METRIC_FIELDS, part.history),
+        ("episodes.csv", train.EPISODE_FIELDS, sweep.split_rows(episodes, c, num_seeds, seed)),
+    ]
+    if part.greedy is not None:
+        from nddqn_jax.greedy import GREEDY_FIELDS
+
+        logs.append(("greedy.csv", GREEDY_FIELDS, part.greedy))
+    for file_name, fields, rows in logs:
+        log = CsvLog.open(sub / file_name, fields)
+        log.write(rows)
+        log.close()
+    return part
 
 
 def _cell(value: float) -> Any:

@@ -140,7 +140,7 @@ def bad_options(cli: str, paths: dict):
             st.tuples(st.just("--fan"), st.sampled_from(["180", "back", ""])),
             st.tuples(st.just("--action-set"), st.sampled_from(["stop", "Paper", ""])),
             st.tuples(st.just("--mover-speed"), st.sampled_from(["0.2", "-1", "nan", "x"])),
-            # The DQN family's learner options (experiments.common.LEARNER_OPTIONS).
+            # The DQN family's learner options (experiments.agent_options.LEARNER_OPTIONS).
             st.tuples(st.just("--batch-size"), st.one_of(NON_POSITIVE, NOT_AN_INT)),
             st.tuples(
                 st.just("--updates-per-iteration"),
@@ -189,7 +189,7 @@ def test_invalid_command_lines_are_rejected(data, paths, tripwires, capsys):
     cli = data.draw(st.sampled_from(sorted(CLIS)))
     bad = list(data.draw(bad_options(cli, paths)))
     quick = data.draw(st.booleans())
-    # --quick replaces the sizes in experiments.common (not in the ablation, where an
+    # --quick replaces the sizes in experiments.pipeline.run_spec (not in the ablation, where an
     # explicit option wins): a too-large --num-envs is then legitimately ignored.
     too_many_envs = bad[0] == "--num-envs" and bad[1].isdigit() and int(bad[1]) > 0
     assume(not (quick and cli != "ablation" and too_many_envs))
@@ -294,7 +294,7 @@ def test_closest_prefers_the_fewest_edits_then_the_same_length():
 
 def test_help_shows_the_learner_and_greedy_defaults_the_experiment_runs_with():
     """`python -m experiments.e1 --help` says 2 updates per iteration and batches of 32:
-    the values `experiments.config.from_args` gives e1 (E1_LEARNER, E1_STOP), not the generic ones."""
+    the values `config.from_args` gives e1 (E1_LEARNER, E1_STOP), not the generic ones."""
     parser = common.build_parser(E1, "e1")
     helps = {action.dest: " ".join(action.help.split()) for action in parser._actions}
     for name, value in (*E1.learner, *E1.greedy):

@@ -77,7 +77,7 @@ class PPOConfig:
       `shaping_gamma`, so a default agent and a default env agree; a shaped reward
       must use the learner's own discount, which `make_train` checks
       (`env.check_gamma`; docs/reward.md). The experiments train PPO at 0.99
-      (`experiments.common.agent_config` says why) and build the env with it.
+      (`experiments.agent_options.agent_config` says why) and build the env with it.
     * `gae_lambda = 0.95`, `clip_eps = 0.2`, `vf_coef = 0.5`, `ent_coef = 0.01`,
       `learning_rate = 3e-4`, `max_grad_norm = 0.5`, `update_epochs = 4`,
       `num_minibatches = 4`, `rollout_length = 128`: the common PPO settings (PPO
