@@ -118,13 +118,13 @@ def run_all(session: cli.Session, defaults: ExperimentDefaults, options: Experim
     equal_budget = dataclasses.replace(defaults, stop_at_threshold=False)
     for algo in COMPARED_ALGOS:
         sub = out / algo
-        sub_options = options.replace(algo=algo, out=str(sub))
         saved = sub / "config.json"
-        if algo == "ppo":
-            sub_options = sub_options.replace(**dict.fromkeys(LEARNER_OPTIONS))
-        elif options.resume and saved.is_file():
+        # PPO without the learner options in the same step: its config refuses them.
+        learner = dict.fromkeys(LEARNER_OPTIONS) if algo == "ppo" else {}
+        sub_options = options.replace(algo=algo, out=str(sub), **learner)
+        if algo != "ppo" and options.resume and saved.is_file():
             sub_options = sub_options.replace(**saved_learner(json.loads(saved.read_text())))
-        elif same_experiment_env(options.env, defaults.env):
+        elif algo != "ppo" and same_experiment_env(options.env, defaults.env):
             sub_options = config.with_learner(defaults, sub_options)
         code = _run(session, equal_budget, sub_options)
         if code != 0:
