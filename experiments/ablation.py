@@ -2,7 +2,7 @@
 
 Trains NDDQN, `no-nstep`, `no-per`, `no-double` and baseline DQN (`presets.PRESETS`;
 the paper's NDDQN, −N-step, −PER, −DQL and DQN, as the tables label them) with
-identical hyperparameters (`experiments.common.agent_config` with each preset) and
+identical hyperparameters (`experiments.agent_options.agent_config` with each preset) and
 the same env-step budget; the seeds of one configuration are trained together in one
 compiled call (`nddqn_jax.train.run`). Every configuration trains the whole budget (no
 early stop), then each seed is evaluated greedily (`experiments.report`), in a
@@ -46,10 +46,9 @@ import time
 from pathlib import Path
 from typing import Any
 
-from experiments import cli, stats
-from experiments.common import (
+from experiments import cli, resume, stats
+from experiments.agent_options import (
     GREEDY_OPTIONS,
-    add_greedy_options,
     agent_config,
     greedy_run_config,
     greedy_spec_options,
@@ -61,6 +60,7 @@ from experiments.defaults import (  # noqa: F401  (re-exported: older imports)
     default_return_threshold,
     experiment_defaults,
 )
+from experiments.options import add_greedy_options
 from nddqn_jax.presets import canonical, label
 
 training_exit = cli.training_exit
@@ -313,8 +313,8 @@ def run_ablation(args, session: cli.Session | None = None, given: set[str] = fro
             raise FileNotFoundError(
                 "--resume needs the --out directory of an earlier study (with its ablation.json)"
             )
-        _, saved = cli.read_saved_options(Path(args.out), ("ablation.json",))
-        args = cli.resume_options(
+        _, saved = resume.read_saved_options(Path(args.out), ("ablation.json",))
+        args = resume.resume_options(
             args, given, saved_options(saved), Path(args.out), may_change=("return_threshold",)
         )
     if args.env not in envs.list_envs():

@@ -10,8 +10,9 @@ from __future__ import annotations
 
 import argparse
 
-from experiments.common import experiment_help, main
+from experiments.common import main
 from experiments.defaults import GRID_BUDGETS, grid_defaults, grid_size
+from experiments.options import experiment_help
 
 BUDGETS = GRID_BUDGETS  # older name
 
