@@ -20,7 +20,10 @@ from experiments.defaults import PPO_GAMMA, QUICK, ExperimentDefaults
 # The DQN family's learner options (argparse dests, named as `DQNConfig`'s fields): None
 # keeps `agent_config`'s value. PPO trains with `PPOConfig`'s own and refuses them;
 # `--algo all` gives them to its DQN-family algorithms only.
-LEARNER_OPTIONS = ("learning_rate", "batch_size", "updates_per_iteration", "capacity")
+LEARNER_OPTIONS = (
+    "learning_rate", "batch_size", "updates_per_iteration", "capacity",
+    "teacher_weight", "teacher_envs", "teacher_horizon",
+)  # fmt: skip
 # The experiments' gradient updates per iteration (`agent_config`), unless the
 # experiment's own learner (`ExperimentDefaults.learner`) says otherwise.
 UPDATES_PER_ITERATION = 4
@@ -30,6 +33,9 @@ LEARNER_DEFAULTS = {
     "batch_size": "64, the paper's",
     "updates_per_iteration": UPDATES_PER_ITERATION,
     "capacity": "50000, the paper's",
+    "teacher_weight": "0, no teacher",
+    "teacher_envs": 4,
+    "teacher_horizon": 2,
 }
 
 
@@ -102,9 +108,16 @@ def learner_options(args) -> dict[str, Any]:
     """The learner options given on the command line (`LEARNER_OPTIONS`), checked."""
     given = {name: getattr(args, name, None) for name in LEARNER_OPTIONS}
     given = {name: value for name, value in given.items() if value is not None}
-    for name, low in (("batch_size", 1), ("updates_per_iteration", 0), ("capacity", 1)):
+    lows = (
+        ("batch_size", 1), ("updates_per_iteration", 0), ("capacity", 1),
+        ("teacher_envs", 1), ("teacher_horizon", 1),
+    )  # fmt: skip
+    for name, low in lows:
         if name in given and given[name] < low:
             raise ValueError(f"{cli.option_name(name)} must be >= {low}, got {given[name]}")
+    weight = given.get("teacher_weight")
+    if weight is not None and not (math.isfinite(weight) and weight >= 0):
+        raise ValueError(f"--teacher-weight must be a finite number >= 0, got {weight}")
     rate = given.get("learning_rate")
     if rate is not None and not (math.isfinite(rate) and rate > 0):
         raise ValueError(f"--learning-rate must be a finite number > 0, got {rate}")

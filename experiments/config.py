@@ -150,6 +150,19 @@ class ExperimentConfig:
     capacity: int | None = _option(
         "transitions the replay holds, DQN family ({capacity})", default=None
     )
+    teacher_weight: float | None = _option(
+        "weight of the privileged teacher's margin loss (DQfD) on its labels of the "
+        "student's most threatened states, DQN family on the MJX scenes ({teacher_weight}; "
+        "docs/training.md)",
+        default=None,
+    )
+    teacher_envs: int | None = _option(
+        "envs the teacher labels per iteration, those with the nearest obstacle ({teacher_envs})",
+        default=None,
+    )
+    teacher_horizon: int | None = _option(
+        "actions the teacher looks ahead ({teacher_horizon})", default=None
+    )
     # -- a sweep instead of one run (experiments.sweeps) --------------------------------
     sweep: list[str] | None = _option(
         "train every combination of these values x every seed in one compiled call "

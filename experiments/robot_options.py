@@ -2,7 +2,7 @@
 
 `add_options(parser)` adds `--range-frames`, `--range-rate`, `--action-duration`, `--rays`, `--fan`,
 `--action-set`, `--mover-speed` and `--train-movers` to an experiment's parser
-(`experiments.common`); `env_overrides(args, env_name)` checks them and returns the
+(`experiments.options`); `env_overrides(args, env_name)` checks them and returns the
 `envs.make` overrides they stand for (fields of the env's `RobotConfig`, and of an E2
 scene's layout for `--mover-speed`). Those overrides apply to the training env and
 every evaluation env, and are recorded in config.json's `env_overrides` (what the

@@ -130,4 +130,5 @@ def test_teacher_off_adds_nothing_and_on_teaches_its_labels():
     assert agree > 0.7, agree
     assert not bool(metrics.nonfinite)
     with pytest.raises(ValueError, match="teacher_envs"):
-        dqn.preset("nddqn", num_envs=4, teacher_envs=5)
+        dqn.preset("nddqn", num_envs=4, teacher_envs=5, teacher_weight=1.0)
+    dqn.preset("nddqn", num_envs=2)  # the teacher's defaults do not bind without it

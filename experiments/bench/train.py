@@ -8,7 +8,11 @@ Compile time (first call, with the persistent cache as configured) is reported
 separately from the timed chunks, which start from the state after a warm-up chunk
 that already trains (the replay buffer is past `learning_starts`).
 `--updates-per-iteration N` sets the learner (default: the experiments' 4; E1 and grid30
-train with 2).
+train with 2), `--batch-size B` its batch. `--teacher-weights 0,1` times the learner
+without and with the privileged teacher (`nddqn_jax.teacher`; `--teacher-envs`,
+`--teacher-horizon`) side by side in one worker: the teacher's label cost. The
+experiments' robot and mover options (`--rays 17 --train-movers 6`: E2's training env)
+change the env.
 
 `--peers sb3,tianshou` instead compares our NDDQN with the PyTorch peers, in
 throughput or wall-clock to the success threshold (`experiments.bench.train_peers`,
@@ -85,6 +89,17 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "the device sweep; in --peer-mode threshold the experiment's own learner, "
         "experiments.defaults), and so the peers' update-to-data ratio",
     )
+    parser.add_argument("--batch-size", type=int, default=None, help="replay batch per update")
+    parser.add_argument(
+        "--teacher-weights",
+        default="0",
+        help="comma-separated teacher weights, each its own rows (0: no teacher)",
+    )
+    parser.add_argument("--teacher-envs", type=int, default=4, help="envs labelled per iteration")
+    parser.add_argument("--teacher-horizon", type=int, default=2, help="teacher's look-ahead")
+    from experiments import robot_options
+
+    robot_options.add_options(parser)
     parser.add_argument(
         "--peer-jobs",
         type=int,
@@ -95,21 +110,34 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def _worker(args) -> dict:
-    import jax
 
     import envs
+    from experiments.bench.env import env_overrides
     from experiments.common import ExperimentDefaults, agent_config
-    from nddqn_jax import train
     from nddqn_jax.agents import dqn
 
-    env = envs.make(args.env)
+    env = envs.make(args.env, **env_overrides(args, args.env))
     defaults = ExperimentDefaults(name="bench", env=args.env, total_steps=1_000_000)
     base = agent_config(defaults, "nddqn", 1_000_000, args.num_envs)
     fields = dict(iterations_per_chunk=args.iterations, learning_starts=256)
     if args.updates_per_iteration is not None:
         fields["updates_per_iteration"] = args.updates_per_iteration
-    config = dataclasses.replace(base, **fields)
-    agent = dqn.make_train(config, env)
+    if args.batch_size is not None:
+        fields["batch_size"] = args.batch_size
+    teacher = dict(teacher_envs=args.teacher_envs, teacher_horizon=args.teacher_horizon)
+    results = []
+    for weight in [float(w) for w in str(args.teacher_weights).split(",") if w.strip()]:
+        config = dataclasses.replace(base, **fields, **teacher, teacher_weight=weight)
+        results += _time_agent(args, config, dqn.make_train(config, env))
+    return {"rows": results}
+
+
+def _time_agent(args, config, agent) -> list[dict]:
+    """The rows of one agent: each (seed count, seed map) of `args`, timed."""
+    import jax
+
+    from nddqn_jax import train
+
     results = []
     maps = [m.strip() for m in args.seed_map.split(",") if m.strip()]
     for m in maps:
@@ -147,6 +175,7 @@ def _worker(args) -> dict:
                 "seed_map": seed_map,
                 "num_envs": config.num_envs,
                 "updates_per_iteration": config.updates_per_iteration,
+                "teacher_weight": config.teacher_weight,
                 "first_call_s": compile_s,
                 "median_chunk_s": median,
                 "spread_s": times[-1] - times[0],
@@ -154,7 +183,7 @@ def _worker(args) -> dict:
                 "updates_per_s": updates / median,
             }
         )
-    return {"rows": results}
+    return results
 
 
 def run(args) -> dict:
@@ -179,19 +208,47 @@ def run(args) -> dict:
         ]  # fmt: skip
         if args.updates_per_iteration is not None:
             cmd += ["--updates-per-iteration", str(args.updates_per_iteration)]
+        cmd += _passed_on(args)
         proc = subprocess.run(cmd, env=env, capture_output=True, text=True)
         lines = [line for line in proc.stdout.splitlines() if line.startswith("RESULT ")]
         if proc.returncode != 0 or not lines:
             raise RuntimeError(f"bench worker ({devices} devices) failed:\n{proc.stderr[-2000:]}")
         rows.extend(json.loads(lines[-1][len("RESULT ") :])["rows"])
-    print(f"train_chunk on {args.env}: NDDQN, paper network, {args.iterations} iterations/chunk")
+    from experiments.bench.env import env_overrides
+
+    overrides = env_overrides(args, args.env)
+    print(
+        f"train_chunk on {args.env}{f' {overrides}' if overrides else ''}: NDDQN, paper "
+        f"network, {args.iterations} iterations/chunk"
+    )
     print_table(
-        ["devices", "seeds", "seed map", "envs/seed", "updates/iter", "first call s", "chunk s",
-         "env-steps/s", "updates/s"],
+        ["devices", "seeds", "seed map", "envs/seed", "updates/iter", "teacher", "first call s",
+         "chunk s", "env-steps/s", "updates/s"],
         [
             [r["devices"], r["seeds"], r["seed_map"], r["num_envs"], r["updates_per_iteration"],
-             r["first_call_s"], r["median_chunk_s"], r["env_steps_per_s"], r["updates_per_s"]]
+             r["teacher_weight"], r["first_call_s"], r["median_chunk_s"], r["env_steps_per_s"],
+             r["updates_per_s"]]
             for r in rows
         ],
     )  # fmt: skip
-    return {"env": args.env, "rows": rows}
+    return {"env": args.env, "overrides": overrides, "rows": rows}
+
+
+def _passed_on(args) -> list[str]:
+    """The worker's copy of the batch, teacher and robot options given to this process."""
+    from experiments import cli, robot_options
+
+    out = ["--teacher-weights", str(args.teacher_weights), "--teacher-envs",
+           str(args.teacher_envs), "--teacher-horizon", str(args.teacher_horizon)]  # fmt: skip
+    if args.batch_size is not None:
+        out += ["--batch-size", str(args.batch_size)]
+    for name in robot_options.OPTIONS:
+        value = getattr(args, name, None)
+        if value is None:
+            continue
+        flag = cli.option_name(name)
+        if isinstance(value, bool):
+            out.append(flag if value else flag.replace("--", "--no-", 1))
+        else:
+            out += [flag, str(value)]
+    return out

@@ -13,7 +13,7 @@ its `run` hands `--peers` runs to `run_peers` here):
   training episodes reaches the experiment's threshold (`experiments.defaults`; grid:
   0.75, E1: 0.6), each side capped at `--peer-time-cap` seconds. Ours: the experiment's
   agent config with the experiment's own learner, as its command line trains it
-  (`experiments.common.agent_config` with `ExperimentDefaults.learner`: 16 envs, 2
+  (`experiments.agent_options.agent_config` with `ExperimentDefaults.learner`: 16 envs, 2
   updates per iteration on E1 and grid30, 4 on grid10 and grid20;
   `--updates-per-iteration N` sets N instead), `nddqn_jax.train.run`; peers: the same
   hyperparameters on one env with the same update-to-data ratio (one update every

@@ -110,7 +110,7 @@ class DQNConfig:
         for name in ("teacher_envs", "teacher_horizon", "teacher_batch", "teacher_capacity"):
             v.int_at_least(self, name, 1)
         v.check(
-            self.teacher_envs <= self.num_envs,
+            self.teacher_weight == 0 or self.teacher_envs <= self.num_envs,
             f"teacher_envs ({self.teacher_envs}) must be <= num_envs ({self.num_envs})",
         )
         v.check(
