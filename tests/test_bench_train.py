@@ -38,13 +38,13 @@ def test_teacher_rows_and_options_reach_the_worker():
     the batch, teacher and robot options are passed on to the worker's command line."""
     args = _args(
         ["--env", "e1", "--seeds", "1", "--num-envs", "4", "--iterations", "2", "--chunks",
-         "1", "--teacher-weights", "0,1", "--teacher-envs", "2", "--batch-size", "16",
-         "--rays", "7", "--range-rate"]
+         "1", "--teacher-weights", "0,1", "--teacher-envs", "1", "--teacher-horizon", "1",
+         "--batch-size", "16", "--rays", "7", "--range-rate"]
     )  # fmt: skip
     rows = bench_train._worker(args)["rows"]
     assert [r["teacher_weight"] for r in rows] == [0.0, 1.0]
     passed = bench_train._passed_on(args)
-    for flag in ("--teacher-weights", "0,1", "--teacher-envs", "2", "--batch-size", "16"):
+    for flag in ("--teacher-weights", "0,1", "--teacher-horizon", "1", "--batch-size", "16"):
         assert flag in passed
     assert passed[passed.index("--rays") + 1] == "7" and "--range-rate" in passed
     assert bench_train._passed_on(_args(["--no-range-rate"]))[-1] == "--no-range-rate"
