@@ -21,7 +21,7 @@ from experiments.defaults import PPO_GAMMA, QUICK, ExperimentDefaults
 # keeps `agent_config`'s value. PPO trains with `PPOConfig`'s own and refuses them;
 # `--algo all` gives them to its DQN-family algorithms only.
 LEARNER_OPTIONS = (
-    "learning_rate", "batch_size", "updates_per_iteration", "capacity",
+    "learning_rate", "learning_rate_end", "batch_size", "updates_per_iteration", "capacity",
     "teacher_weight", "teacher_envs", "teacher_horizon",
 )  # fmt: skip
 # The experiments' gradient updates per iteration (`agent_config`), unless the
@@ -30,6 +30,7 @@ UPDATES_PER_ITERATION = 4
 # What the learner options are when an experiment leaves them alone (the help's "else").
 LEARNER_DEFAULTS = {
     "learning_rate": "5e-4, the paper's",
+    "learning_rate_end": "none, a constant rate",
     "batch_size": "64, the paper's",
     "updates_per_iteration": UPDATES_PER_ITERATION,
     "capacity": "50000, the paper's",
@@ -85,6 +86,7 @@ def agent_config(
         "epsilon_decay_steps": max(1, int(0.4 * total_steps)),
         "epsilon_end": 0.01,
         "beta_steps": total_steps,
+        "learning_rate_decay_steps": max(1, total_steps),
         "updates_per_iteration": UPDATES_PER_ITERATION,
         "learning_starts": 500,
         **dict(defaults.agent_overrides),
@@ -118,9 +120,10 @@ def learner_options(args) -> dict[str, Any]:
     weight = given.get("teacher_weight")
     if weight is not None and not (math.isfinite(weight) and weight >= 0):
         raise ValueError(f"--teacher-weight must be a finite number >= 0, got {weight}")
-    rate = given.get("learning_rate")
-    if rate is not None and not (math.isfinite(rate) and rate > 0):
-        raise ValueError(f"--learning-rate must be a finite number > 0, got {rate}")
+    for name in ("learning_rate", "learning_rate_end"):
+        rate = given.get(name)
+        if rate is not None and not (math.isfinite(rate) and rate > 0):
+            raise ValueError(f"{cli.option_name(name)} must be a finite number > 0, got {rate}")
     return given
 
 

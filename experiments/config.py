@@ -139,6 +139,11 @@ class ExperimentConfig:
     learning_rate: float | None = _option(
         "Adam's learning rate of the DQN family ({learning_rate})", default=None
     )
+    learning_rate_end: float | None = _option(
+        "anneal Adam's rate linearly from --learning-rate to this over the step budget, "
+        "DQN family ({learning_rate_end})",
+        default=None,
+    )
     batch_size: int | None = _option(
         "replay batch of each gradient update, DQN family ({batch_size})", default=None
     )
@@ -254,6 +259,13 @@ def sweep_grid(options) -> dict[str, tuple[float, ...]]:
         raise ValueError(
             "--learning-rate and --sweep learning_rate=... both set the learning rate; "
             "give one of them"
+        )
+    if {"learning_rate", "max_grad_norm"} & set(grid) and getattr(
+        options, "learning_rate_end", None
+    ) is not None:
+        raise ValueError(
+            "--learning-rate-end is refused with --sweep over learning_rate or "
+            "max_grad_norm: a swept rate stays constant"
         )
     if "gamma" in grid and options.reward == "shaped":
         raise ValueError(sweep.gamma_refusal())

@@ -86,12 +86,13 @@ def add_greedy_options(p: argparse.ArgumentParser, shown: dict[str, str] | None 
 
 
 def add_learner_options(p: argparse.ArgumentParser, shown: dict[str, str] | None = None) -> None:
-    """--learning-rate, --batch-size, --updates-per-iteration, --replay-capacity and the
-    teacher's --teacher-weight, --teacher-envs, --teacher-horizon (DQN family); `shown`
-    as in `add_greedy_options`."""
+    """--learning-rate, --learning-rate-end, --batch-size, --updates-per-iteration,
+    --replay-capacity and the teacher's --teacher-weight, --teacher-envs,
+    --teacher-horizon (DQN family); `shown` as in `add_greedy_options`."""
     shown = {name: f"default {value}" for name, value in LEARNER_DEFAULTS.items()} | (shown or {})
     for name, kind in (
         ("learning_rate", float),
+        ("learning_rate_end", float),
         ("batch_size", int),
         ("updates_per_iteration", int),
         ("teacher_weight", float),

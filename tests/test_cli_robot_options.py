@@ -319,3 +319,15 @@ def test_algo_all_gives_e1s_learner_to_the_dqn_family_only(tmp_path, monkeypatch
     args = config.from_args(E1, args)
     common.run_all(cli.Session("test"), E1, args)
     assert seen == {"nddqn": 3, "dqn": 3, "ppo": None}
+
+
+def test_learning_rate_end_anneals_over_the_budget_and_is_checked():
+    from experiments.defaults import E2
+
+    _, spec = _spec(E2, ["--learning-rate-end", "5e-5", "--total-steps", "640000"])
+    assert (spec.agent.learning_rate, spec.agent.learning_rate_end) == (5e-4, 5e-5)
+    assert spec.agent.learning_rate_decay_steps == 640_000
+    assert _spec(E2, [])[1].agent.learning_rate_end is None  # a constant rate
+    for bad in ("0", "-1e-4", "nan"):
+        with pytest.raises(ValueError, match="--learning-rate-end"):
+            _spec(E2, [f"--learning-rate-end={bad}"])

@@ -216,3 +216,46 @@ def test_nddqn_learns_grid10(grid10):
     assert int(jnp.max(result.length)) <= 2 * grid10.fewest_steps
     # The epsilon-greedy episodes improve too: a success pays +100, a crash -100.
     assert returns_per_chunk[-1] > returns_per_chunk[0] + 50, returns_per_chunk
+
+
+def _adam_steps(config: dqn.DQNConfig, count: int) -> np.ndarray:
+    """The parameter change of each of `count` updates under a constant gradient of 1."""
+    optimizer = dqn.make_optimizer(config)
+    params = jnp.zeros((), jnp.float32)
+    state = optimizer.init(params)
+    steps = []
+    for _ in range(count):
+        with jax.numpy_dtype_promotion("standard"):  # optax's own arithmetic, as the agent
+            updates, state = optimizer.update(jnp.ones((), jnp.float32), state, params)
+        params = params + updates
+        steps.append(-float(updates))
+    return np.asarray(steps)
+
+
+def test_learning_rate_anneals_linearly_to_its_end():
+    # Under a constant gradient Adam's bias-corrected step is exactly its rate (m̂ = g,
+    # v̂ = g², up to eps), so each update's size reads off the schedule.
+    constant = dqn.DQNConfig(learning_rate=1e-2)
+    np.testing.assert_allclose(_adam_steps(constant, 5), 1e-2, rtol=1e-4)
+    # 40 env steps over 4 envs at 2 updates per iteration: 20 updates of decay.
+    annealed = dataclasses.replace(
+        constant, learning_rate_end=1e-3, learning_rate_decay_steps=40, num_envs=4,
+        updates_per_iteration=2,
+    )  # fmt: skip
+    assert annealed.learning_rate_decay_updates == 20
+    expected = 1e-2 + (1e-3 - 1e-2) * np.minimum(np.arange(26), 20) / 20
+    np.testing.assert_allclose(_adam_steps(annealed, 26), expected, rtol=1e-4)
+
+
+@pytest.mark.parametrize(
+    "field, value", [("learning_rate_end", 0.0), ("learning_rate_decay_steps", 0)]
+)
+def test_learning_rate_anneal_rejects_bad_values(field, value):
+    with pytest.raises(ValueError, match=field):
+        dqn.DQNConfig(**{field: value})
+
+
+def test_a_swept_rate_refuses_an_anneal(grid10):
+    config = dqn.DQNConfig(**SMALL, learning_rate_end=1e-4)
+    with pytest.raises(ValueError, match="learning_rate_end"):
+        dqn.make_train(config, grid10, traced=("learning_rate",))

@@ -101,8 +101,20 @@ def beta_schedule(config: DQNConfig) -> optax.Schedule:
 
 
 def make_optimizer(config: DQNConfig) -> optax.GradientTransformation:
-    """Adam (paper Table 1), optionally after global-norm gradient clipping."""
-    return _optimizer(config.learning_rate, config.max_grad_norm)
+    """Adam (paper Table 1), optionally after global-norm gradient clipping; its rate
+    constant, or annealed linearly to `learning_rate_end` (`learning_rate_schedule`)."""
+    return _optimizer(learning_rate_schedule(config), config.max_grad_norm)
+
+
+def learning_rate_schedule(config: DQNConfig) -> float | optax.Schedule:
+    """Adam's rate per gradient update: `learning_rate`, or with `learning_rate_end` a
+    linear anneal to it over `learning_rate_decay_updates`. A long run's late updates
+    then refine the policy rather than keep moving it at the early rate."""
+    if config.learning_rate_end is None:
+        return config.learning_rate
+    return optax.linear_schedule(
+        config.learning_rate, config.learning_rate_end, config.learning_rate_decay_updates
+    )
 
 
 def _optimizer(learning_rate, max_grad_norm) -> optax.GradientTransformation:
@@ -169,6 +181,11 @@ def make_train(config: DQNConfig, env, traced=()) -> Agent:
     trace_eps = bool(traced & {"epsilon_start", "epsilon_end"})
     trace_beta = bool(traced & {"beta0", "beta_final"})
     trace_opt = bool(traced & {"learning_rate", "max_grad_norm"})
+    if trace_opt and config.learning_rate_end is not None:
+        raise ValueError(
+            "a sweep over learning_rate or max_grad_norm keeps a constant rate: "
+            "learning_rate_end must be None"
+        )
     num_envs = config.num_envs
     obs_size = int(env.observation_size)
     num_actions = int(env.action_size)

@@ -26,8 +26,12 @@ from nddqn_jax.presets import PRESETS, SWITCH_NAMES
 class DQNConfig:
     """Hyper-parameters of the DQN family; defaults are NDDQN (docs/training.md).
 
-    Step counts (`epsilon_decay_steps`, `beta_steps`, `learning_starts`) are in
-    environment steps summed over all envs of one seed.
+    Step counts (`epsilon_decay_steps`, `beta_steps`, `learning_starts`,
+    `learning_rate_decay_steps`) are in environment steps summed over all envs of one
+    seed.
+
+    `learning_rate_end` (None: a constant rate) anneals Adam's rate linearly from
+    `learning_rate` to it over `learning_rate_decay_steps`, then holds it.
 
     The `teacher_*` fields add the privileged teacher (`nddqn_jax.teacher`): with
     `teacher_weight > 0`, each iteration labels the `teacher_envs` most threatened envs
@@ -42,6 +46,8 @@ class DQNConfig:
     n_step: int = 3
     hidden_sizes: tuple[int, ...] = networks.PAPER_HIDDEN_SIZES
     learning_rate: float = 5e-4
+    learning_rate_end: float | None = None
+    learning_rate_decay_steps: int = 1_000_000
     max_grad_norm: float | None = None
     loss: Literal["mse", "huber"] = "mse"
     huber_delta: float = 1.0
@@ -79,6 +85,8 @@ class DQNConfig:
             v.int_at_least(self, name, 0)
         v.int_at_least(self, "learning_starts", 0)
         v.positive(self, "learning_rate")
+        v.positive(self, "learning_rate_end", allow_none=True)
+        v.int_at_least(self, "learning_rate_decay_steps", 1)
         v.positive(self, "max_grad_norm", allow_none=True)
         v.positive(self, "huber_delta")
         # Zero-priority items are never sampled, so the offset must be positive.
@@ -118,6 +126,12 @@ class DQNConfig:
             f"teacher_batch ({self.teacher_batch}) must be <= teacher_capacity "
             f"({self.teacher_capacity})",
         )
+
+    @property
+    def learning_rate_decay_updates(self) -> int:
+        """`learning_rate_decay_steps` as gradient updates (Adam counts updates)."""
+        iterations = max(1, self.learning_rate_decay_steps // self.num_envs)
+        return max(1, iterations * max(self.updates_per_iteration, 1))
 
     @property
     def steps_per_chunk(self) -> int:
