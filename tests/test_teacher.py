@@ -12,6 +12,7 @@ import pytest
 import envs
 from envs import lookahead
 from nddqn_jax import replay, teacher
+from nddqn_jax.agents import dqn
 
 
 def test_margin_loss_on_a_hand_computed_batch():
@@ -97,7 +98,6 @@ def test_teacher_off_adds_nothing_and_on_teaches_its_labels():
     """teacher_weight = 0: no label ring in the state (the program is the plain
     learner's). > 0: every iteration adds `teacher_envs` labels, and a heavy weight
     makes the greedy action agree with the teacher on the kept labels."""
-    from nddqn_jax.agents import dqn
 
     env = envs.make("e1", task="random-goals")
     small = dict(
@@ -132,3 +132,11 @@ def test_teacher_off_adds_nothing_and_on_teaches_its_labels():
     with pytest.raises(ValueError, match="teacher_envs"):
         dqn.preset("nddqn", num_envs=4, teacher_envs=5, teacher_weight=1.0)
     dqn.preset("nddqn", num_envs=2)  # the teacher's defaults do not bind without it
+
+
+@pytest.mark.parametrize(
+    "field, value", [("teacher_weight", True), ("teacher_weight", -1.0), ("teacher_margin", False)]
+)
+def test_teacher_numbers_refuse_bools_and_negatives(field, value):
+    with pytest.raises(ValueError, match=field):
+        dqn.DQNConfig(**{field: value})

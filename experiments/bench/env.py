@@ -259,6 +259,7 @@ def _report(name: str, results: list[dict], modes, args) -> dict:
     """Print one env's table (and its gymnasium-adapter rows); its JSON result."""
     from experiments.bench.timing import print_table
 
+    overrides = env_overrides(args, name)
     rows = []
     for r in results:
         peer_sps = r["peer"]["env_steps_per_s"] if r["peer"] else float("nan")
@@ -277,14 +278,14 @@ def _report(name: str, results: list[dict], modes, args) -> dict:
             ]
         )
     gym_rows = []
-    if args.gym_steps > 0 and not env_overrides(args, name):
+    if args.gym_steps > 0 and not overrides:
         for mode in modes:
             sps = gym_steps_per_second(name, mode, args.gym_steps, args.seed)
             best = max(r["env_steps_per_s"] for r in results if r["mode"] == mode)
             gym_rows.append(
                 {"mode": mode, "env_steps_per_s": sps, "ours_best_over_gym": best / sps}
             )
-    print(f"env: {name}" + (f" {env_overrides(args, name)}" if env_overrides(args, name) else ""))
+    print(f"env: {name}" + (f" {overrides}" if overrides else ""))
     print_table(
         [
             "mode",
@@ -310,7 +311,7 @@ def _report(name: str, results: list[dict], modes, args) -> dict:
         del r["env"]
     return {
         "env": name,
-        "overrides": env_overrides(args, name),
+        "overrides": overrides,
         "results": results,
         "gym_adapter": gym_rows,
     }
