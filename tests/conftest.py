@@ -1,14 +1,30 @@
-"""Test-wide JAX set-up: persistent compilation cache, strict dtype promotion."""
+"""Test-wide JAX set-up: persistent compilation cache, strict dtype promotion, and
+XLA's backend optimisations off.
+
+The suite's programs are many, small and run briefly, so most of its time went to
+compiling them. `JAX_DISABLE_MOST_OPTIMIZATIONS` skips XLA's expensive backend (LLVM)
+passes: the same HLO runs, compiled faster and executed a little slower. It is set in
+the environment before JAX is imported, so the runs a test starts in a subprocess (the
+CLIs, two-process training, notebooks) compile the same way as the test itself.
+"""
 
 from __future__ import annotations
 
-import jax
-import pytest
+import os
 
-from nddqn_jax.runtime import enable_compilation_cache
+os.environ.setdefault("JAX_DISABLE_MOST_OPTIMIZATIONS", "1")
+
+import jax  # noqa: E402
+import pytest  # noqa: E402
+
+from nddqn_jax.runtime import enable_compilation_cache  # noqa: E402
 
 enable_compilation_cache()
 jax.config.update("jax_numpy_dtype_promotion", "strict")
+# Also when a plugin imported JAX before this file set the variable.
+jax.config.update(
+    "jax_disable_most_optimizations", os.environ["JAX_DISABLE_MOST_OPTIMIZATIONS"] == "1"
+)
 
 
 class TraceCounter:

@@ -18,6 +18,7 @@ from nddqn_jax.presets import LABELS, PRESETS
 REPO = Path(__file__).resolve().parents[1]
 
 
+@pytest.mark.slow
 def test_ablation_runner_writes_both_tables_for_all_five_configs(tmp_path):
     out = tmp_path / "abl"
     env = dict(os.environ, PYTHONPATH=str(REPO))

@@ -67,6 +67,7 @@ def test_resume_alone_continues_with_the_runs_own_options(tmp_path, monkeypatch,
     assert code == 0, capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_algo_all_resumes_every_algorithm_from_the_parent_directory(tmp_path, monkeypatch, capsys):
     out = tmp_path / "all"
     with monkeypatch.context() as patch:

@@ -115,6 +115,7 @@ def _params(path):
 
 
 @pytest.mark.skipif(not _has_gloo(), reason="this jaxlib has no gloo CPU collectives")
+@pytest.mark.slow
 def test_two_processes_match_one_process_with_two_devices(tmp_path):
     port = _free_port()
     names = ["proc0", "proc1", "single"]

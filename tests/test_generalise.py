@@ -35,6 +35,7 @@ def quick_runs(tmp_path_factory):
     return root / "gen", root / "e1", root / "pf"
 
 
+@pytest.mark.slow
 def test_a_quick_run_writes_the_three_sections(quick_runs):
     run = quick_runs[0]
     evaluation = _eval(run)
@@ -57,6 +58,7 @@ def test_a_quick_run_writes_the_three_sections(quick_runs):
     assert all(f"| {name} | 8 |" in summary for name in SECTIONS)
 
 
+@pytest.mark.slow
 def test_held_out_episodes_come_from_the_held_out_pool(quick_runs):
     import envs
     from envs import scene_pool
@@ -77,6 +79,7 @@ def test_held_out_episodes_come_from_the_held_out_pool(quick_runs):
         assert not np.any(np.all(np.isclose(train.boxes, env.pool.boxes[k]), axis=(1, 2)))
 
 
+@pytest.mark.slow
 def test_policy_from_evaluates_the_runs_own_parameters(quick_runs):
     _, e1_run, evaluated = quick_runs
     own, zero_shot = _eval(e1_run), _eval(evaluated)
@@ -97,6 +100,7 @@ def test_policy_from_evaluates_the_runs_own_parameters(quick_runs):
         (["--seeds", "2"], "--seeds does not apply"),
     ],
 )
+@pytest.mark.slow
 def test_policy_from_refusals_are_one_line(quick_runs, tmp_path, capsys, extra, message):
     argv = ["--quick", "--policy-from", str(quick_runs[1]), "--out", str(tmp_path), *extra]
     argv += DEVICES
@@ -133,6 +137,7 @@ def grid_runs(tmp_path_factory):
     return root / "gen", root / "grid", root / "pf"
 
 
+@pytest.mark.slow
 def test_a_quick_grid_pool_run_writes_fixed_map_and_held_out(grid_runs):
     from experiments.defaults import GRID_BUDGETS
 
@@ -172,6 +177,7 @@ def held_out():
     return env, jax.jit(jax.vmap(env.reset))(keys)
 
 
+@pytest.mark.slow
 def test_the_held_out_pool_shares_no_layout_with_the_training_pool_or_grid10(grid_runs, held_out):
     import envs
     from envs import maps
@@ -194,6 +200,7 @@ def test_the_held_out_pool_shares_no_layout_with_the_training_pool_or_grid10(gri
     assert len(set(layouts)) > 4
 
 
+@pytest.mark.slow
 def test_the_held_out_section_matches_a_replay_with_the_exported_policy(grid_runs, held_out):
     """success, collision rate and SPL of `held_out` against the run's policy run in
     numpy (`export.policy_from_run`) one step at a time; each pair's shortest length
@@ -230,6 +237,7 @@ def test_the_held_out_section_matches_a_replay_with_the_exported_policy(grid_run
         assert shortest[k] == pytest.approx(a_star, rel=0.06, abs=0.3)
 
 
+@pytest.mark.slow
 def test_policy_from_a_grid_run_tests_it_on_the_grid_sections(grid_runs):
     gen, grid_run, evaluated = grid_runs
     own, zero_shot = _eval(grid_run), _eval(evaluated)
@@ -259,6 +267,7 @@ def test_policy_from_a_grid_run_tests_it_on_the_grid_sections(grid_runs):
     ids=["grid10-on-grid20", "grid20-on-grid10", "scene-on-grid10", "grid10-on-scenes",
          "not-a-pool", "grid-file"],
 )  # fmt: skip
+@pytest.mark.slow
 def test_policy_from_refuses_other_maps_and_families(
     grid_runs, tmp_path, capsys, run_env, extra, message
 ):
@@ -276,6 +285,7 @@ def test_policy_from_refuses_other_maps_and_families(
     assert not (tmp_path / "out").exists()
 
 
+@pytest.mark.slow
 def test_a_grid_pool_run_draws_the_held_out_paths(grid_runs):
     """held_out_paths.png of the training run and of --policy-from: a 2 x 3 picture of
     the first 6 held_out episodes with distinct layouts, named in `figure`."""
@@ -328,6 +338,7 @@ def test_the_held_out_figure_draws_one_panel_per_distinct_layout(held_out, tmp_p
     assert (tmp_path / "b.png").stat().st_size > 10_000
 
 
+@pytest.mark.slow
 def test_bench_eval_times_both_loops_on_a_runs_policy(quick_runs, tmp_path, capsys):
     # `python -m experiments.bench eval` on the quick E1 run: every final evaluation gives
     # the same outcomes and lengths whether the loop stops at the last episode's end or

@@ -333,6 +333,7 @@ GROUP_ROWS = (
 
 
 @pytest.mark.parametrize("name", sorted(EXPECTED))
+@pytest.mark.slow
 def test_notebook_executes_on_quick_runs(name, quick_runs, tmp_path, monkeypatch):
     notebook = _execute(name, quick_runs, tmp_path / "figures")
     for filename in EXPECTED[name]:
@@ -366,6 +367,7 @@ def test_notebook_executes_on_quick_runs(name, quick_runs, tmp_path, monkeypatch
             assert row in shown, f"{name} did not show the group {row}"
 
 
+@pytest.mark.slow
 def test_quick_run_with_eval_every_writes_greedy_csv_and_stopped_by(quick_runs):
     run = quick_runs / "grid" / "nddqn"
     greedy = outputs.read_csv(run / "greedy.csv")

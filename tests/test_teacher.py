@@ -94,6 +94,7 @@ def test_label_buffer_masks_until_a_batch_is_held():
     assert set(np.asarray(ready.action).tolist()) <= {1, 2}
 
 
+@pytest.mark.slow
 def test_teacher_off_adds_nothing_and_on_teaches_its_labels():
     """teacher_weight = 0: no label ring in the state (the program is the plain
     learner's). > 0: every iteration adds `teacher_envs` labels, and a heavy weight
