@@ -27,6 +27,17 @@ jax.config.update(
 )
 
 
+@pytest.fixture
+def full_optimisation():
+    """XLA's full optimisation for one test, as a user's run compiles: for the claims
+    that hold bit for bit only between programs compiled that way."""
+    jax.config.update("jax_disable_most_optimizations", False)
+    yield
+    jax.config.update(
+        "jax_disable_most_optimizations", os.environ["JAX_DISABLE_MOST_OPTIMIZATIONS"] == "1"
+    )
+
+
 class TraceCounter:
     """Wraps a function so that each trace (not each call) bumps `count`."""
 

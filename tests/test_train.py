@@ -310,10 +310,11 @@ def test_kill_9_leaves_a_loadable_checkpoint_and_resume_matches(agent, tmp_path)
     )
 
 
-def test_each_seed_of_a_multi_seed_run_is_its_own_single_run(agent, tmp_path):
+def test_each_seed_of_a_multi_seed_run_is_its_own_single_run(agent, tmp_path, full_optimisation):
     # Seeds run side by side (a loop over seeds on the CPU, vmap elsewhere) compute
     # what each seed computes alone: seed k of a 2-seed run from base seed 0 is the
-    # 1-seed run from base seed k, bit for bit on the CPU.
+    # 1-seed run from base seed k, bit for bit on the CPU as a run compiles them (with
+    # XLA's backend optimisations off the two programs differ in the last bit).
     both = _run(agent, tmp_path / "both", 2)
     for k in range(2):
         config = train.RunConfig(
