@@ -67,7 +67,8 @@ def _expected_stack(obs1: np.ndarray, done: np.ndarray, k: int) -> np.ndarray:
 
 
 @pytest.mark.parametrize("noise", [0.0, 0.05])
-def test_range_frames_shift_one_frame_per_step_on_the_grid(noise):
+def test_range_frames_shift_one_frame_per_step_on_the_grid(noise, full_optimisation):
+    # Bit for bit between the two programs as a run compiles them (full optimisation).
     k = 3
     one = envs.make("grid10", range_noise_std=noise)
     three = envs.make("grid10", range_noise_std=noise, range_frames=k)

@@ -71,11 +71,12 @@ def test_labeller_picks_the_closest_states_and_labels_where_the_choice_matters()
     # Every env labelled: the wall state's label is kept, and the teacher's action is
     # not straight ahead (whose every continuation collides within two steps) but the
     # quick turn away from the box-side ray (the robot's left here, action 3).
-    every = teacher.make_labeller(env, num_labelled=8, horizon=2)(states, obs)
+    every = jax.jit(teacher.make_labeller(env, num_labelled=8, horizon=2))(states, obs)
     row = int(np.flatnonzero(np.all(np.asarray(every.obs) == np.asarray(obs[5]), axis=-1))[0])
     assert float(every.mask[row]) == 1.0
     assert int(every.action[row]) == 3
-    scores = lookahead.make_lookahead(env, 2, progress="euclidean").first_action_scores(wall)
+    planner = lookahead.make_lookahead(env, 2, progress="euclidean")
+    scores = jax.jit(planner.first_action_scores)(wall)
     assert not lookahead.is_safe_score(float(scores[0]), 2)
     assert lookahead.is_safe_score(float(scores[3]), 2)
     with pytest.raises(ValueError, match="num_labelled"):
