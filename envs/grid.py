@@ -231,6 +231,24 @@ class GridEnv(episode.RobotEnv):
         values = np.asarray([p.shortest_length for p in self.layouts_info], dtype=np.float64)
         return float(values[0]) if self.num_maps == 1 else values
 
+    @property
+    def drivable_length(self) -> float | None:
+        """The robot's own shortest drivable length of the map's start and target,
+        metres (``envs/drivable_length.py``), the second reference of the main task's
+        SPL. None for a pool, a task other than ``"fixed"``, a layout without one, or a
+        committed layout under a robot that moves otherwise than the default robot
+        its header was computed for (a map file's is computed for the env's robot)."""
+        if self.num_maps != 1 or self.config.task != "fixed":
+            return None
+        layout = self.layouts_info[0]
+        value = getattr(layout, "drivable_length", None)
+        if value is None:
+            return None
+        if not isinstance(layout, map_files.FileLayout):
+            if maps.motion_robot(self.config.robot) != maps.motion_robot(rb.RobotConfig()):
+                return None
+        return float(value)
+
     def scene_drawing(self, map_index: int = 0) -> dict:
         """Keyword arguments of ``envs.render.render_topdown`` that draw this map."""
         return {

@@ -22,8 +22,10 @@ target's centre, as on the committed maps.
 Every map is checked: each side between ``MIN_SIDE`` and ``MAX_SIDE`` cells, a
 single start and target on free cells, and a plan found by the robot's own lattice
 search (``lattice_search.lattice_search``, for the robot's disc and within its episode
-time-out) plus a finite A* length (``planning.shortest_path_length``). Any problem
-raises a one-line ``ValueError`` that starts with the file name and says why.
+time-out) plus a finite A* length (``planning.shortest_path_length``); its
+``drivable_length`` (``envs/drivable_length.py``, for the given robot's motion) is
+computed too. Any problem raises a one-line ``ValueError`` that starts with the file
+name and says why.
 """
 
 from __future__ import annotations
@@ -35,7 +37,7 @@ from pathlib import Path
 
 import numpy as np
 
-from envs import lattice_search, maps, planning
+from envs import drivable_length, lattice_search, maps, planning
 from envs import robot as rb
 
 MIN_SIDE = 3
@@ -240,6 +242,10 @@ def load_map(
     result = lattice_search.lattice_search(occupancy, pose, goal, motion)
     if result.fewest_steps is None:
         raise _fail(path, unreachable)
+    try:
+        drivable = drivable_length.drivable_length(occupancy, pose, goal, motion)
+    except ValueError as err:
+        raise _fail(path, f"no drivable length: {err}") from None
     return FileLayout(
         name=path.stem,
         occupancy=occupancy,
@@ -251,4 +257,5 @@ def load_map(
         start=start_cell,
         target=target_cell,
         path=str(path),
+        drivable_length=round(drivable.length, maps.DRIVABLE_DECIMALS),
     )

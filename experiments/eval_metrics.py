@@ -6,7 +6,9 @@ Definitions (docs/metrics.md), per evaluation episode: *time* is steps × the en
 the sum of travelled arc lengths; a *turn* a maximal run of steps with ω ≠ 0;
 *average curvature* the mean |ω|/v over the steps; *length ratio* the path length
 over the shortest collision-free path of the map (A* under the robot's radius; grid
-maps only); *SPL* success × shortest / max(path, shortest). Path metrics are
+maps only); *SPL* success × shortest / max(path, shortest); `length_ratio_drivable`
+and `spl_drivable` the same against the robot's own shortest drivable length (a
+single grid map's main task only, `envs/drivable_length.py`). Path metrics are
 averaged over successful episodes (a crash's short path is not a good path); rates
 and returns over all episodes. Across seeds: mean and sample standard deviation.
 """
@@ -34,7 +36,9 @@ METRICS = (
     "turns",
     "average_curvature",
     "length_ratio",
+    "length_ratio_drivable",
     "spl",
+    "spl_drivable",
 )
 
 
@@ -53,12 +57,21 @@ def _nan_to_none(tree):
     return tree
 
 
-def episode_metrics(result, shortest_length: float | None, action_duration: float = 1.0):
+def episode_metrics(
+    result,
+    shortest_length: float | None,
+    action_duration: float = 1.0,
+    drivable_length: float | None = None,
+):
     """The metrics of one seed's evaluation (docs/metrics.md); numpy arrays of [N] leaves.
 
     `shortest_length`: the env's one shortest path (metres), or None; a result with its
-    own per-episode `shortest` (random start/goal pairs) uses that instead."""
-    if getattr(result, "shortest", None) is not None:
+    own per-episode `shortest` (random start/goal pairs) uses that instead.
+    `drivable_length`: the robot's own shortest drivable length of the env's one start
+    and target (metres), or None; it adds `length_ratio_drivable` and `spl_drivable`
+    (never for a result with its own per-episode `shortest`)."""
+    own_shortest = getattr(result, "shortest", None) is not None
+    if own_shortest:
         shortest_length = np.asarray(result.shortest, dtype=float)
     outcome = np.asarray(result.outcome)
     success = outcome == Outcome.SUCCESS
@@ -89,6 +102,10 @@ def episode_metrics(result, shortest_length: float | None, action_duration: floa
         shortest = np.broadcast_to(np.asarray(shortest_length, dtype=float), length.shape)
         metrics["length_ratio"] = _mean(length[success] / shortest[success])
         metrics["spl"] = float(np.mean(episode_spl(outcome, shortest, length)))
+    if drivable_length is not None and drivable_length > 0 and not own_shortest:
+        metrics["length_ratio_drivable"] = _mean(length[success] / drivable_length)
+        drivable = np.full(length.shape, float(drivable_length))
+        metrics["spl_drivable"] = float(np.mean(episode_spl(outcome, drivable, length)))
     return metrics
 
 

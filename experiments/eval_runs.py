@@ -96,6 +96,14 @@ def single_shortest(env) -> float | None:
     return float(shortest) if np.ndim(shortest) == 0 and shortest else None
 
 
+def single_drivable(env) -> float | None:
+    """The robot's own shortest drivable length (metres) of an env with one start and
+    target where it is defined (a single grid map's main task: `GridEnv.drivable_length`),
+    the second reference of its SPL; else None."""
+    drivable = getattr(env, "drivable_length", None)
+    return float(drivable) if drivable else None
+
+
 def _pool(env) -> dict[str, Any]:
     """Which pool an evaluation's layouts come from (a generated scene's or a grid's)."""
     config = env.config
@@ -114,20 +122,32 @@ def _action_duration(env) -> float:
 
 
 def _per_seed_metrics(
-    results, num_seeds: int, shortest: float | None, action_duration: float = 1.0
+    results,
+    num_seeds: int,
+    shortest: float | None,
+    action_duration: float = 1.0,
+    drivable: float | None = None,
 ) -> list[dict]:
     return [
         episode_metrics(
-            jax.tree_util.tree_map(lambda x, k=k: x[k], results), shortest, action_duration
+            jax.tree_util.tree_map(lambda x, k=k: x[k], results),
+            shortest,
+            action_duration,
+            drivable,
         )
         for k in range(num_seeds)
     ]
 
 
 def _section(
-    results, num_seeds: int, shortest: float | None, episodes: int, action_duration: float = 1.0
+    results,
+    num_seeds: int,
+    shortest: float | None,
+    episodes: int,
+    action_duration: float = 1.0,
+    drivable: float | None = None,
 ) -> dict:
-    per_seed = _per_seed_metrics(results, num_seeds, shortest, action_duration)
+    per_seed = _per_seed_metrics(results, num_seeds, shortest, action_duration, drivable)
     return {
         "episodes_per_seed": episodes,
         "per_seed": per_seed,
@@ -189,13 +209,13 @@ def evaluate_and_write(
     """
     params = result.state.params
     num_seeds = run_config.num_seeds
-    shortest = single_shortest(env)
+    shortest, drivable = single_shortest(env), single_drivable(env)
     # The jittered start shares the main task's compilation (a traced choice of reset).
     jitter_reset = jittered_reset(env, *JITTER) if robustness else None
     run_main = _evaluator(agent, env, num_episodes, alt_reset_fn=jitter_reset)
     results = run_main(params, _seed_keys(10_000 + run_config.seed, num_seeds))
     seconds = _action_duration(env)
-    per_seed = _per_seed_metrics(results, num_seeds, shortest, seconds)
+    per_seed = _per_seed_metrics(results, num_seeds, shortest, seconds, drivable)
     fixed_keys = np.stack([np.asarray(jax.random.PRNGKey(EVAL_KEY))] * num_seeds)
     evaluation = {
         "episodes_per_seed": num_episodes,
@@ -215,6 +235,7 @@ def evaluate_and_write(
         "train_env_steps": int(np.max(np.asarray(result.state.env_steps))),
         **stop_section(result, run_config),
         "shortest_length_m": shortest,
+        "drivable_length_m": drivable,
     }
     if random_goals_env is not None:
         goals = _evaluator(agent, random_goals_env, RANDOM_GOAL_EPISODES)(params, fixed_keys)
@@ -231,7 +252,9 @@ def evaluate_and_write(
         rows = {}
         for std in NOISE_STDS:
             noisy = run_main(params, fixed_keys, std)
-            rows[f"noise_{std:g}"] = _section(noisy, num_seeds, shortest, num_episodes, seconds)
+            rows[f"noise_{std:g}"] = _section(
+                noisy, num_seeds, shortest, num_episodes, seconds, drivable
+            )
         if jitter_reset is not None:
             jittered = run_main(params, fixed_keys, alt_reset=True)
             rows["start_jitter"] = _section(jittered, num_seeds, shortest, num_episodes, seconds)
@@ -266,13 +289,15 @@ def evaluate_sections(
     sections_out: dict[str, Any] = {"sections": list(sections)}
     for name, (env, episodes) in sections.items():
         results = _evaluator(agent, env, episodes)(params, fixed_keys)
-        shortest = single_shortest(env)
+        shortest, drivable = single_shortest(env), single_drivable(env)
         section = {
-            **_section(results, num_seeds, shortest, episodes, _action_duration(env)),
+            **_section(results, num_seeds, shortest, episodes, _action_duration(env), drivable),
             **_collision_section(env, results),
         }
         if shortest is not None:
             section["shortest_length_m"] = shortest
+        if drivable is not None:
+            section["drivable_length_m"] = drivable
         if results.layout is not None:
             section["pool"] = _pool(env)
             section["layouts"] = np.asarray(results.layout)[0].tolist()

@@ -17,7 +17,14 @@ def _wilson_text(low_high) -> str:
     return f"[{low:.3f}, {high:.3f}]"
 
 
+def _spl_text(agg: dict[str, Any], key: str) -> str:
+    value = agg.get(key, {}).get("mean")
+    return "n/a" if value is None or not math.isfinite(value) else f"{value:.3f}"
+
+
 def _section_row(name: str, section: dict[str, Any], timeouts: bool = False) -> str:
+    """One row of a section table; its last two cells are the SPL against A* and
+    against the robot's own shortest drivable length (n/a where a section has none)."""
     agg, pool = section["aggregate"], section["pooled"]
     success = f"{pool['successes'] / max(pool['episodes'], 1):.3f}"
     legs = "n/a"
@@ -25,8 +32,7 @@ def _section_row(name: str, section: dict[str, Any], timeouts: bool = False) -> 
         legs = f"{pool['legs_reached'] / max(pool['legs_attempted'], 1):.3f} "
         legs += _wilson_text(pool["per_leg_wilson95"])
     collision = agg.get("collision_rate", {}).get("mean", math.nan)
-    spl = agg.get("spl", {}).get("mean")
-    spl = "n/a" if spl is None or not math.isfinite(spl) else f"{spl:.3f}"
+    spl = f"{_spl_text(agg, 'spl')} | {_spl_text(agg, 'spl_drivable')}"
     timeout = f" {agg.get('timeout_rate', {}).get('mean', math.nan):.3f} |" if timeouts else ""
     return (
         f"| {name} | {pool['episodes']} | {success} {_wilson_text(pool['success_wilson95'])} "
@@ -43,8 +49,9 @@ def sections_table(evaluation: dict[str, Any]) -> list[str]:
         "",
         "Zero-shot evaluations (every episode of every seed; 95 % Wilson score intervals):",
         "",
-        "| section | episodes | success | per-leg success | collision rate | time-out rate | SPL |",
-        "|---|---|---|---|---|---|---|",
+        "| section | episodes | success | per-leg success | collision rate | time-out rate "
+        "| SPL | SPL (drivable) |",
+        "|---|---|---|---|---|---|---|---|",
         *(_section_row(name, evaluation[name], timeouts=True) for name in names),
     ]
 
@@ -54,10 +61,13 @@ def _sections_markdown(evaluation: dict[str, Any]) -> list[str]:
     robustness (rates over every episode of every seed, 95 % Wilson intervals)."""
     lines = [
         "",
-        "Over every episode of every seed (95 % Wilson score intervals over episodes):",
+        "Over every episode of every seed (95 % Wilson score intervals over episodes; SPL "
+        "against the A* length and against the robot's own shortest drivable length, "
+        "docs/metrics.md):",
         "",
-        "| evaluation | episodes | success | per-leg success | collision rate | SPL |",
-        "|---|---|---|---|---|---|",
+        "| evaluation | episodes | success | per-leg success | collision rate | SPL "
+        "| SPL (drivable) |",
+        "|---|---|---|---|---|---|---|",
         _section_row("main task", {**evaluation, "pooled": evaluation["pooled"]}),
     ]
     if "random_goals" in evaluation:

@@ -49,6 +49,7 @@ from experiments.eval_runs import (
     evaluate_and_write,
     evaluate_sections,
     scene_shortest,
+    single_drivable,
     single_shortest,
     stop_section,
 )
@@ -99,6 +100,7 @@ __all__ = [
     "pooled",
     "scene_shortest",
     "sections_table",
+    "single_drivable",
     "single_shortest",
     "stop_section",
     "write_comparison",

@@ -1,8 +1,9 @@
 """Grid layouts as data: the committed ``grid*.txt`` files, their format, and the generator.
 
 A layout file is plain text. ``#``-comment header lines carry ``key: value`` metadata
-(``seed``, ``density``, ``fewest_steps``, ``shortest_length`` in metres, ``plan``: the
-lattice-search action sequence that certifies it), then one line per row of cells,
+(``seed``, ``density``, ``fewest_steps``, ``shortest_length`` in metres, optionally
+``drivable_length`` in metres, ``plan``: the lattice-search action sequence that
+certifies it), then one line per row of cells,
 top row (largest y) first so the file looks like the map: ``X`` obstacle, ``.`` free,
 ``S`` start cell, ``T`` target cell. In memory ``occupancy[j, i]`` has row 0 at y = 0.
 
@@ -23,6 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
+from envs import drivable_length as drivable
 from envs import grid_geometry as geometry
 from envs import lattice_search, planning
 from envs import robot as rb
@@ -44,7 +46,10 @@ class GridLayout:
     ``envs.layouts.SceneLayout``).
 
     occupancy: ``[H, W]`` bool (row 0 at y = 0); fewest_steps: lattice-search plan
-    length; shortest_length: A* length in metres; plan: the certifying actions.
+    length; shortest_length: A* length in metres; plan: the certifying actions;
+    drivable_length: the robot's own shortest drivable length in metres
+    (``envs/drivable_length.py``), None where it was not computed (random pools,
+    layout files written before it existed).
     """
 
     name: str
@@ -54,6 +59,12 @@ class GridLayout:
     fewest_steps: int
     shortest_length: float
     plan: tuple[int, ...]
+    # Keyword-only, so subclasses (map_files.FileLayout) may add fields without defaults.
+    drivable_length: float | None = dataclasses.field(default=None, kw_only=True)
+
+
+# Decimals of the drivable length in a layout header (a tenth of a millimetre).
+DRIVABLE_DECIMALS = 4
 
 
 def committed_names() -> tuple[str, ...]:
@@ -77,6 +88,11 @@ def format_layout(layout: GridLayout) -> str:
         f"# density: {layout.density}",
         f"# fewest_steps: {layout.fewest_steps}",
         f"# shortest_length: {layout.shortest_length!r}",
+        *(
+            []
+            if layout.drivable_length is None
+            else [f"# drivable_length: {round(layout.drivable_length, DRIVABLE_DECIMALS)!r}"]
+        ),
         f"# plan: {' '.join(str(a) for a in layout.plan)}",
     ]
     return "\n".join(header + ["".join(r) for r in reversed(rows)]) + "\n"
@@ -112,6 +128,7 @@ def parse_layout(text: str) -> GridLayout:
         fewest_steps=int(meta["fewest_steps"]),
         shortest_length=float(meta["shortest_length"]),
         plan=tuple(int(a) for a in meta["plan"].split()),
+        drivable_length=float(meta["drivable_length"]) if "drivable_length" in meta else None,
     )
 
 
@@ -332,8 +349,37 @@ def write_committed(robot=None) -> list[Path]:
     written = []
     for size, (seed, density) in COMMITTED.items():
         config = robot or rb.RobotConfig(distance_scale=float(size))
-        layout = solvable_layout(f"grid{size}", size, seed, density, config)
+        layout = with_drivable_length(
+            solvable_layout(f"grid{size}", size, seed, density, config), config
+        )
         path = MAPS_DIR / f"grid{size}.txt"
         path.write_text(format_layout(layout))
         written.append(path)
     return written
+
+
+def write_drivable_lengths(robot=None) -> list[Path]:
+    """Recompute only the ``drivable_length`` of the committed layouts (every other
+    header value and the occupancy as read); returns the paths written."""
+    written = []
+    for size in COMMITTED:
+        path = MAPS_DIR / f"grid{size}.txt"
+        config = robot or rb.RobotConfig(distance_scale=float(size))
+        layout = with_drivable_length(parse_layout(path.read_text()), config)
+        path.write_text(format_layout(layout))
+        written.append(path)
+    return written
+
+
+def with_drivable_length(layout: GridLayout, robot) -> GridLayout:
+    """``layout`` with its ``drivable_length`` computed for ``robot``'s motion (from the
+    committed start pose to the target, ``drivable.drivable_length``), rounded to
+    ``DRIVABLE_DECIMALS`` as the header stores it; the other fields unchanged."""
+    shape = layout.occupancy.shape
+    result = drivable.drivable_length(
+        layout.occupancy,
+        geometry.start_pose(shape),
+        geometry.target_point(shape),
+        motion_robot(robot),
+    )
+    return dataclasses.replace(layout, drivable_length=round(result.length, DRIVABLE_DECIMALS))
