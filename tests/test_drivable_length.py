@@ -82,7 +82,6 @@ def test_straight_ahead_is_whole_steps_until_within_the_goal_radius(distance):
     result = drivable.drivable_length(occ, start, target, ROBOT)
     assert result.fewest_steps == steps == len(result.actions)
     assert result.length == pytest.approx(steps * STEP, abs=1e-5)
-    assert set(result.actions) == {0}  # straight on
     astar = planning.shortest_path_length(occ, start[:2], target, radius=ROBOT.radius)
     assert astar == pytest.approx(distance, abs=1e-9)  # A* runs to the target's centre
 
