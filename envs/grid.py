@@ -10,7 +10,9 @@ Imports run one way: ``grid_geometry <- planning, lattice_search <- maps, map_fi
 Layouts: ``grid10``, ``grid20``, ``grid30`` are committed, seeded layouts stored in
 ``envs/maps/`` with their solvability certificate (``fewest_steps`` found by a search
 over the robot's own actions, ``envs/lattice_search.py``; ``shortest_length`` from an
-8-connected A* on the map inflated by the robot radius, ``envs/planning.py``). Random
+8-connected A* on the map inflated by the robot radius, ``envs/planning.py``;
+``drivable_length``, the robot's own shortest drivable length, ``envs/drivable_length.py``,
+the second SPL reference). Random
 mode (``grid10-random``, ...) draws, at every reset, one of ``num_maps`` layouts
 generated and checked solvable the same way when the env is built (cached on disk;
 ``map_seed`` picks the pool). No pool holds the committed layout of its size;
