@@ -5,7 +5,8 @@ target cells, the distance-field lookup) is ``envs/grid_geometry.py``: 1 m squar
 cells, ``occupancy[j, i]`` spanning ``[i, i+1] × [j, j+1]`` (row 0 at y = 0), border
 walls included; the robot starts at the centre of the lower-left interior cell
 ``(1, 1)``, heading at the target, the centre of the upper-right interior cell.
-Imports run one way: ``grid_geometry <- planning, lattice_search <- maps, map_files <- grid``.
+Imports run one way: ``grid_geometry <- planning, lattice_search <- drivable_length <- maps,
+map_files <- grid``.
 
 Layouts: ``grid10``, ``grid20``, ``grid30`` are committed, seeded layouts stored in
 ``envs/maps/`` with their solvability certificate (``fewest_steps`` found by a search
