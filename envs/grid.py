@@ -5,12 +5,15 @@ target cells, the distance-field lookup) is ``envs/grid_geometry.py``: 1 m squar
 cells, ``occupancy[j, i]`` spanning ``[i, i+1] × [j, j+1]`` (row 0 at y = 0), border
 walls included; the robot starts at the centre of the lower-left interior cell
 ``(1, 1)``, heading at the target, the centre of the upper-right interior cell.
-Imports run one way: ``grid_geometry <- planning, lattice_search <- maps, map_files <- grid``.
+Imports run one way: ``grid_geometry <- planning, lattice_search <- drivable_length <- maps,
+map_files <- grid``.
 
 Layouts: ``grid10``, ``grid20``, ``grid30`` are committed, seeded layouts stored in
 ``envs/maps/`` with their solvability certificate (``fewest_steps`` found by a search
 over the robot's own actions, ``envs/lattice_search.py``; ``shortest_length`` from an
-8-connected A* on the map inflated by the robot radius, ``envs/planning.py``). Random
+8-connected A* on the map inflated by the robot radius, ``envs/planning.py``;
+``drivable_length``, the robot's own shortest drivable length, ``envs/drivable_length.py``,
+the second SPL reference). Random
 mode (``grid10-random``, ...) draws, at every reset, one of ``num_maps`` layouts
 generated and checked solvable the same way when the env is built (cached on disk;
 ``map_seed`` picks the pool). No pool holds the committed layout of its size;
@@ -230,6 +233,24 @@ class GridEnv(episode.RobotEnv):
         """Shortest collision-free path length, metres, by A* (``[M]`` in random mode)."""
         values = np.asarray([p.shortest_length for p in self.layouts_info], dtype=np.float64)
         return float(values[0]) if self.num_maps == 1 else values
+
+    @property
+    def drivable_length(self) -> float | None:
+        """The robot's own shortest drivable length of the map's start and target,
+        metres (``envs/drivable_length.py``), the second reference of the main task's
+        SPL. None for a pool, a task other than ``"fixed"``, a layout without one, or a
+        committed layout under a robot that moves otherwise than the default robot
+        its header was computed for (a map file's is computed for the env's robot)."""
+        if self.num_maps != 1 or self.config.task != "fixed":
+            return None
+        layout = self.layouts_info[0]
+        value = getattr(layout, "drivable_length", None)
+        if value is None:
+            return None
+        if not isinstance(layout, map_files.FileLayout):
+            if maps.motion_robot(self.config.robot) != maps.motion_robot(rb.RobotConfig()):
+                return None
+        return float(value)
 
     def scene_drawing(self, map_index: int = 0) -> dict:
         """Keyword arguments of ``envs.render.render_topdown`` that draw this map."""
