@@ -59,6 +59,19 @@ def _register_scenes() -> None:
 _register_scenes()
 
 
+def _register_fleets() -> None:
+    register(
+        "e1-fleet",
+        "envs.mjx.fleet:make_env",
+        "envs.mjx.fleet_config:default_e1_fleet_config",
+        description="E1 with K robots, each a moving obstacle to the others "
+        "(num_robots=1..16, task=tour|random-goals; kinematic mode)",
+    )
+
+
+_register_fleets()
+
+
 def _register_random_scenes() -> None:
     what = {
         "scene-random": ("default_config", "E1-like scene, a new certified layout per episode"),

@@ -280,10 +280,10 @@ class RandomSceneEnv(MjxSceneEnv):
             robot.max_range, mover_xy, self.layout.mover_radius,
         )  # fmt: skip
 
-    def _next_target(self, scene, key, task, pose, standing=None):
+    def _next_target(self, scene, key, task, pose, standing=None, tour=None):
         if self.config.task == "random-pairs":
             return task.target  # one leg: reaching it ends the episode
-        return super()._next_target(scene, key, task, pose, standing)
+        return super()._next_target(scene, key, task, pose, standing, tour=tour)
 
     def _choice(self, key: jax.Array, layout=None) -> dict:
         """The episode's ``layout`` (and, random-pairs, ``pair`` and ``shortest``) drawn

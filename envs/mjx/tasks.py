@@ -88,9 +88,17 @@ class SceneTasks:
         heading = jax.random.uniform(heading_key, (), jnp.float32, -jnp.pi, jnp.pi)
         return jnp.concatenate([xy, heading[None]])
 
-    def _first_target(self, scene: SceneArrays, key: jax.Array, pose: jax.Array) -> jax.Array:
+    def _first_target(
+        self,
+        scene: SceneArrays,
+        key: jax.Array,
+        pose: jax.Array,
+        tour: jax.Array | None = None,
+    ) -> jax.Array:
+        """The task's first target ``[2]``: the tour's first point (``tour [L, 2]``, the
+        robot's own order; default the layout's), else one drawn away from ``pose``."""
         if self.config.task == "tour":
-            return self._tour[0]
+            return (self._tour if tour is None else tour)[0]
         return self._draw_point(key, scene.goal_table, pose[:2], self.config.min_goal_distance)
 
     def _next_target(
@@ -100,11 +108,13 @@ class SceneTasks:
         task: TaskState,
         pose: jax.Array,
         standing: jax.Array | None = None,
+        tour: jax.Array | None = None,
     ) -> jax.Array:
         """The target after ``task``'s current one; a random one keeps ``clutter_gap``
-        from the ``standing [C, 2]`` movers."""
+        from the ``standing [C, 2]`` movers; ``tour`` as in ``_first_target``."""
         if self.config.task == "tour":
-            return self._tour[jnp.minimum(task.leg + 1, self._tour.shape[0] - 1)]
+            tour = self._tour if tour is None else tour
+            return tour[jnp.minimum(task.leg + 1, tour.shape[0] - 1)]
         return self._draw_point(
             key, scene.goal_table, pose[:2], self.config.min_goal_distance, standing
         )
@@ -117,11 +127,13 @@ class SceneTasks:
         key: jax.Array,
         length_tm1: jax.Array,
         movers: MoverState,
+        tour: jax.Array | None = None,
     ):
         """Turn ``robot_step``'s "target reached" into the task's leg switch or success.
 
         ``length_tm1``: ``[]`` f32 path length before the step (for the leg's length);
-        ``movers``: where they are now (a next target keeps clear of the standing ones).
+        ``movers``: where they are now (a next target keeps clear of the standing ones);
+        ``tour``: the robot's own tour order ``[L, 2]`` (a fleet's; default the layout's).
         At a switch the shaping term's ``Φ(s')`` becomes the new target's
         (``robot.continue_after_waypoint``); the returned ``out`` carries it.
         """
@@ -140,7 +152,9 @@ class SceneTasks:
         ).astype(jnp.int32)
         metrics = metrics._replace(outcome=outcome)
         pose = out.state.pose
-        next_target = self._next_target(scene, key, task, pose, self._static_movers(movers))
+        next_target = self._next_target(
+            scene, key, task, pose, self._static_movers(movers), tour=tour
+        )
         target = jnp.where(advance, next_target, task.target)
         out = rb.continue_after_waypoint(
             config.reward, out, rb.target_distance(pose, target), advance
