@@ -256,7 +256,9 @@ def test_head_on_contact_at_the_closed_form_substep(pair, lateral):
     state = reset_at(jax.random.key(5), poses)
     # Robot 0's centre ray sees robot 1 before anything moves (same lane only).
     if lateral == 0.0:
-        assert float(state.obs[0, 2]) * robot.max_range == pytest.approx(x_b - x_a - 0.4, abs=1e-4)
+        assert float(state.obs[0, 2]) * robot.max_range == pytest.approx(
+            x_b - x_a - robot.radius, abs=1e-4
+        )
     expect = _first_contact(x_b - x_a, lateral, robot.radius, robot.num_substeps, limit=4)
     for n in range(1, 5):
         state = step(state, jnp.asarray([FORWARD, FORWARD], jnp.int32))
@@ -330,3 +332,44 @@ def test_one_robot_matches_the_single_robot_env():
             assert float(sk.metrics[name][0]) == pytest.approx(float(value), abs=1e-5), name
         dones += int(float(s1.done))
     assert dones >= 2  # the comparison ran through auto-resets
+
+
+# ---------------------------------------------------------------------------
+# The bench's fleet row
+# ---------------------------------------------------------------------------
+
+
+def test_bench_env_reports_the_fleet_in_robot_steps():
+    import argparse
+
+    from experiments.bench import env as bench_env
+
+    parser = argparse.ArgumentParser()
+    bench_env.add_arguments(parser)
+    args = parser.parse_args(
+        [
+            "--env",
+            "e1,e1-fleet",
+            "--num-robots",
+            "2",
+            "--num-envs",
+            "2",
+            "--mode",
+            "kinematic",
+            "--steps",
+            "3",
+            "--repeats",
+            "1",
+            "--gym-steps",
+            "0",
+            "--no-peer",
+        ]  # fmt: skip
+    )
+    out = bench_env.run(args)
+    single, fleet = (entry["results"][0] for entry in out["envs"])
+    assert single["robots"] == 1 and fleet["robots"] == 2
+    assert single["robot_steps_per_s"] == pytest.approx(single["env_steps_per_s"])
+    assert fleet["robot_steps_per_s"] == pytest.approx(2 * fleet["env_steps_per_s"])
+    assert fleet["peer"] is None
+    ratio = out["ratios"][0]
+    assert ratio["env"] == "e1-fleet" and ratio["robot_steps_per_s"] > 0

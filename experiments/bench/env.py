@@ -22,6 +22,11 @@ The experiments' robot and mover options (`--rays 17 --train-movers 6`, say: E2'
 training env; `experiments/robot_options.py`) change the env measured; the C peer and
 the gymnasium adapter are then skipped (they build the scene's own robot).
 
+A fleet (`--env e1,e1-fleet --num-robots 8`, say; `envs/mjx/fleet.py`) steps K robots
+per env step, so every row also reports robot-steps/s (env-steps/s times the robots
+per env, 1 for a single robot's env): beside E1's row, the cost of the extra robots.
+The fleet has no C peer and no gymnasium adapter, so both are skipped for it.
+
 Last, every env (and mode) is stepped through the gymnasium adapter (`envs.gym`), one
 env at a time from a Python loop: the cost of a Gazebo-style loop with our env, and
 the factor the batched, jitted rollout gains over it.
@@ -70,9 +75,22 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         action="store_true",
         help="MJX scenes only: skip the MuJoCo C peer (experiments/bench/mjx_peer.py)",
     )
+    parser.add_argument(
+        "--num-robots",
+        type=int,
+        default=0,
+        help="fleet envs only (e1-fleet): robots per env (0: the env's default)",
+    )
     from experiments import robot_options
 
     robot_options.add_options(parser)
+
+
+def is_fleet(env_name: str) -> bool:
+    """Whether `env_name` is a fleet (its config has `num_robots`)."""
+    import envs
+
+    return hasattr(envs.default_config(env_name), "num_robots")
 
 
 def env_overrides(args, env_name: str) -> dict:
@@ -91,12 +109,14 @@ def _rollout_fn(env, num_envs: int, num_steps: int, devices):
     import jax.numpy as jnp
 
     step = jax.vmap(env.step)
+    # A fleet takes one action per robot: [N, K].
+    shape = (num_envs, *((env.num_robots,) if hasattr(env, "num_robots") else ()))
 
     def rollout(states, key):
         def body(carry, t):
             states = carry
             actions = jax.random.randint(
-                jax.random.fold_in(key, t), (num_envs,), 0, env.action_size, dtype=jnp.int32
+                jax.random.fold_in(key, t), shape, 0, env.action_size, dtype=jnp.int32
             )
             states = step(states, actions)
             # Reduce inside the scan: per-step outputs would grow with steps x envs.
@@ -153,7 +173,11 @@ def _measure(env_name: str, mode, num_envs: int, args, all_devices) -> dict:
     from experiments.bench.timing import time_call
 
     overrides = env_overrides(args, env_name)
-    env = envs.make(env_name, **({"mode": mode} if mode else {}), **overrides)
+    fleet = is_fleet(env_name)
+    num_robots = getattr(args, "num_robots", 0)
+    sized = {"num_robots": num_robots} if fleet and num_robots else {}
+    env = envs.make(env_name, **({"mode": mode} if mode else {}), **overrides, **sized)
+    robots = env.num_robots if fleet else 1
     devices = all_devices if num_envs % len(all_devices) == 0 else all_devices[:1]
     rollout, shard = _rollout_fn(env, num_envs, args.steps, devices)
     keys = jax.random.split(jax.random.key(args.seed), num_envs)
@@ -176,7 +200,7 @@ def _measure(env_name: str, mode, num_envs: int, args, all_devices) -> dict:
     call()
     cpu_s = time.process_time() - cpu_start
     peer = None
-    if not env_name.startswith("grid") and not args.no_peer and not overrides:
+    if not env_name.startswith("grid") and not args.no_peer and not overrides and not fleet:
         from experiments.bench.mjx_peer import peer_steps_per_second
 
         peer = peer_steps_per_second(env_name, mode, num_envs, num_steps=10, threads=2)
@@ -189,6 +213,8 @@ def _measure(env_name: str, mode, num_envs: int, args, all_devices) -> dict:
         "steps_per_call": args.steps,
         "first_call_s": compile_s,
         "env_steps_per_s": num_envs * args.steps / timing["median_s"],
+        "robots": robots,
+        "robot_steps_per_s": robots * num_envs * args.steps / timing["median_s"],
         "cpu_s_per_call": cpu_s,
         "env_steps_per_cpu_s": num_envs * args.steps / cpu_s,
         **timing,
@@ -235,18 +261,20 @@ def run(args) -> dict:
                     "mode": base["mode"],
                     "num_envs": base["num_envs"],
                     "env_steps_per_s": row["env_steps_per_s"] / base["env_steps_per_s"],
+                    "robot_steps_per_s": row["robot_steps_per_s"] / base["robot_steps_per_s"],
                     "env_steps_per_cpu_s": row["env_steps_per_cpu_s"] / base["env_steps_per_cpu_s"],
                 }
             )
     print(f"ratio to {names[0]}, measured back to back in this call")
     print_table(
-        ["env", "mode", "N", "env-steps/s ratio", "per CPU-s ratio"],
+        ["env", "mode", "N", "env-steps/s ratio", "robot-steps/s ratio", "per CPU-s ratio"],
         [
             [
                 r["env"],
                 r["mode"] or "-",
                 r["num_envs"],
                 r["env_steps_per_s"],
+                r["robot_steps_per_s"],
                 r["env_steps_per_cpu_s"],
             ]
             for r in ratios
@@ -271,13 +299,15 @@ def _report(name: str, results: list[dict], modes, args) -> dict:
                 r["median_s"],
                 r["first_call_s"],
                 r["env_steps_per_s"],
+                r["robots"],
+                r["robot_steps_per_s"],
                 r["env_steps_per_cpu_s"],
                 peer_sps,
                 r["env_steps_per_s"] / peer_sps if r["peer"] else float("nan"),
             ]
         )
     gym_rows = []
-    if args.gym_steps > 0 and not env_overrides(args, name):
+    if args.gym_steps > 0 and not env_overrides(args, name) and not is_fleet(name):
         for mode in modes:
             sps = gym_steps_per_second(name, mode, args.gym_steps, args.seed)
             best = max(r["env_steps_per_s"] for r in results if r["mode"] == mode)
@@ -294,6 +324,8 @@ def _report(name: str, results: list[dict], modes, args) -> dict:
             "median s",
             "first call s",
             "env-steps/s",
+            "robots",
+            "robot-steps/s",
             "per CPU-s",
             "C peer steps/s",
             "ours / peer",
