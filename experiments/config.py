@@ -183,6 +183,11 @@ class ExperimentConfig:
             raise ValueError(f"unknown robot options {sorted(unknown)}")
         if self.env not in envs.list_envs():
             raise ValueError(f"unknown env {self.env!r}; registered: {', '.join(envs.list_envs())}")
+        if hasattr(envs.default_config(self.env), "num_robots"):
+            raise ValueError(
+                f"env {self.env!r} is a fleet, which no agent trains yet (docs/fleet.md); "
+                f"measure it with python -m experiments.bench env --env {self.env}"
+            )
         agent_options.learner_options(self)
         if self.sweep:
             sweep_grid(self)

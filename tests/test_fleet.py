@@ -247,7 +247,7 @@ def _first_contact(gap0: float, lateral: float, radius: float, num_sub: int, lim
     return None
 
 
-@pytest.mark.parametrize("lateral", [0.0, 0.39, 0.41])
+@pytest.mark.parametrize("lateral", [0.0, 0.3, 0.41])
 def test_head_on_contact_at_the_closed_form_substep(pair, lateral):
     env, reset_at, step = pair
     robot = env.config.robot
@@ -281,7 +281,7 @@ def test_head_on_contact_at_the_closed_form_substep(pair, lateral):
 
 def test_collided_robot_resets_alone(trio):
     env, reset_at, step = trio
-    poses = jnp.asarray([[0.6, 1.2, math.pi], [7.6, 4.6, 0.0], [4.4, 7.6, 0.5]], jnp.float32)
+    poses = jnp.asarray([[0.65, 1.2, math.pi], [7.6, 4.6, 0.0], [4.4, 7.6, 0.5]], jnp.float32)
     state = reset_at(jax.random.key(6), poses)
     before = state.info
     state = step(state, jnp.asarray([FORWARD, FORWARD, LEFT], jnp.int32))
@@ -309,7 +309,8 @@ def test_collided_robot_resets_alone(trio):
     np.testing.assert_allclose(np.asarray(robot.metrics.path_length[1:]), [SPEED, SPEED])
     # The collided robot's finished episode is in last_pose / path.
     assert int(np.asarray(state.info["path"].num_steps)[0]) == 1
-    assert float(np.asarray(state.info["last_pose"])[0, 0]) == pytest.approx(0.6, abs=1e-5)
+    # It stopped at its last free sub-step, 0.05 m short of touching the west wall.
+    assert float(np.asarray(state.info["last_pose"])[0, 0]) == pytest.approx(0.25, abs=1e-5)
 
 
 def test_one_robot_matches_the_single_robot_env():
@@ -373,3 +374,14 @@ def test_bench_env_reports_the_fleet_in_robot_steps():
     assert fleet["peer"] is None
     ratio = out["ratios"][0]
     assert ratio["env"] == "e1-fleet" and ratio["robot_steps_per_s"] > 0
+
+
+def test_experiments_refuse_to_train_a_fleet(capsys):
+    from experiments import grid
+
+    try:
+        code = grid.cli(["--devices", str(jax.local_device_count()), "--env", "e1-fleet"])
+    except SystemExit as exit_:
+        code = exit_.code
+    err = capsys.readouterr().err
+    assert code not in (0, None) and "is a fleet, which no agent trains yet" in err

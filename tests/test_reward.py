@@ -243,6 +243,8 @@ def path_and_circles(env, tour_plan):
 # Scenes that draw a new layout every episode have no one start, target and plan to
 # replay; they step through the same scene code and reward as E1 (checked below).
 PER_EPISODE_LAYOUTS = ("scene-random", "scene-random-movers")
+# Fleets step K robots at once (tests/test_fleet.py); their reward is the scene's.
+FLEETS = ("e1-fleet",)
 
 
 def test_per_episode_layout_scenes_share_e1s_reward():
@@ -255,7 +257,9 @@ def test_per_episode_layout_scenes_share_e1s_reward():
         assert env.config.reward == envs.default_config("e1").reward, name
 
 
-@pytest.mark.parametrize("name", [n for n in envs.list_envs() if n not in PER_EPISODE_LAYOUTS])
+@pytest.mark.parametrize(
+    "name", [n for n in envs.list_envs() if n not in PER_EPISODE_LAYOUTS + FLEETS]
+)
 def test_planned_path_beats_circling_and_every_never_reaching_policy(name, tour_plan):
     env = build(name)
     reward = env.config.reward

@@ -9,8 +9,11 @@
 - ``envs.mjx.transitions``: the kinematic and the dynamic (``mjx.step``) transitions;
 - ``envs.mjx.env``: ``MjxSceneEnv``, the brax env composing those four (``make_env``
   for the registry).
+- ``envs.mjx.fleet_config``, ``fleet_geometry``, ``fleet``: K robots on one scene
+  (``FleetConfig``; ray–disc ranges and simultaneous sub-step contacts; ``FleetEnv``,
+  ``MjxSceneEnv`` with a leading robot axis).
 
-``config <- mjcf <- geometry <- scene <- tasks, movers, transitions <- env``; the
+``config <- mjcf <- geometry <- scene <- tasks, movers, transitions <- env <- fleet``; the
 pictures and the HTML viewer are in ``envs/render.py``. This package imports none of
 them, so that importing one module loads only what it needs.
 """
