@@ -374,6 +374,7 @@ def test_bench_env_reports_the_fleet_in_robot_steps():
     assert fleet["peer"] is None
     ratio = out["ratios"][0]
     assert ratio["env"] == "e1-fleet" and ratio["robot_steps_per_s"] > 0
+    assert fleet["robot_steps_per_cpu_s"] == pytest.approx(2 * fleet["env_steps_per_cpu_s"])
 
 
 def test_experiments_refuse_to_train_a_fleet(capsys):

@@ -217,6 +217,7 @@ def _measure(env_name: str, mode, num_envs: int, args, all_devices) -> dict:
         "robot_steps_per_s": robots * num_envs * args.steps / timing["median_s"],
         "cpu_s_per_call": cpu_s,
         "env_steps_per_cpu_s": num_envs * args.steps / cpu_s,
+        "robot_steps_per_cpu_s": robots * num_envs * args.steps / cpu_s,
         **timing,
     }
 
@@ -263,11 +264,22 @@ def run(args) -> dict:
                     "env_steps_per_s": row["env_steps_per_s"] / base["env_steps_per_s"],
                     "robot_steps_per_s": row["robot_steps_per_s"] / base["robot_steps_per_s"],
                     "env_steps_per_cpu_s": row["env_steps_per_cpu_s"] / base["env_steps_per_cpu_s"],
+                    "robot_steps_per_cpu_s": (
+                        row["robot_steps_per_cpu_s"] / base["robot_steps_per_cpu_s"]
+                    ),
                 }
             )
     print(f"ratio to {names[0]}, measured back to back in this call")
     print_table(
-        ["env", "mode", "N", "env-steps/s ratio", "robot-steps/s ratio", "per CPU-s ratio"],
+        [
+            "env",
+            "mode",
+            "N",
+            "env-steps/s ratio",
+            "robot-steps/s ratio",
+            "per CPU-s ratio",
+            "robot-steps per CPU-s ratio",
+        ],
         [
             [
                 r["env"],
@@ -276,6 +288,7 @@ def run(args) -> dict:
                 r["env_steps_per_s"],
                 r["robot_steps_per_s"],
                 r["env_steps_per_cpu_s"],
+                r["robot_steps_per_cpu_s"],
             ]
             for r in ratios
         ],
