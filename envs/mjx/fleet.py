@@ -26,7 +26,9 @@ each robot's finished episode's, as in the single robot's env.
 
 Starts are certified: every start is a point kept ``goal_clearance`` from the scene
 (the tour's points or the free-point table) and ``start_gap`` from every other robot
-(the robots placed before it, in robot order, and those that carry on). Tasks per
+(the robots placed before it, in robot order, and those that carry on); should none
+of the candidate points keep that gap, the one farthest from the others is taken
+(a start that can touch another robot, which then collides at once). Tasks per
 robot: in ``tour``, robot ``k`` tours the layout's points in the cyclic order that
 begins one after ``k`` (robot 0: ``P1 .. P6, S``; robot 1: ``P2 .. S, P1``; ...) and
 starts at the point before its first target, facing that target; robots beyond the
@@ -52,8 +54,8 @@ from envs.mjx.geometry import MoverState, robot_clearance
 from envs.mjx.scene import SceneArrays
 from envs.mjx.tasks import _leg_metrics, fresh_task
 
-# Free points tried for a start that its preferred point cannot take: enough that the
-# whole fleet's starts always find room on the scenes' free-point tables.
+# Free points tried for a start that its preferred point cannot take: with 16 robots
+# most of a scene's free-point table is still open, so a miss of all of them is rare.
 _CANDIDATES = 32
 
 
