@@ -131,9 +131,16 @@ E1 = ExperimentDefaults(
 # 64 envs, among 6 bouncing movers instead of the scene's 2 (encounters are rare with
 # two), with a replay of 2M transitions so that rare encounters stay long enough to be
 # learned from, and a larger batch. A greedy evaluation every 50 chunks (800 000 env
-# steps) records the learning curve (greedy.csv); there is no stop rule. Why these and
-# what they reach: RESULTS.md, "E2".
-E2_LEARNER = (("updates_per_iteration", 4), ("batch_size", 128), ("capacity", 2_000_000))
+# steps) records the learning curve (greedy.csv); there is no stop rule. Adam's rate
+# anneals linearly from 5e-4 to 5e-5 over the budget, so the late updates refine the
+# policy instead of moving it at the early rate. Why these and what they reach:
+# RESULTS.md, "E2".
+E2_LEARNER = (
+    ("updates_per_iteration", 4),
+    ("batch_size", 128),
+    ("capacity", 2_000_000),
+    ("learning_rate_end", 5e-5),
+)
 E2_GREEDY = (("eval_every", 50), ("eval_batch", 32))
 E2 = dataclasses.replace(
     E1,

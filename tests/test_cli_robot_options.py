@@ -322,12 +322,16 @@ def test_algo_all_gives_e1s_learner_to_the_dqn_family_only(tmp_path, monkeypatch
 
 
 def test_learning_rate_end_anneals_over_the_budget_and_is_checked():
-    from experiments.defaults import E2
+    from experiments.defaults import E1, E2
 
-    _, spec = _spec(E2, ["--learning-rate-end", "5e-5", "--total-steps", "640000"])
-    assert (spec.agent.learning_rate, spec.agent.learning_rate_end) == (5e-4, 5e-5)
+    _, spec = _spec(E1, ["--learning-rate-end", "1e-4", "--total-steps", "640000"])
+    assert (spec.agent.learning_rate, spec.agent.learning_rate_end) == (5e-4, 1e-4)
     assert spec.agent.learning_rate_decay_steps == 640_000
-    assert _spec(E2, [])[1].agent.learning_rate_end is None  # a constant rate
+    assert _spec(E1, [])[1].agent.learning_rate_end is None  # a constant rate
+    # E2 anneals to 5e-5 over its whole budget unless told otherwise.
+    default = _spec(E2, [])[1].agent
+    assert (default.learning_rate_end, default.learning_rate_decay_steps) == (5e-5, 12_800_000)
+    assert _spec(E2, ["--learning-rate-end", "1e-4"])[1].agent.learning_rate_end == 1e-4
     for bad in ("0", "-1e-4", "nan"):
         with pytest.raises(ValueError, match="--learning-rate-end"):
             _spec(E2, [f"--learning-rate-end={bad}"])
