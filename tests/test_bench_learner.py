@@ -57,6 +57,7 @@ def test_ceiling_loop_counts_its_matmuls(shape, per_iteration):
     assert flops == per_iteration * 50
 
 
+@pytest.mark.slow
 def test_rows_exist_with_positive_rates_and_ratio_measured_over_ceiling():
     args = _args(env="grid10", hidden_sizes="16,16", updates=16, repeats=2)
     result = learner.measure_rows(args)

@@ -34,6 +34,7 @@ def _stop_after_chunk(monkeypatch, chunk: int, only: str | None = None) -> None:
     monkeypatch.setattr(train, "run", run)
 
 
+@pytest.mark.slow
 def test_resume_alone_continues_with_the_runs_own_options(tmp_path, monkeypatch, capsys):
     # The case: a grid20, 2-seed run resumed with only --resume --out.
     out = tmp_path / "run"

@@ -87,6 +87,7 @@ def test_grid_cli_stops_at_any_moment_and_resumes(moment, tmp_path, monkeypatch,
     assert (out / "summary.md").is_file() and (out / "paths.png").is_file()
 
 
+@pytest.mark.slow
 def test_ablation_signal_in_a_configurations_last_chunk_stops_the_study(
     tmp_path, monkeypatch, capsys
 ):

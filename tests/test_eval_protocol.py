@@ -227,6 +227,7 @@ def test_collision_classes_by_hand():
     assert report.classify_collisions(WallAtFive(), SimpleNamespace(movers=None)) is None
 
 
+@pytest.mark.slow
 def test_a_grid_run_writes_every_evaluation_section(tmp_path):
     """The grid experiment on its defaults (trained on random starts, evaluated on the
     fixed task) adds the random-pairs, noise sections: the path `--quick` skips."""

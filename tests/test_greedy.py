@@ -406,6 +406,7 @@ def test_a_goals_rule_needs_a_hook_with_goals(grid, tmp_path):
         train.run(agent, config, tmp_path, progress=False, greedy_eval=hook)
 
 
+@pytest.mark.slow
 def test_a_grid_run_stops_on_the_training_tasks_batch(tmp_path):
     from experiments import grid as grid_cli
 

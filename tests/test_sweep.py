@@ -158,6 +158,7 @@ def test_gamma_sweep_is_refused_under_the_shaped_reward_only():
     sweep.make_sweep(base, envs.make("grid10", reward="paper"), combos, 1, 0)  # no error
 
 
+@pytest.mark.slow
 def test_cli_sweep_writes_a_directory_per_combination_and_the_table(tmp_path, capsys):
     out = tmp_path / "sweep"
     argv = [

@@ -167,6 +167,7 @@ def _cli(*args, cwd):
 
 
 @pytest.mark.parametrize("experiment", ["experiments.grid", "experiments.e1"])
+@pytest.mark.slow
 def test_quick_run_writes_every_output(tmp_path, experiment):
     out = tmp_path / "run"
     proc = _cli(experiment, "--quick", "--no-progress", "--out", str(out), cwd=tmp_path)
@@ -275,6 +276,7 @@ train.run(agent, config, sys.argv[1], progress=False)
 """
 
 
+@pytest.mark.slow
 def test_kill_9_leaves_a_loadable_checkpoint_and_resume_matches(agent, tmp_path):
     import time
 
