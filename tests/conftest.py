@@ -13,6 +13,7 @@ from __future__ import annotations
 import os
 
 os.environ.setdefault("JAX_DISABLE_MOST_OPTIMIZATIONS", "1")
+OPTIMISATIONS_OFF = os.environ["JAX_DISABLE_MOST_OPTIMIZATIONS"] == "1"
 
 import jax  # noqa: E402
 import pytest  # noqa: E402
@@ -22,9 +23,7 @@ from nddqn_jax.runtime import enable_compilation_cache  # noqa: E402
 enable_compilation_cache()
 jax.config.update("jax_numpy_dtype_promotion", "strict")
 # Also when a plugin imported JAX before this file set the variable.
-jax.config.update(
-    "jax_disable_most_optimizations", os.environ["JAX_DISABLE_MOST_OPTIMIZATIONS"] == "1"
-)
+jax.config.update("jax_disable_most_optimizations", OPTIMISATIONS_OFF)
 
 
 @pytest.fixture
@@ -33,9 +32,7 @@ def full_optimisation():
     that hold bit for bit only between programs compiled that way."""
     jax.config.update("jax_disable_most_optimizations", False)
     yield
-    jax.config.update(
-        "jax_disable_most_optimizations", os.environ["JAX_DISABLE_MOST_OPTIMIZATIONS"] == "1"
-    )
+    jax.config.update("jax_disable_most_optimizations", OPTIMISATIONS_OFF)
 
 
 class TraceCounter:

@@ -33,17 +33,6 @@ def _fleet(num_robots: int, **fields) -> FleetEnv:
     return FleetEnv(FleetConfig(layout=E1, num_robots=num_robots, **fields))
 
 
-class _Counted:
-    """A function that counts its traces (Python side effects run only when tracing)."""
-
-    def __init__(self, fn):
-        self.fn, self.count = fn, 0
-
-    def __call__(self, *args):
-        self.count += 1
-        return self.fn(*args)
-
-
 @pytest.fixture(scope="module")
 def pair():
     """Two robots, jitted ``reset_at`` and ``step`` (one env, no batch)."""
@@ -95,11 +84,10 @@ def test_registry_makes_the_fleet_with_overrides():
 # ---------------------------------------------------------------------------
 
 
-def test_shapes_under_jit_and_vmap_no_nan():
+def test_shapes_under_jit_and_vmap_no_nan(trace_counter):
     env = _fleet(3, task="random-goals")
     num_envs, num = 4, 3
-    counted = _Counted(jax.vmap(env.step))
-    step = jax.jit(counted)
+    step, counted = trace_counter(jax.vmap(env.step))
     state = jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.key(0), num_envs))
     rng = np.random.default_rng(1)
     dones = 0.0

@@ -22,11 +22,6 @@ from nddqn_jax import networks
 from nddqn_jax.presets import PRESETS, SWITCH_NAMES
 
 
-def _number(value) -> bool:
-    """A real number; a bool is refused (True would read as a weight of 1)."""
-    return isinstance(value, int | float) and not isinstance(value, bool)
-
-
 @dataclasses.dataclass(frozen=True)
 class DQNConfig:
     """Hyper-parameters of the DQN family; defaults are NDDQN (docs/training.md).
@@ -113,11 +108,11 @@ class DQNConfig:
 
     def _check_teacher(self) -> None:
         v.check(
-            _number(self.teacher_weight) and self.teacher_weight >= 0,
+            v.is_number(self.teacher_weight) and self.teacher_weight >= 0,
             f"teacher_weight must be a number >= 0, got {self.teacher_weight!r}",
         )
         v.check(
-            _number(self.teacher_margin) and self.teacher_margin >= 0,
+            v.is_number(self.teacher_margin) and self.teacher_margin >= 0,
             f"teacher_margin must be a number >= 0, got {self.teacher_margin!r}",
         )
         for name in ("teacher_envs", "teacher_horizon", "teacher_batch", "teacher_capacity"):
