@@ -500,6 +500,16 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+def _switch(text: str) -> bool:
+    """`1/on/true` -> True, `0/off/false` -> False; ValueError otherwise."""
+    value = text.strip().lower()
+    if value in ("1", "on", "true"):
+        return True
+    if value in ("0", "off", "false"):
+        return False
+    raise ValueError(text)
+
+
 def shield_spec(text: str | None) -> dict[str, Any] | None:
     """`--shield`'s ShieldConfig fields (None without it); ValueError in one line."""
     from nddqn_jax.shield import ShieldConfig
@@ -516,12 +526,13 @@ def shield_spec(text: str | None) -> dict[str, Any] | None:
                     f"--shield: {part!r} is not one of {', '.join(f'{n}=' for n in names)}"
                 )
             kind = int if key.strip() in ("depth", "num_points") else float
+            if key.strip() == "track":
+                kind = _switch
             try:
                 fields[key.strip()] = kind(value)
             except ValueError:
-                raise ValueError(
-                    f"--shield: {key.strip()} must be a number, got {value!r}"
-                ) from None
+                what = "0 or 1 (off or on)" if kind is _switch else "a number"
+                raise ValueError(f"--shield: {key.strip()} must be {what}, got {value!r}") from None
     return ShieldConfig(**fields).to_dict()
 
 

@@ -43,6 +43,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="m/s at which an observed point may approach (default 0.4)")  # fmt: skip
     p.add_argument("--depth", type=int, nargs="+", default=[1], metavar="D",
                    help="actions per predicted sequence (default 1)")  # fmt: skip
+    p.add_argument("--track", nargs="+", choices=("off", "on"), default=["off"],
+                   help="estimate each hit's velocity from the previous scan "
+                   "(docs/safety.md; 'off on' gives a row of each; default off)")  # fmt: skip
     p.add_argument("--points", type=int, default=8, help="samples along each arc (default 8)")
     p.add_argument("--episodes", type=int, default=None,
                    help="main-task episodes per seed (default: the run's own)")  # fmt: skip
@@ -60,10 +63,19 @@ def shield_configs(args) -> list:
     """One `ShieldConfig` per combination of the given values (checked)."""
     from nddqn_jax.shield import ShieldConfig
 
-    combos = itertools.product(args.depth, args.horizon, args.margin, args.obstacle_speed)
+    combos = itertools.product(
+        args.track, args.depth, args.horizon, args.margin, args.obstacle_speed
+    )
     return [
-        ShieldConfig(horizon=h, num_points=args.points, margin=m, obstacle_speed=v, depth=d)
-        for d, h, m, v in combos
+        ShieldConfig(
+            horizon=h,
+            num_points=args.points,
+            margin=m,
+            obstacle_speed=v,
+            depth=d,
+            track=track == "on",
+        )  # fmt: skip
+        for track, d, h, m, v in combos
     ]
 
 
@@ -141,6 +153,10 @@ def evaluate_run(
         for cfg in [None, *configs]:
             if cfg is None:
                 evaluate = make_evaluate(env, agent.greedy_action, count, limit)
+            elif cfg.track:
+                tables = shield_layer.make_tables(robot, cfg)
+                policy = shield_layer.make_tracking_policy(agent.action_values, tables)
+                evaluate = make_evaluate(env, policy, count, limit)
             else:
                 tables = shield_layer.make_tables(robot, cfg)
                 act, overridden = shield_layer.make_policy_fns(agent.action_values, tables)
@@ -153,6 +169,12 @@ def evaluate_run(
     return run_dir, config, out
 
 
+def _track(shield: dict) -> str:
+    if not shield:
+        return ""
+    return "on" if shield.get("track") else "off"
+
+
 def _interval(low_high) -> str:
     return f"[{low_high[0]:.3f}, {low_high[1]:.3f}]"
 
@@ -163,17 +185,17 @@ def markdown(run_dir: Path, tables: dict[str, list]) -> str:
         lines += [
             f"## {task}",
             "",
-            "| policy | depth | horizon s | margin m | obstacle m/s | per episode [95 %] "
-            "| per leg [95 %] | static | mover seen | mover unseen | time-outs "
-            "| overridden steps |",
-            "|---|---|---|---|---|---|---|---|---|---|---|---|",
+            "| policy | track | depth | horizon s | margin m | obstacle m/s "
+            "| per episode [95 %] | per leg [95 %] | static | mover seen | mover unseen "
+            "| time-outs | overridden steps |",
+            "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
         ]
         for r in rows:
             s = r["shield"] or {}
             c = r["collisions"]
             share = "" if r["override_share"] is None else f"{r['override_share']:.3f}"
             lines.append(
-                f"| {r['name']} | {s.get('depth', '')} | {s.get('horizon', '')} | "
+                f"| {r['name']} | {_track(s)} | {s.get('depth', '')} | {s.get('horizon', '')} | "
                 f"{s.get('margin', '')} | "
                 f"{s.get('obstacle_speed', '')} | "
                 f"{r['successes'] / r['episodes']:.3f} {_interval(r['success_wilson95'])} | "

@@ -53,6 +53,16 @@ class EvalResult(NamedTuple):
     overrides: Any = None
 
 
+class MemoryPolicy(NamedTuple):
+    """A policy that keeps a memory between steps (a tracking safety layer,
+    `nddqn_jax.shield.make_tracking_policy`), for `make_evaluate` in place of a plain
+    `policy_fn`: ``init(num_episodes) -> memory`` and
+    ``act(params, obs [N, O], memory) -> (action [N] i32, overridden [N] bool, memory)``."""
+
+    init: Callable[[int], Any]
+    act: Callable[[Any, jax.Array, Any], tuple[jax.Array, jax.Array, Any]]
+
+
 def noisy_observation(
     obs: jax.Array,
     key: jax.Array,
@@ -115,12 +125,19 @@ def make_evaluate(
     same results, slower: the baseline of `python -m experiments.bench eval`).
     `override_fn(params, obs [N, O]) -> [N] bool`: whether the acting policy overrode
     its network at that observation (a safety layer); counted per episode into
-    `EvalResult.overrides`.
+    `EvalResult.overrides`. A `MemoryPolicy` as `policy_fn` carries its memory through
+    the episode and reports its own overrides (`override_fn` must then be None).
     """
     if num_episodes < 1:
         raise ValueError(f"num_episodes must be >= 1, got {num_episodes}")
     if max_steps < 1:
         raise ValueError(f"max_steps must be >= 1, got {max_steps}")
+    with_memory = isinstance(policy_fn, MemoryPolicy)
+    if with_memory and override_fn is not None:
+        raise ValueError("a MemoryPolicy reports its own overrides: override_fn must be None")
+    if with_memory and sees_state:
+        raise ValueError("a MemoryPolicy acts on observations: sees_state must be False")
+    counts_overrides = with_memory or override_fn is not None
     env_reset = jax.vmap(env.reset if reset_fn is None else reset_fn)
     alt_env_reset = None if alt_reset_fn is None else jax.vmap(alt_reset_fn)
     env_step = jax.vmap(env.step)
@@ -172,6 +189,7 @@ def make_evaluate(
             path0,
             jnp.zeros((num_episodes,), jnp.int32),  # legs reached
             jnp.zeros((num_episodes,), jnp.int32),  # steps overridden
+            policy_fn.init(num_episodes) if with_memory else (),  # the policy's memory
         )
         movers0 = movers_of(state)
         shortest = state.info.get("shortest")
@@ -183,14 +201,18 @@ def make_evaluate(
             target = state.info["task"].target
 
         def step(carry, step_key):
-            state, finished, ret, length, outcome, path, legs, overrides = carry
+            state, finished, ret, length, outcome, path, legs, overrides, memory = carry
             movers_tm1 = movers_of(state)
             seen = state if sees_state else observe(state.obs, step_key, range_noise_std)
-            state = env_step(state, policy_fn(params, seen))
+            if with_memory:
+                action, overridden, memory = policy_fn.act(params, seen, memory)
+            else:
+                action = policy_fn(params, seen)
+                overridden = None if override_fn is None else override_fn(params, seen)
+            state = env_step(state, action)
             running = ~finished
-            if override_fn is not None:
-                overridden = override_fn(params, seen) & running
-                overrides = overrides + overridden.astype(jnp.int32)
+            if overridden is not None:
+                overrides = overrides + (overridden & running).astype(jnp.int32)
             ret = ret + jnp.where(running, task_reward(state.reward, state.metrics), 0.0)
             length = length + running.astype(jnp.int32)
             ends = running & (state.done > 0)
@@ -204,7 +226,7 @@ def make_evaluate(
             if movers0 is not None:
                 movers = jnp.where(ends[:, None, None], movers_tm1, movers_of(state))
                 movers = jnp.where(running[:, None, None], movers, jnp.nan)
-            carry = (state, finished | ends, ret, length, outcome, path, legs, overrides)
+            carry = (state, finished | ends, ret, length, outcome, path, legs, overrides, memory)
             return carry, pose, movers
 
         # The loop ends once every episode has finished (or after max_steps): the steps
@@ -234,7 +256,7 @@ def make_evaluate(
 
         loop0 = (jnp.zeros((), jnp.int32), carry0, poses0, movers_buf0)
         _, carry, poses, movers = jax.lax.while_loop(unfinished, body, loop0)
-        _, _, ret, length, outcome, path, legs, overrides = carry
+        _, _, ret, length, outcome, path, legs, overrides, _ = carry
         return EvalResult(
             ret,
             length,
@@ -246,7 +268,7 @@ def make_evaluate(
             shortest,
             target,
             layout,
-            overrides if override_fn is not None else None,
+            overrides if counts_overrides else None,
         )
 
     return evaluate

@@ -45,6 +45,7 @@ from typing import Any
 
 import numpy as np
 
+from nddqn_jax import scan_motion
 from nddqn_jax import shield as shield_layer
 
 FORMAT_NAME = "nddqn-jax-policy"
@@ -137,6 +138,7 @@ class Policy:
         self.metadata["network"] = {**meta.get("network", {}), **self._network()}
         self._check_metadata()
         self.shield_tables = _shield_tables(self.metadata)
+        self._scan_memory = None  # a tracking safety layer's previous scan (`act`)
 
     def _check_metadata(self) -> None:
         obs = self.metadata.get("observation", {})
@@ -195,15 +197,28 @@ class Policy:
     def act(self, obs):
         """The greedy action: `obs [O]` -> int, `obs [N, O]` -> `[N]` int64. With a
         safety layer (`metadata["shield"]`, `nddqn_jax.shield`) the greedy action among
-        those it allows."""
+        those it allows. A tracking layer (`track`) remembers this call's scan and action
+        for the next call: call `reset()` when an episode starts (a call with another
+        batch shape starts afresh too)."""
         x = self._input(obs)
         q = self.q_values(x)
-        if self.shield_tables is None:
+        tables = self.shield_tables
+        if tables is None:
             action = np.argmax(q, axis=-1)
+        elif tables.track:
+            memory = self._scan_memory
+            if memory is None or memory.action.shape != x.shape[:-1]:
+                memory = scan_motion.empty_memory(x.shape[:-1], tables.num_sensors)
+            action, _ = shield_layer.shielded_action(q, x, tables, np, memory)
+            self._scan_memory = shield_layer.remember(x, action, tables)
         else:
-            action, _ = shield_layer.shielded_action(q, x, self.shield_tables)
+            action, _ = shield_layer.shielded_action(q, x, tables)
         action = np.asarray(action).astype(np.int64)
         return int(action) if action.ndim == 0 else action
+
+    def reset(self) -> None:
+        """Forget a tracking safety layer's previous scan (a new episode starts)."""
+        self._scan_memory = None
 
     __call__ = act
 
@@ -337,9 +352,16 @@ class Policy:
 
 
 def to_onnx(policy: Policy):
-    """The policy as an `onnx.ModelProto` (module docstring), checked by `onnx.checker`."""
+    """The policy as an `onnx.ModelProto` (module docstring), checked by `onnx.checker`.
+    PolicyError for a tracking safety layer, which needs a memory a graph lacks."""
     import onnx
     from onnx import TensorProto, helper, numpy_helper
+
+    if policy.shield_tables is not None and policy.shield_tables.track:
+        raise PolicyError(
+            "a tracking safety layer (shield track=1) keeps the previous scan between "
+            "calls, which an ONNX graph cannot; export to .npz (numpy) instead"
+        )
 
     nodes, inits = [], []
     x = INPUT_NAME

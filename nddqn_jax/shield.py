@@ -25,6 +25,17 @@ The same arithmetic runs in JAX (training and evaluation, ``clearance(..., xp=jn
 in numpy (``nddqn_jax.export.Policy``, no JAX) and as ONNX nodes (``onnx_nodes``), so an
 exported policy takes the same actions as the evaluated one (tests/test_shield.py).
 This module imports numpy only; the caller passes ``jax.numpy`` as ``xp``.
+
+**Tracking** (``ShieldConfig.track``). From one scan a wall and a capsule look alike,
+so the worst case above must be assumed of every hit, walls included. With ``track``
+the layer keeps the previous scan and the action held since (``scan_motion.ScanMemory``)
+and estimates each hit's velocity from the two scans (`nddqn_jax.scan_motion`). A
+matched hit is predicted along its own velocity, ``p_j + v_j t_k``, with an allowance
+that grows at ``track_spread`` m/s for the estimate's error; an unmatched one (it came
+into view, or the episode's first step) keeps the worst case ``obstacle_speed``. The
+memory makes the layer stateful: `make_tracking_policy` for jitted evaluation,
+``nddqn_jax.export.Policy`` keeps it per call sequence in numpy. ONNX graphs hold no
+memory, so a tracking layer is not exported to ONNX.
 """
 
 from __future__ import annotations
@@ -34,6 +45,8 @@ import math
 from typing import Any, NamedTuple
 
 import numpy as np
+
+from nddqn_jax import scan_motion
 
 # Clearance of an action when no beam returned anything (metres): larger than any
 # clearance a hit could give, so the policy's own choice stands.
@@ -52,6 +65,11 @@ class ShieldConfig:
       margin: metres of clearance an action must keep to be allowed.
       obstacle_speed: m/s at which a hit point may approach the robot.
       depth: actions per predicted sequence (1: the action alone).
+      track: estimate each hit's velocity from the previous scan (module docstring).
+      track_gate: metres beyond ``obstacle_speed * interval`` within which a hit
+        matches the previous scan.
+      track_link: neighbouring hits closer than this (metres) are one surface.
+      track_spread: m/s at which a matched hit's allowance grows (the estimate's error).
     """
 
     horizon: float = 1.0
@@ -59,6 +77,10 @@ class ShieldConfig:
     margin: float = 0.05
     obstacle_speed: float = 0.4
     depth: int = 1
+    track: bool = False
+    track_gate: float = 0.2
+    track_link: float = 0.8
+    track_spread: float = 0.1
 
     def __post_init__(self):
         checks = (
@@ -82,6 +104,19 @@ class ShieldConfig:
                 isinstance(self.depth, int) and 1 <= self.depth <= 4,
                 f"depth must be an int in 1..4, got {self.depth!r}",
             ),
+            (isinstance(self.track, bool), f"track must be a bool, got {self.track!r}"),
+            (
+                math.isfinite(self.track_gate) and self.track_gate >= 0,
+                f"track_gate must be >= 0 m, got {self.track_gate}",
+            ),
+            (
+                math.isfinite(self.track_link) and self.track_link > 0,
+                f"track_link must be > 0 m, got {self.track_link}",
+            ),
+            (
+                math.isfinite(self.track_spread) and self.track_spread >= 0,
+                f"track_spread must be >= 0 m/s, got {self.track_spread}",
+            ),
         )
         for ok, message in checks:
             if not ok:
@@ -98,7 +133,10 @@ class ShieldTables(NamedTuple):
     the predicted positions of each of the ``Q = A^D`` action sequences (first action
     slowest: sequence ``q`` starts with action ``q // A^(D-1)``); allowance: ``[D K]``
     ``radius + obstacle_speed * t_k``; max_range: metres; margin: metres; num_actions:
-    ``A``.
+    ``A``. The tracking mode's fields: times ``[D K]`` ``t_k``; radius; obstacle_speed;
+    interval (the robot's action duration, s); step_shift ``[A, 2]`` and step_turn
+    ``[A]`` (one interval's motion, `scan_motion.step_motion`); track; gate (metres, the
+    whole match distance); link; spread.
     """
 
     dirs: np.ndarray
@@ -107,6 +145,16 @@ class ShieldTables(NamedTuple):
     max_range: float
     margin: float
     num_actions: int
+    times: np.ndarray | None = None
+    radius: float = 0.0
+    obstacle_speed: float = 0.0
+    interval: float = 1.0
+    step_shift: np.ndarray | None = None
+    step_turn: np.ndarray | None = None
+    track: bool = False
+    gate: float = 0.0
+    link: float = 0.0
+    spread: float = 0.0
 
     @property
     def num_sensors(self) -> int:
@@ -156,12 +204,15 @@ def sequence_points(speeds, omegas, horizon: float, num_points: int, depth: int)
 
 def make_tables(robot, config: ShieldConfig) -> ShieldTables:
     """The tables of ``robot`` (anything with ``sensor_angles``, ``max_range``,
-    ``radius``, ``action_speeds`` and ``omegas``: an ``envs.robot.RobotConfig``, or the
-    same fields from an exported policy's metadata) under ``config``."""
+    ``radius``, ``action_speeds``, ``omegas`` and ``action_duration``: an
+    ``envs.robot.RobotConfig``, or the same fields from an exported policy's metadata)
+    under ``config``."""
     angles = np.asarray(robot.sensor_angles, np.float64)
     points, times = sequence_points(
         robot.action_speeds, robot.omegas, config.horizon, config.num_points, config.depth
     )
+    interval = float(robot.action_duration)
+    shift, turn = scan_motion.step_motion(robot.action_speeds, robot.omegas, interval)
     return ShieldTables(
         dirs=np.stack([np.cos(angles), np.sin(angles)], axis=-1).astype(np.float32),
         arc=points.astype(np.float32),
@@ -169,16 +220,55 @@ def make_tables(robot, config: ShieldConfig) -> ShieldTables:
         max_range=float(robot.max_range),
         margin=float(config.margin),
         num_actions=len(robot.omegas),
+        times=times.astype(np.float32),
+        radius=float(robot.radius),
+        obstacle_speed=float(config.obstacle_speed),
+        interval=interval,
+        step_shift=shift,
+        step_turn=turn,
+        track=bool(config.track),
+        gate=float(config.obstacle_speed * interval + config.track_gate),
+        link=float(config.track_link),
+        spread=float(config.track_spread),
     )
 
 
-def clearance(obs, tables: ShieldTables, xp=np):
+def hit_motion(obs, memory: scan_motion.ScanMemory, tables: ShieldTables, xp=np):
+    """``(velocity [..., S, 2], matched [..., S])`` of the current hits, from the scan
+    and action in ``memory`` (`scan_motion.hit_velocities`)."""
+    return scan_motion.hit_velocities(
+        obs[..., : tables.num_sensors],
+        memory,
+        dirs=tables.dirs,
+        max_range=tables.max_range,
+        step_shift=tables.step_shift,
+        step_turn=tables.step_turn,
+        interval=tables.interval,
+        max_speed=tables.obstacle_speed,
+        gate=tables.gate,
+        link=tables.link,
+        xp=xp,
+    )
+
+
+def clearance(obs, tables: ShieldTables, xp=np, memory: scan_motion.ScanMemory | None = None):
     """``obs [..., O]`` -> ``[..., A]`` float32 predicted clearance of each action: the
-    best over the sequences it starts (metres; ``NO_HIT`` where no beam returned)."""
+    best over the sequences it starts (metres; ``NO_HIT`` where no beam returned).
+    With ``memory`` (a tracking layer) each matched hit moves along its estimated
+    velocity (module docstring)."""
     ranges = obs[..., : tables.num_sensors]  # [..., S] in [0, 1]
     hits = (ranges * tables.max_range)[..., :, None] * xp.asarray(tables.dirs)  # [..., S, 2]
-    diff = xp.asarray(tables.arc)[:, :, None, :] - hits[..., None, None, :, :]  # [..., Q, T, S, 2]
-    dist = xp.sqrt(xp.sum(diff * diff, axis=-1)) - xp.asarray(tables.allowance)[:, None]
+    if memory is None:
+        diff = xp.asarray(tables.arc)[:, :, None, :] - hits[..., None, None, :, :]
+        dist = xp.sqrt(xp.sum(diff * diff, axis=-1)) - xp.asarray(tables.allowance)[:, None]
+    else:
+        velocity, matched = hit_motion(obs, memory, tables, xp)
+        times = xp.asarray(tables.times)  # [T]
+        moved = hits[..., None, :, :] + velocity[..., None, :, :] * times[:, None, None]
+        diff = xp.asarray(tables.arc)[:, :, None, :] - moved[..., None, :, :, :]
+        speed = xp.where(matched, tables.spread, tables.obstacle_speed)  # [..., S]
+        allowance = tables.radius + speed[..., None, :] * times[:, None]  # [..., T, S]
+        dist = xp.sqrt(xp.sum(diff * diff, axis=-1)) - allowance[..., None, :, :]
     seen = (ranges < NO_RETURN)[..., None, None, :]
     dist = xp.where(seen, dist, xp.asarray(NO_HIT, dist.dtype))
     per_sequence = xp.min(dist, axis=(-2, -1))  # [..., Q]
@@ -198,9 +288,16 @@ def select(q_values, clear, margin: float, xp=np):
     return action, action != xp.argmax(q_values, axis=-1).astype(xp.int32)
 
 
-def shielded_action(q_values, obs, tables: ShieldTables, xp=np):
+def shielded_action(q_values, obs, tables: ShieldTables, xp=np, memory=None):
     """``select(q_values, clearance(obs))``: ``(action, overridden)``."""
-    return select(q_values, clearance(obs, tables, xp), tables.margin, xp)
+    return select(q_values, clearance(obs, tables, xp, memory), tables.margin, xp)
+
+
+def remember(obs, action, tables: ShieldTables, xp=np) -> scan_motion.ScanMemory:
+    """The memory after acting ``action [...]`` on ``obs [..., O]``."""
+    action = xp.asarray(action).astype(xp.int32)
+    valid = xp.ones(action.shape, bool)
+    return scan_motion.ScanMemory(obs[..., : tables.num_sensors], action, valid)
 
 
 def make_policy_fns(values_fn, tables: ShieldTables):
@@ -218,6 +315,23 @@ def make_policy_fns(values_fn, tables: ShieldTables):
     return act, overridden
 
 
+def make_tracking_policy(values_fn, tables: ShieldTables):
+    """The tracking layer over ``values_fn(params, obs) [..., A]`` as an
+    `nddqn_jax.evaluate.MemoryPolicy` (its memory: `scan_motion.ScanMemory`)."""
+    import jax.numpy as jnp
+
+    from nddqn_jax.evaluate import MemoryPolicy
+
+    def init(num: int):
+        return scan_motion.empty_memory((num,), tables.num_sensors, jnp)
+
+    def act(params, obs, memory):
+        action, overridden = shielded_action(values_fn(params, obs), obs, tables, jnp, memory)
+        return action, overridden, remember(obs, action, tables, jnp)
+
+    return MemoryPolicy(init, act)
+
+
 class RobotDescription(NamedTuple):
     """The robot fields ``make_tables`` reads, rebuilt from an exported policy's
     metadata (``description_from_metadata``)."""
@@ -227,6 +341,7 @@ class RobotDescription(NamedTuple):
     radius: float
     action_speeds: tuple[float, ...]
     omegas: tuple[float, ...]
+    action_duration: float = 1.0
 
 
 def description_from_metadata(metadata: dict[str, Any]) -> RobotDescription:
@@ -238,14 +353,21 @@ def description_from_metadata(metadata: dict[str, Any]) -> RobotDescription:
         radius=float(robot["radius"]),
         action_speeds=tuple(float(a["v"]) for a in actions),
         omegas=tuple(float(a["omega"]) for a in actions),
+        action_duration=float(metadata.get("command", {}).get("hold_s", 1.0)),
     )
 
 
 def onnx_nodes(tables: ShieldTables, obs: str, q_values: str, action: str):
     """``(nodes, initializers)`` that compute ``shielded_action`` in an ONNX graph
     (opset 17) from tensors ``obs [N, O]`` and ``q_values [N, A]`` into ``action [N]``
-    int64."""
+    int64. ValueError for a tracking layer: a graph keeps no previous scan."""
     from onnx import helper, numpy_helper
+
+    if tables.track:
+        raise ValueError(
+            "a tracking safety layer (track=True) needs the previous scan, which an ONNX "
+            "graph does not keep; export it to numpy (.npz) instead"
+        )
 
     def const(name, value, dtype=np.float32):
         return numpy_helper.from_array(np.asarray(value, dtype), f"shield_{name}")

@@ -48,3 +48,19 @@ def test_teacher_rows_and_options_reach_the_worker():
         assert flag in passed
     assert passed[passed.index("--rays") + 1] == "7" and "--range-rate" in passed
     assert bench_train._passed_on(_args(["--no-range-rate"]))[-1] == "--no-range-rate"
+
+
+def test_learning_rate_end_rows_and_their_option():
+    """`--learning-rate-ends none,1e-5` gives a constant-rate row and an annealed one from
+    one worker, and reaches the worker's command line; a bad value is refused."""
+    args = _args(
+        ["--env", "grid10", "--seeds", "1", "--num-envs", "2", "--iterations", "2",
+         "--chunks", "1", "--learning-rate-ends", "none,1e-5"]
+    )  # fmt: skip
+    rows = bench_train._worker(args)["rows"]
+    assert [r["learning_rate_end"] for r in rows] == [None, 1e-5]
+    passed = bench_train._passed_on(args)
+    assert passed[passed.index("--learning-rate-ends") + 1] == "none,1e-5"
+    for bad in ("fast", ""):
+        with pytest.raises(ValueError, match="learning-rate-ends"):
+            bench_train.learning_rate_ends(bad)

@@ -10,7 +10,9 @@ that already trains (the replay buffer is past `learning_starts`).
 `--updates-per-iteration N` sets the learner (default: the experiments' 4; E1 and grid30
 train with 2), `--batch-size B` its batch. `--teacher-weights 0,1` times the learner
 without and with the privileged teacher (`nddqn_jax.teacher`; `--teacher-envs`,
-`--teacher-horizon`) side by side in one worker: the teacher's label cost. The
+`--teacher-horizon`) side by side in one worker: the teacher's label cost.
+`--learning-rate-ends none,5e-5` times a constant Adam rate against one annealed to
+5e-5 (`DQNConfig.learning_rate_end`) the same way: the anneal's cost. The
 experiments' robot and mover options (`--rays 17 --train-movers 6`: E2's training env)
 change the env.
 
@@ -95,6 +97,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         default="0",
         help="comma-separated teacher weights, each its own rows (0: no teacher)",
     )
+    parser.add_argument(
+        "--learning-rate-ends",
+        default="none",
+        help="comma-separated end rates of Adam's linear anneal, each its own rows "
+        "(none: a constant rate)",
+    )
     parser.add_argument("--teacher-envs", type=int, default=4, help="envs labelled per iteration")
     parser.add_argument("--teacher-horizon", type=int, default=2, help="teacher's look-ahead")
     from experiments import robot_options
@@ -127,9 +135,31 @@ def _worker(args) -> dict:
     teacher = dict(teacher_envs=args.teacher_envs, teacher_horizon=args.teacher_horizon)
     results = []
     for weight in [float(w) for w in str(args.teacher_weights).split(",") if w.strip()]:
-        config = dataclasses.replace(base, **fields, **teacher, teacher_weight=weight)
-        results += _time_agent(args, config, dqn.make_train(config, env))
+        for end in learning_rate_ends(args.learning_rate_ends):
+            config = dataclasses.replace(
+                base, **fields, **teacher, teacher_weight=weight, learning_rate_end=end
+            )
+            results += _time_agent(args, config, dqn.make_train(config, env))
     return {"rows": results}
+
+
+def learning_rate_ends(text: str) -> list[float | None]:
+    """`--learning-rate-ends`: `none` -> None (a constant rate), numbers as floats;
+    ValueError in one line for anything else."""
+    out: list[float | None] = []
+    for part in filter(None, (piece.strip() for piece in str(text).split(","))):
+        if part.lower() == "none":
+            out.append(None)
+            continue
+        try:
+            out.append(float(part))
+        except ValueError:
+            raise ValueError(
+                f"--learning-rate-ends: {part!r} is neither none nor a number"
+            ) from None
+    if not out:
+        raise ValueError("--learning-rate-ends: give at least one value")
+    return out
 
 
 def _time_agent(args, config, agent) -> list[dict]:
@@ -176,6 +206,7 @@ def _time_agent(args, config, agent) -> list[dict]:
                 "num_envs": config.num_envs,
                 "updates_per_iteration": config.updates_per_iteration,
                 "teacher_weight": config.teacher_weight,
+                "learning_rate_end": config.learning_rate_end,
                 "first_call_s": compile_s,
                 "median_chunk_s": median,
                 "spread_s": times[-1] - times[0],
@@ -222,12 +253,12 @@ def run(args) -> dict:
         f"network, {args.iterations} iterations/chunk"
     )
     print_table(
-        ["devices", "seeds", "seed map", "envs/seed", "updates/iter", "teacher", "first call s",
-         "chunk s", "env-steps/s", "updates/s"],
+        ["devices", "seeds", "seed map", "envs/seed", "updates/iter", "teacher", "lr end",
+         "first call s", "chunk s", "env-steps/s", "updates/s"],
         [
             [r["devices"], r["seeds"], r["seed_map"], r["num_envs"], r["updates_per_iteration"],
-             r["teacher_weight"], r["first_call_s"], r["median_chunk_s"], r["env_steps_per_s"],
-             r["updates_per_s"]]
+             r["teacher_weight"], r.get("learning_rate_end") or "constant", r["first_call_s"],
+             r["median_chunk_s"], r["env_steps_per_s"], r["updates_per_s"]]
             for r in rows
         ],
     )  # fmt: skip
@@ -239,7 +270,8 @@ def _passed_on(args) -> list[str]:
     from experiments import cli, robot_options
 
     out = ["--teacher-weights", str(args.teacher_weights), "--teacher-envs",
-           str(args.teacher_envs), "--teacher-horizon", str(args.teacher_horizon)]  # fmt: skip
+           str(args.teacher_envs), "--teacher-horizon", str(args.teacher_horizon),
+           "--learning-rate-ends", str(args.learning_rate_ends)]  # fmt: skip
     if args.batch_size is not None:
         out += ["--batch-size", str(args.batch_size)]
     for name in robot_options.OPTIONS:
