@@ -46,6 +46,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--track", nargs="+", choices=("off", "on"), default=["off"],
                    help="estimate each hit's velocity from the previous scan "
                    "(docs/safety.md; 'off on' gives a row of each; default off)")  # fmt: skip
+    p.add_argument("--track-spread", type=float, nargs="+", default=[0.1], metavar="V",
+                   help="tracking: m/s of each hit's allowance growth (default 0.1)")  # fmt: skip
     p.add_argument("--points", type=int, default=8, help="samples along each arc (default 8)")
     p.add_argument("--episodes", type=int, default=None,
                    help="main-task episodes per seed (default: the run's own)")  # fmt: skip
@@ -63,9 +65,13 @@ def shield_configs(args) -> list:
     """One `ShieldConfig` per combination of the given values (checked)."""
     from nddqn_jax.shield import ShieldConfig
 
-    combos = itertools.product(
-        args.track, args.depth, args.horizon, args.margin, args.obstacle_speed
-    )
+    combos = [
+        (track, spread, *rest)
+        for track in args.track
+        # The spread is a tracking field: an untracked row is not repeated per value.
+        for spread in (args.track_spread if track == "on" else args.track_spread[:1])
+        for rest in itertools.product(args.depth, args.horizon, args.margin, args.obstacle_speed)
+    ]
     return [
         ShieldConfig(
             horizon=h,
@@ -74,8 +80,9 @@ def shield_configs(args) -> list:
             obstacle_speed=v,
             depth=d,
             track=track == "on",
-        )  # fmt: skip
-        for track, d, h, m, v in combos
+            track_spread=spread,
+        )
+        for track, spread, d, h, m, v in combos
     ]
 
 
@@ -172,7 +179,7 @@ def evaluate_run(
 def _track(shield: dict) -> str:
     if not shield:
         return ""
-    return "on" if shield.get("track") else "off"
+    return f"on ({shield.get('track_spread')})" if shield.get("track") else "off"
 
 
 def _interval(low_high) -> str:
@@ -185,7 +192,7 @@ def markdown(run_dir: Path, tables: dict[str, list]) -> str:
         lines += [
             f"## {task}",
             "",
-            "| policy | track | depth | horizon s | margin m | obstacle m/s "
+            "| policy | track (spread m/s) | depth | horizon s | margin m | obstacle m/s "
             "| per episode [95 %] | per leg [95 %] | static | mover seen | mover unseen "
             "| time-outs | overridden steps |",
             "|---|---|---|---|---|---|---|---|---|---|---|---|---|",

@@ -29,10 +29,11 @@ This module imports numpy only; the caller passes ``jax.numpy`` as ``xp``.
 **Tracking** (``ShieldConfig.track``). From one scan a wall and a capsule look alike,
 so the worst case above must be assumed of every hit, walls included. With ``track``
 the layer keeps the previous scan and the action held since (``scan_motion.ScanMemory``)
-and estimates each hit's velocity from the two scans (`nddqn_jax.scan_motion`). A
-matched hit is predicted along its own velocity, ``p_j + v_j t_k``, with an allowance
-that grows at ``track_spread`` m/s for the estimate's error; an unmatched one (it came
-into view, or the episode's first step) keeps the worst case ``obstacle_speed``. The
+and estimates each hit's velocity from the two scans (`nddqn_jax.scan_motion`; at most
+``obstacle_speed``). Each hit counts both where it is and where its velocity takes it,
+``p_j + v_j t_k``, with an allowance that grows at ``track_spread`` m/s for the
+estimate's error. A hit with no match (it came into view, or the episode's first step)
+has no velocity: it is taken as standing until the next scan measures it. The
 memory makes the layer stateful: `make_tracking_policy` for jitted evaluation,
 ``nddqn_jax.export.Policy`` keeps it per call sequence in numpy. ONNX graphs hold no
 memory, so a tracking layer is not exported to ONNX.
@@ -69,7 +70,8 @@ class ShieldConfig:
       track_gate: metres beyond ``obstacle_speed * interval`` within which a hit
         matches the previous scan.
       track_link: neighbouring hits closer than this (metres) are one surface.
-      track_spread: m/s at which a matched hit's allowance grows (the estimate's error).
+      track_spread: m/s at which every hit's allowance grows in tracking mode (the
+        velocity estimate's error), in place of ``obstacle_speed``.
     """
 
     horizon: float = 1.0
@@ -265,10 +267,17 @@ def clearance(obs, tables: ShieldTables, xp=np, memory: scan_motion.ScanMemory |
         velocity, matched = hit_motion(obs, memory, tables, xp)
         times = xp.asarray(tables.times)  # [T]
         moved = hits[..., None, :, :] + velocity[..., None, :, :] * times[:, None, None]
-        diff = xp.asarray(tables.arc)[:, :, None, :] - moved[..., None, :, :, :]
-        speed = xp.where(matched, tables.spread, tables.obstacle_speed)  # [..., S]
-        allowance = tables.radius + speed[..., None, :] * times[:, None]  # [..., T, S]
-        dist = xp.sqrt(xp.sum(diff * diff, axis=-1)) - allowance[..., None, :, :]
+        arc = xp.asarray(tables.arc)[:, :, None, :]
+        diff = arc - moved[..., None, :, :, :]
+        # Each hit also counts where it stands now: an estimate that has it moving away
+        # (a wall's samples sliding, a noisy match) never makes an action look safer.
+        still = arc - hits[..., None, None, :, :]
+        del matched  # an unmatched hit has no velocity: it is taken as standing
+        allowance = tables.radius + tables.spread * times  # [T]
+        nearest = xp.minimum(
+            xp.sqrt(xp.sum(diff * diff, axis=-1)), xp.sqrt(xp.sum(still * still, axis=-1))
+        )
+        dist = nearest - allowance[:, None]
     seen = (ranges < NO_RETURN)[..., None, None, :]
     dist = xp.where(seen, dist, xp.asarray(NO_HIT, dist.dtype))
     per_sequence = xp.min(dist, axis=(-2, -1))  # [..., Q]

@@ -53,11 +53,10 @@ def memory_of(robot, ranges, action):
     return scan_motion.ScanMemory(scaled, np.int32(action), np.bool_(True))
 
 
-def brute_tracked(robot, config, pose, world_hits, world_velocity, matched):
+def brute_tracked(robot, config, pose, world_hits, world_velocity):
     """Per first action: the best, over the sequences it starts, of the smallest
-    `|robot - (hit + v t)| - radius - speed t` (speed: `track_spread` for a matched
-    hit, `obstacle_speed` otherwise), the robot moved by `envs.robot`'s arc
-    integration, in the world frame, by plain loops."""
+    `min(|robot - (hit + v t)|, |robot - hit|) - radius - track_spread t`, the robot
+    moved by `envs.robot`'s arc integration, in the world frame, by plain loops."""
     import itertools
 
     step_times = [config.horizon * k / config.num_points for k in range(1, config.num_points + 1)]
@@ -70,11 +69,11 @@ def brute_tracked(robot, config, pose, world_hits, world_velocity, matched):
             for t in step_times:
                 p = np.asarray(rb.integrate_arc(start, jnp.float32(v), jnp.float32(w), t))
                 elapsed = step * config.horizon + t
-                for h, u, m in zip(world_hits, world_velocity, matched, strict=True):
-                    speed = config.track_spread if m else config.obstacle_speed
+                for h, u in zip(world_hits, world_velocity, strict=True):
                     moved = (h[0] + u[0] * elapsed, h[1] + u[1] * elapsed)
-                    d = math.hypot(p[0] - moved[0], p[1] - moved[1]) - robot.radius
-                    worst = min(worst, d - speed * elapsed)
+                    d = min(math.hypot(p[0] - moved[0], p[1] - moved[1]),
+                            math.hypot(p[0] - h[0], p[1] - h[1])) - robot.radius  # fmt: skip
+                    worst = min(worst, d - config.track_spread * elapsed)
             start = rb.integrate_arc(start, jnp.float32(v), jnp.float32(w), config.horizon)
         best[sequence[0]] = max(best[sequence[0]], worst)
     return np.asarray(best)
@@ -123,7 +122,8 @@ def test_tracked_clearance_matches_brute_force(seed):
         vels.append((c * vx - s * vy, s * vx + c * vy))
         marks.append(bool(matched[j]))
     assert any(marks) and len(hits) > 3
-    want = brute_tracked(robot, config, now_pose, hits, vels, marks)
+    assert max(math.hypot(*u) for u in vels) > 0.1  # the disc's hits move
+    want = brute_tracked(robot, config, now_pose, hits, vels)
     np.testing.assert_allclose(got, want, atol=3e-4)
     got_jax = shield.clearance(jnp.asarray(obs), tables, jnp,
                                jax.tree_util.tree_map(jnp.asarray, memory))  # fmt: skip
@@ -201,11 +201,12 @@ def test_numpy_and_jax_take_the_same_actions_over_an_episode():
     assert overrode > 0  # the layer acted on these scans
 
 
-def test_the_first_step_is_the_worst_case_layer():
-    # With no previous scan every hit is unmatched: the untracked layer's clearances.
-    config = shield.ShieldConfig(obstacle_speed=0.3, depth=2, track=True)
+def test_the_first_step_takes_the_world_as_standing():
+    # With no previous scan every hit is unmatched, so standing: the untracked layer's
+    # clearances with an allowance growing at the spread.
+    config = shield.ShieldConfig(obstacle_speed=0.3, depth=2, track=True, track_spread=0.15)
     tables = shield.make_tables(ROBOT17, config)
-    blind = shield.make_tables(ROBOT17, shield.ShieldConfig(obstacle_speed=0.3, depth=2))
+    blind = shield.make_tables(ROBOT17, shield.ShieldConfig(obstacle_speed=0.15, depth=2))
     ranges = np.random.default_rng(5).uniform(0.5, ROBOT17.max_range, (16, 17))
     obs = np.stack([observation(ROBOT17, r) for r in ranges])
     memory = scan_motion.empty_memory((16,), 17)
