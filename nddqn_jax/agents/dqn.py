@@ -32,7 +32,9 @@ The env contract: a brax `Env` for one environment whose `step` auto-resets, wit
 `state.done` ending an episode, `state.info["truncation"]` marking a time-out,
 `state.info["last_obs"]` the true last observation of an episode that just ended
 (for bootstrapping a time-out), and `state.metrics["success"]`, `["collision"]`,
-`["timeout"]` per step. Every env registered in `envs` satisfies it.
+`["timeout"]` per step. Every env registered in `envs` satisfies it. A fleet (K robots
+per env, `envs.mjx.fleet`) trains as `num_envs` single-robot rows, K per fleet env,
+with one set of parameters for all robots (`nddqn_jax.fleet_rows`).
 """
 
 from __future__ import annotations
@@ -43,7 +45,7 @@ import jax
 import jax.numpy as jnp
 import optax
 
-from nddqn_jax import losses, networks, replay, returns, teacher
+from nddqn_jax import fleet_rows, losses, networks, replay, returns, teacher
 from nddqn_jax.agents.agent import Agent, ChunkMetrics
 from nddqn_jax.agents.dqn_config import TRACEABLE_FIELDS, DQNConfig, preset, traced_values
 from nddqn_jax.episodes import EpisodeRecords, episode_totals, outcome_code, task_reward
@@ -197,9 +199,11 @@ def make_train(config: DQNConfig, env, traced=()) -> Agent:
     epsilon_fn = epsilon_schedule(config)
     beta_fn = beta_schedule(config)
     batch_size = config.batch_size
-    env_reset = jax.vmap(env.reset)
-    env_step = jax.vmap(env.step)
+    # A fleet's robots are rows of their own (`nddqn_jax.fleet_rows`): shared parameters.
+    env_reset, env_step = fleet_rows.batched(env, num_envs)
     teaching = config.teacher_weight > 0
+    if teaching and fleet_rows.is_fleet(env):
+        raise ValueError("the teacher (teacher_weight > 0) plans for one robot, not a fleet")
     labeller = (
         teacher.make_labeller(env, config.teacher_envs, config.teacher_horizon)
         if teaching

@@ -64,7 +64,7 @@ import jax
 import jax.numpy as jnp
 import optax
 
-from nddqn_jax import networks
+from nddqn_jax import fleet_rows, networks
 from nddqn_jax.agents.agent import Agent, ChunkMetrics
 from nddqn_jax.agents.ppo_config import PPOConfig
 from nddqn_jax.agents.ppo_math import (
@@ -172,8 +172,8 @@ def make_train(config: PPOConfig, env) -> Agent:
     optimizer = make_optimizer(config)
     num_samples = config.steps_per_iteration
     minibatch_size = config.minibatch_size
-    env_reset = jax.vmap(env.reset)
-    env_step = jax.vmap(env.step)
+    # A fleet's robots are rows of their own (`nddqn_jax.fleet_rows`): shared parameters.
+    env_reset, env_step = fleet_rows.batched(env, num_envs)
 
     def init_params(key: jax.Array) -> PPOParams:
         actor_key, critic_key = jax.random.split(key)
