@@ -249,12 +249,15 @@ def test_head_on_contact_at_the_closed_form_substep(pair, lateral):
         )
     expect = _first_contact(x_b - x_a, lateral, robot.radius, robot.num_substeps, limit=4)
     for n in range(1, 5):
-        state = step(state, jnp.asarray([FORWARD, FORWARD], jnp.int32))
+        forward = jnp.asarray([FORWARD, FORWARD], jnp.int32)
+        contact = np.asarray(env.robot_contacts(state, forward))
+        state = step(state, forward)
         collided = np.asarray(state.metrics["collision"])
         if expect is None or n < expect[0]:
-            assert not collided.any(), n
+            assert not collided.any() and not contact.any(), n
             continue
         assert n == expect[0] and collided.tolist() == [1.0, 1.0]  # a collision for both
+        assert contact.tolist() == [True, True]  # and it is the other robot, not the scene
         assert np.asarray(state.done).tolist() == [1.0, 1.0]
         # Both stop at the last free sub-step: t = (n - 1) + (substep - 1) / K seconds.
         t = (n - 1) + (expect[1] - 1) / robot.num_substeps
@@ -272,7 +275,10 @@ def test_collided_robot_resets_alone(trio):
     poses = jnp.asarray([[0.65, 1.2, math.pi], [7.6, 4.6, 0.0], [4.4, 7.6, 0.5]], jnp.float32)
     state = reset_at(jax.random.key(6), poses)
     before = state.info
-    state = step(state, jnp.asarray([FORWARD, FORWARD, LEFT], jnp.int32))
+    action = jnp.asarray([FORWARD, FORWARD, LEFT], jnp.int32)
+    # Robot 0 runs into the west wall: a collision, but no robot contact.
+    assert np.asarray(env.robot_contacts(state, action)).tolist() == [False] * 3
+    state = step(state, action)
     assert np.asarray(state.metrics["collision"]).tolist() == [1.0, 0.0, 0.0]
     assert np.asarray(state.done).tolist() == [1.0, 0.0, 0.0]
     robot = state.info["robot"]

@@ -101,7 +101,8 @@ class FleetEnv(MjxSceneEnv):
 
     def _motion(self, scene: SceneArrays, poses: jax.Array, action: jax.Array):
         """Every robot's sub-step collisions for ``action [K]`` from ``poses [K, 3]``:
-        ``fleet_hits``'s ``(hits [K, T], final centres [K, 2])``."""
+        ``fleet_hits``'s ``(hits [K, T], final centres [K, 2])`` and the scene's own
+        ``scene_hits [K, T]``."""
         robot = self.config.robot
         geometry = scene.geometry
         v, omega = rb.action_velocity(robot, action)
@@ -109,7 +110,18 @@ class FleetEnv(MjxSceneEnv):
         scene_hits = jax.vmap(
             jax.vmap(lambda p: robot_clearance(geometry, p[:2], self._no_movers) < 0)
         )(arcs)
-        return fleet_hits(poses[:, :2], arcs[..., :2], scene_hits, robot.radius)
+        hits, final = fleet_hits(poses[:, :2], arcs[..., :2], scene_hits, robot.radius)
+        return hits, final, scene_hits
+
+    def robot_contacts(self, state: State, action: jax.Array) -> jax.Array:
+        """``[K]`` bool: whether ``step(state, action)`` stops each robot by touching
+        another robot, i.e. its first colliding sub-step meets a robot and not the scene
+        (a sub-step that meets both counts as the scene's). False for a robot that does
+        not collide. Whether the step is a collision at all is ``metrics["collision"]``
+        of that step (a target reached before the contact makes it a success)."""
+        action = jnp.asarray(action).astype(jnp.int32).reshape(self.num_robots)
+        hits, _, scene_hits = self._motion(self._scene(), state.info["robot"].pose, action)
+        return jnp.any(hits & ~scene_hits, axis=-1)
 
     @cached_property
     def _batched_fleet_ranges(self):
@@ -243,7 +255,7 @@ class FleetEnv(MjxSceneEnv):
         split = jax.vmap(lambda k: jax.random.split(k, 4))(info["key"])  # [K, 4]
         action = jnp.asarray(action).astype(jnp.int32).reshape(self.num_robots)
         robots, tasks = info["robot"], info["task"]
-        hits, final = self._motion(scene, robots.pose, action)
+        hits, final, _ = self._motion(scene, robots.pose, action)
         index = jnp.arange(self.num_robots)
 
         def one(k, robot, task, act, hit, keys, tour):
