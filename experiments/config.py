@@ -190,8 +190,8 @@ class ExperimentConfig:
             raise ValueError(f"unknown env {self.env!r}; registered: {', '.join(envs.list_envs())}")
         if hasattr(envs.default_config(self.env), "num_robots"):
             raise ValueError(
-                f"env {self.env!r} is a fleet, which no agent trains yet (docs/fleet.md); "
-                f"measure it with python -m experiments.bench env --env {self.env}"
+                f"env {self.env!r} is a fleet, which these experiments do not train; train "
+                f"and evaluate it with python -m experiments.fleet (docs/fleet.md)"
             )
         agent_options.learner_options(self)
         if self.sweep:

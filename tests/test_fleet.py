@@ -379,4 +379,4 @@ def test_experiments_refuse_to_train_a_fleet(capsys):
     except SystemExit as exit_:
         code = exit_.code
     err = capsys.readouterr().err
-    assert code not in (0, None) and "is a fleet, which no agent trains yet" in err
+    assert code not in (0, None) and "python -m experiments.fleet" in err

@@ -1,0 +1,312 @@
+"""`python -m experiments.fleet`: train one shared policy for every robot of a fleet, evaluate it.
+
+Trains NDDQN (or `--algo`) on `e1-fleet` with `--robots K` robots per env: every robot
+is a row of the learner (`nddqn_jax.fleet_rows`), `--num-envs` fleet envs give
+`num_envs x K` rows, one set of parameters acts for all of them, and the step budget
+(`--total-steps`) counts robot steps (transitions) per seed. Training drives E1's
+training task (random goals for each robot); the evaluation drives every robot's tour
+(`experiments.fleet_eval`: per robot success with 95 % Wilson intervals, robot–robot
+and static collisions, the time until every tour is done, deadlocks). The robot is
+E1's experiment robot (17 front rays), so that an E1 policy reads the same observation
+layout per robot.
+
+`--baseline RUN_DIR`: also evaluate the policy of a single-robot run (e.g. `python -m
+experiments.e1`) on the same fleet episodes, each robot driven by it; its fleet is
+built with the run's own robot and reward options (refused when its observation size
+differs from that fleet's). `--baseline` with `--total-steps 0` evaluates the baseline
+alone.
+
+Writes `config.json`, the training logs and checkpoints (`nddqn_jax.train.run`),
+`eval.json` and `summary.md` under `--out`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import time
+from pathlib import Path
+from typing import Any
+
+from experiments import cli
+
+ENV = "e1-fleet"
+ROBOTS = 4
+NUM_ENVS = 4  # fleet envs: 16 rows with 4 robots, as E1's 16 envs
+# Robot steps per seed: 7.5 times E1's 400 000 env steps. An estimate, not a measured
+# run: 3 000 000 robot steps at the 3 600 to 4 800 robot steps/s that a short run's
+# chunks after the first measured on 2 busy CPU cores (4 robots x 4 envs) are 10 to 14
+# minutes, about 16 with compilation and the evaluations (docs/fleet.md).
+TOTAL_STEPS = 3_000_000
+EVAL_EPISODES = 50  # fleet episodes per seed
+RAYS = 17  # E1's experiment robot (experiments.defaults.SCENE_ROBOT)
+# --quick: a smoke run (the learner of `agent_options.agent_config(quick=True)`).
+QUICK = {"total_steps": 2_048, "num_envs": 2, "eval_episodes": 4}
+
+
+def parser() -> cli.Parser:
+    p = cli.Parser(
+        prog="python -m experiments.fleet",
+        description=__doc__.split("\n\n")[0],
+        formatter_class=cli.HelpFormatter,
+    )
+    p.add_argument("--robots", type=int, default=ROBOTS, help="robots per fleet env (1..16)")
+    p.add_argument("--algo", default="nddqn", help="nddqn, an ablation preset, dqn or ppo")
+    p.add_argument("--total-steps", type=int, default=TOTAL_STEPS, help="robot steps per seed")
+    p.add_argument("--num-envs", type=int, default=NUM_ENVS, help="fleet envs (rows: x robots)")
+    p.add_argument("--seed", type=int, default=0, help="first seed")
+    p.add_argument("--seeds", type=int, default=1, help="seeds trained together")
+    p.add_argument("--eval-episodes", type=int, default=EVAL_EPISODES, help="fleet episodes")
+    p.add_argument(
+        "--deadlock-steps",
+        type=int,
+        default=30,
+        help="steps without progress to the target that count as a deadlock",
+    )
+    p.add_argument("--baseline", default=None, help="a single-robot run dir to evaluate too")
+    p.add_argument("--out", default=None, help="output dir (default runs/fleet/<time>)")
+    p.add_argument("--quick", action="store_true", help="a smoke run: tiny budget and eval")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    return p
+
+
+def cli_main(argv: list[str] | None = None) -> int:
+    args = parser().parse_args(argv)
+    return cli.run_cli("experiments.fleet", lambda session: run(session, args))
+
+
+def _check(args) -> None:
+    from envs.mjx.fleet_config import MAX_ROBOTS
+
+    if not 1 <= args.robots <= MAX_ROBOTS:
+        raise ValueError(f"--robots must be from 1 to {MAX_ROBOTS}, got {args.robots}")
+    for name in ("num_envs", "seeds", "eval_episodes", "deadlock_steps"):
+        if getattr(args, name) < 1:
+            raise ValueError(f"{cli.option_name(name)} must be >= 1, got {getattr(args, name)}")
+    if args.total_steps < 0 or (args.total_steps == 0 and args.baseline is None):
+        raise ValueError(
+            f"--total-steps must be >= 1 (0 only with --baseline), got {args.total_steps}"
+        )
+
+
+def run(session: cli.Session, args) -> int:
+    import jax
+    import numpy as np
+
+    from experiments import agent_options, fleet_eval
+    from experiments.defaults import E1
+    from experiments.eval_runs import EVAL_KEY
+    from experiments.robot_options import sensor_angles
+    from nddqn_jax import train
+    from nddqn_jax.runtime import enable_compilation_cache
+
+    _check(args)
+    enable_compilation_cache()
+    sizes = {
+        "total_steps": args.total_steps,
+        "num_envs": args.num_envs,
+        "eval_episodes": args.eval_episodes,
+    }
+    if args.quick:
+        sizes.update(QUICK)
+        if not args.total_steps:  # the baseline alone stays so
+            sizes["total_steps"] = 0
+    out = Path(args.out) if args.out else Path("runs/fleet") / time.strftime("%Y%m%d-%H%M%S")
+    rows = sizes["num_envs"] * args.robots
+    robot = {"sensor_angles": list(sensor_angles(RAYS))}
+    evaluation: dict[str, Any] = {
+        "env": ENV,
+        "robots": args.robots,
+        "protocol": {
+            "task": "tour",
+            "fleet_episodes_per_seed": sizes["eval_episodes"],
+            "deadlock_steps": args.deadlock_steps,
+            "progress_m": fleet_eval.PROGRESS_M,
+            "intervals": "95 % Wilson",
+            "eval_key": EVAL_KEY,
+        },
+    }
+    policies = []  # (name, agent, params [S, ...], fleet env, seeds)
+    session.check("before training (nothing trained yet)")
+    if sizes["total_steps"]:
+        agent_config = agent_options.agent_config(
+            E1, args.algo, sizes["total_steps"], rows, args.quick, dict(E1.learner)
+        )
+        reward = {"reward": "shaped", "shaping_gamma": agent_config.gamma}
+        overrides = {"num_robots": args.robots, **robot}
+        train_env = _make(session, {**overrides, **reward, "task": "random-goals"})
+        eval_env = _make(session, {**overrides, **reward, "task": "tour"})
+        run_config = train.RunConfig(
+            total_env_steps=sizes["total_steps"], num_seeds=args.seeds, seed=args.seed
+        )
+        out.mkdir(parents=True, exist_ok=True)
+        config = {
+            "experiment": "fleet",
+            "env": ENV,
+            "env_overrides": {**overrides, "reward": "shaped"},
+            "train_env_overrides": {"task": "random-goals"},
+            "eval_env_overrides": {"task": "tour"},
+            "algo": args.algo,
+            "reward": "shaped",
+            "agent": agent_config.to_dict(),
+            "run": dataclasses.asdict(run_config),
+            "eval_episodes": sizes["eval_episodes"],
+            "quick": args.quick,
+            "fleet_envs": sizes["num_envs"],
+        }
+        (out / "config.json").write_text(json.dumps(config, indent=2))
+        print(
+            f"fleet: training {args.algo} on {ENV} with {args.robots} robots x "
+            f"{sizes['num_envs']} envs = {rows} rows ({args.seeds} seed(s), budget "
+            f"{sizes['total_steps']} robot steps/seed); outputs in {out}",
+            flush=True,
+        )
+        agent = _make_agent(args.algo, agent_config, train_env)
+        result = train.run(
+            agent, run_config, out, progress=not args.no_progress, metadata={"algo": args.algo}
+        )
+        evaluation["training"] = _training_record(result, rows)
+        seeds = [args.seed + k for k in range(args.seeds)]
+        name = f"shared {args.algo} (fleet-trained)"
+        policies.append((name, agent, result.state.params, eval_env, seeds))
+        session.check(f"after training {args.algo}, before its evaluation (checkpoint kept)")
+    if args.baseline is not None:
+        policies.append(_baseline(session, args.baseline, args.robots))
+    out.mkdir(parents=True, exist_ok=True)
+    key = np.asarray(jax.random.PRNGKey(EVAL_KEY))  # the same fleet episodes for all
+    title = f"# {args.robots} robots on {ENV}: each policy drives every robot"
+    lines = [title, "", *fleet_eval.TABLE_HEADER]
+    for name, agent, params, env, seeds in policies:
+        record = _evaluate(agent, params, env, seeds, sizes["eval_episodes"], args, key)
+        evaluation.setdefault("policies", {})[name] = record
+        for seed, summary in zip(record["seeds"], record["per_seed"], strict=True):
+            lines.append(fleet_eval.table_row(f"{name}, seed {seed}", summary))
+        if len(record["seeds"]) > 1:
+            lines.append(fleet_eval.table_row(f"{name}, seeds pooled", record["pooled"]))
+        session.check("between the evaluations")
+    lines += ["", _protocol_text(evaluation["protocol"]), ""]
+    (out / "eval.json").write_text(json.dumps(_nan_to_none(evaluation), indent=2))
+    text = "\n".join(lines)
+    (out / "summary.md").write_text(text)
+    print(text)
+    print(f"outputs: {out}")
+    return 0
+
+
+def _make(session: cli.Session, overrides: dict[str, Any]):
+    import envs
+
+    key = json.dumps(overrides, sort_keys=True, default=str)
+    if key not in session.envs:
+        session.envs[key] = envs.make(ENV, **overrides)
+    return session.envs[key]
+
+
+def _make_agent(algo: str, agent_config, env):
+    from nddqn_jax.agents import dqn, ppo
+
+    return (ppo if algo == "ppo" else dqn).make_train(agent_config, env)
+
+
+def _training_record(result, rows: int) -> dict[str, Any]:
+    """Robot steps trained, wall time and robot steps/s (the whole run, compilation
+    included, and the last chunk's, which excludes it)."""
+    history = result.history
+    steps = int(max(r["env_steps"] for r in history)) if history else 0
+    return {
+        "rows": rows,
+        "robot_steps": steps,
+        "wall_s": float(result.wall_s),
+        "robot_steps_per_s": steps / result.wall_s if result.wall_s > 0 else float("nan"),
+        "last_chunk_robot_steps_per_s": (
+            float(history[-1]["env_steps_per_s"]) if history else float("nan")
+        ),
+        "chunks": int(result.chunks),
+    }
+
+
+def _baseline(session: cli.Session, run_dir: str, robots: int):
+    """(name, agent, params [S, ...], fleet env) of a single-robot run's policy on a
+    fleet with the run's robot and reward options."""
+    import jax
+
+    from experiments import export
+    from nddqn_jax import checkpoint, train
+
+    run, config = export.read_run(run_dir)
+    if str(config.get("env", "")).startswith("grid"):
+        raise ValueError(f"--baseline: {run} trained on a grid map, not an MJX scene")
+    path = checkpoint.latest(run / "checkpoints")
+    if path is None:
+        raise FileNotFoundError(f"--baseline: {run} has no checkpoint yet")
+    inputs = export.run_robot(config).observation_size  # what the run's network takes
+    overrides = {
+        k: v
+        for k, v in config.get("env_overrides", {}).items()
+        if k not in ("mode", "num_robots", "task")
+    }
+    env = _make(
+        session, {**overrides, **export.run_reward(config), "num_robots": robots, "task": "tour"}
+    )
+    if env.observation_size != inputs:
+        raise ValueError(
+            f"--baseline: the policy of {run} takes {inputs} observations, its fleet gives "
+            f"{env.observation_size}"
+        )
+    algo, agent_config = export.run_agent_config(config)
+    agent_config = dataclasses.replace(agent_config, num_envs=robots)  # one fleet env
+    agent = _make_agent(algo, agent_config, env)
+    seeds = export.run_seeds(config)
+    like = jax.eval_shape(
+        train.over_seeds(agent.init, len(seeds)), train.seed_keys(seeds[0], len(seeds))
+    ).params
+    params, _ = export.load_params(path, like)
+    return f"baseline {algo} trained on {config['env']} ({run})", agent, params, env, seeds
+
+
+def _evaluate(agent, params, env, seeds, episodes: int, args, key) -> dict[str, Any]:
+    """Every seed's policy on the same fleet episodes: per seed and pooled summaries."""
+    import jax
+    import numpy as np
+
+    from experiments import fleet_eval
+    from experiments.eval_runs import episode_limit
+
+    evaluate = jax.jit(
+        fleet_eval.make_fleet_evaluate(
+            env, agent.greedy_action, episodes, episode_limit(env) + 1, args.deadlock_steps
+        )
+    )
+    num_seeds = jax.tree.leaves(params)[0].shape[0]
+    per_seed = []
+    for s in range(num_seeds):
+        one = jax.tree.map(lambda x, s=s: x[s], params)
+        per_seed.append({k: np.asarray(v) for k, v in evaluate(one, key)._asdict().items()})
+    duration = env.config.robot.action_duration
+    return {
+        "seeds": list(seeds),
+        "per_seed": [fleet_eval.summarize(ep, duration) for ep in per_seed],
+        "pooled": fleet_eval.summarize(fleet_eval.pooled(per_seed), duration),
+    }
+
+
+def _protocol_text(protocol: dict[str, Any]) -> str:
+    return (
+        f"Each fleet episode: every robot drives its own tour of E1's points once "
+        f"(greedy; {protocol['fleet_episodes_per_seed']} fleet episodes per seed, the same "
+        f"for every policy); rates count robots' first episodes, with "
+        f"{protocol['intervals']} intervals; a deadlock is {protocol['deadlock_steps']} "
+        f"steps without getting {protocol['progress_m']} m closer to the current target; "
+        f"the time to all tours is over the fleet episodes in which every robot completed "
+        f"its tour (docs/fleet.md)."
+    )
+
+
+def _nan_to_none(tree):
+    from experiments.eval_metrics import _nan_to_none as convert
+
+    return convert(tree)
+
+
+if __name__ == "__main__":
+    raise SystemExit(cli_main())

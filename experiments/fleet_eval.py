@@ -1,0 +1,216 @@
+"""Greedy evaluation of a policy driving every robot of a fleet (`e1-fleet`, tour task).
+
+One *fleet episode* resets a fleet env (K robots, each on its own tour,
+docs/fleet.md) and runs the greedy policy on every robot until each robot's first
+episode has ended (tour completed, collision or time-out) or `max_steps` steps have
+passed. A robot whose first episode has ended starts another one, as the env does, and
+keeps driving among the others; only first episodes are counted. Per robot and fleet
+episode it records:
+
+* the outcome (`envs.outcomes.Outcome`) and the step its first episode ended at;
+* whether a collision was a *robot–robot* one (`FleetEnv.robot_contacts`: the first
+  colliding sub-step touches another robot, not the scene) or a *static* one;
+* the tour's targets reached (`legs`);
+* a *deadlock*: the robot made no progress for `deadlock_steps` consecutive steps,
+  progress meaning that its distance to its current target fell `PROGRESS_M` below
+  the least distance it had reached on that leg (a new target starts a new count).
+
+`summarize` turns the episodes of each seed into rates with 95 % Wilson intervals
+(`experiments.stats.wilson_interval`): per robot success (tours completed), all tours
+of an episode completed, robot–robot and static collisions (per robot episode), the
+share of fleet episodes with any robot–robot collision, time-outs, deadlocks (per robot
+and per fleet episode), and the time until every robot had completed its tour (mean
+over the fleet episodes in which all did; steps x the action's duration).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from envs.outcomes import Outcome
+from experiments import stats
+from nddqn_jax.episodes import outcome_code, task_reward
+
+PROGRESS_M = 0.05  # metres closer to the target that count as progress
+DEADLOCK_STEPS = 30  # steps without progress that make a deadlock
+
+
+class FleetEpisodes(NamedTuple):
+    """Each robot's first episode in each fleet episode, `[N, K]` each."""
+
+    outcome: jax.Array  # i8 Outcome; UNFINISHED when max_steps cut it
+    end_step: jax.Array  # i32 the step (1-based) the episode ended at; 0 if unfinished
+    robot_collision: jax.Array  # bool, ended by touching another robot
+    legs: jax.Array  # i32 targets of the tour reached
+    deadlock: jax.Array  # bool, no progress for deadlock_steps steps at some point
+    episode_return: jax.Array  # f32 task return (no shaping)
+
+
+def make_fleet_evaluate(
+    env,
+    policy_fn: Callable[[Any, jax.Array], jax.Array],
+    num_episodes: int,
+    max_steps: int,
+    deadlock_steps: int = DEADLOCK_STEPS,
+) -> Callable[[Any, jax.Array], FleetEpisodes]:
+    """`evaluate(params, key) -> FleetEpisodes` of `num_episodes` fleet episodes on the
+    fleet `env` (a `FleetEnv`); `policy_fn(params, obs [..., O]) -> [...]` i32 acts for
+    every robot with the same parameters."""
+    if num_episodes < 1 or max_steps < 1 or deadlock_steps < 1:
+        raise ValueError(
+            f"num_episodes, max_steps and deadlock_steps must be >= 1, got "
+            f"{num_episodes}, {max_steps}, {deadlock_steps}"
+        )
+    reset = jax.vmap(env.reset)
+    step = jax.vmap(env.step)
+    contacts = jax.vmap(env.robot_contacts)
+    shape = (num_episodes, int(env.num_robots))
+
+    def distance(state):
+        pose = state.info["robot"].pose[..., :2]
+        return jnp.linalg.norm(pose - state.info["task"].target, axis=-1)
+
+    def evaluate(params, key: jax.Array) -> FleetEpisodes:
+        state = reset(jax.random.split(key, num_episodes))
+        zero_i = jnp.zeros(shape, jnp.int32)
+        false = jnp.zeros(shape, bool)
+        episodes = FleetEpisodes(
+            jnp.full(shape, Outcome.UNFINISHED, jnp.int8),
+            zero_i,
+            false,
+            zero_i,
+            false,
+            jnp.zeros(shape, jnp.float32),
+        )
+        # (state, finished, best distance on the leg, steps since progress, episodes)
+        carry0 = (state, false, distance(state), zero_i, episodes)
+
+        def body(loop):
+            t, (state, finished, best, since, ep) = loop
+            action = policy_fn(params, state.obs)  # [N, K]
+            robot_contact = contacts(state, action)
+            target_tm1 = state.info["task"].target
+            state = step(state, action)
+            running = ~finished
+            ends = running & (state.done > 0)
+            collided = state.metrics["collision"] > 0
+            outcome = outcome_code(state.metrics)
+            legs = jnp.sum(state.info["legs"].reached, axis=-1).astype(jnp.int32)
+            # Progress on the leg: a new target (or a fresh episode) restarts the count.
+            dist = distance(state)
+            new_leg = jnp.any(state.info["task"].target != target_tm1, axis=-1)
+            improved = dist < best - PROGRESS_M
+            fresh = new_leg | improved | (state.done > 0)
+            best = jnp.where(fresh, dist, best)
+            since = jnp.where(fresh, 0, since + 1)
+            ep = FleetEpisodes(
+                jnp.where(ends, outcome, ep.outcome),
+                jnp.where(ends, t + 1, ep.end_step),
+                jnp.where(
+                    ends,
+                    robot_contact & collided & (outcome == Outcome.COLLISION),
+                    ep.robot_collision,
+                ),
+                jnp.where(ends, legs, ep.legs),
+                ep.deadlock | (running & (since >= deadlock_steps)),
+                ep.episode_return
+                + jnp.where(running, task_reward(state.reward, state.metrics), 0.0),
+            )
+            return t + 1, (state, finished | ends, best, since, ep)
+
+        def unfinished(loop):
+            t, (_, finished, *_) = loop
+            return (t < max_steps) & ~jnp.all(finished)
+
+        _, (*_, episodes) = jax.lax.while_loop(unfinished, body, (jnp.zeros((), jnp.int32), carry0))
+        return episodes
+
+    return evaluate
+
+
+def _rate(count: int, n: int) -> dict[str, Any]:
+    """A share with its 95 % Wilson interval: {rate, low, high, count, n}."""
+    low, high = stats.wilson_interval(count, n)
+    rate = count / n if n else float("nan")
+    return {"rate": rate, "low": low, "high": high, "count": int(count), "n": int(n)}
+
+
+def summarize(episodes: FleetEpisodes | dict[str, np.ndarray], action_duration: float):
+    """The module docstring's metrics of `[N, K]` fleet episodes (numpy or jax)."""
+    ep = {
+        k: np.asarray(v)
+        for k, v in (episodes._asdict() if hasattr(episodes, "_asdict") else episodes).items()
+    }
+    outcome = ep["outcome"]
+    num, num_robots = outcome.shape
+    success = outcome == Outcome.SUCCESS
+    collision = outcome == Outcome.COLLISION
+    robot_hit = ep["robot_collision"] & collision
+    static_hit = collision & ~robot_hit
+    all_done = np.all(success, axis=1)
+    times = ep["end_step"].max(axis=1)[all_done] * action_duration
+    cells = num * num_robots
+    return {
+        "fleet_episodes": int(num),
+        "robots": int(num_robots),
+        "success": _rate(int(success.sum()), cells),
+        "success_per_robot": [_rate(int(success[:, k].sum()), num) for k in range(num_robots)],
+        "all_tours_completed": _rate(int(all_done.sum()), num),
+        "robot_collision": _rate(int(robot_hit.sum()), cells),
+        "static_collision": _rate(int(static_hit.sum()), cells),
+        "episodes_with_robot_collision": _rate(int(np.any(robot_hit, axis=1).sum()), num),
+        "timeout": _rate(int((outcome == Outcome.TIMEOUT).sum()), cells),
+        "unfinished": _rate(int((outcome == Outcome.UNFINISHED).sum()), cells),
+        "deadlock": _rate(int(ep["deadlock"].sum()), cells),
+        "episodes_with_deadlock": _rate(int(np.any(ep["deadlock"], axis=1).sum()), num),
+        "time_all_tours_s": {
+            "mean": float(np.mean(times)) if times.size else float("nan"),
+            "max": float(np.max(times)) if times.size else float("nan"),
+            "n": int(times.size),
+        },
+        "mean_legs": float(np.mean(ep["legs"])),
+        "mean_return": float(np.mean(ep["episode_return"])),
+    }
+
+
+def pooled(per_seed: Sequence[dict[str, np.ndarray]]) -> dict[str, np.ndarray]:
+    """The fleet episodes of several seeds as one `[S N, K]` set (each array joined)."""
+    return {k: np.concatenate([np.asarray(s[k]) for s in per_seed]) for k in per_seed[0]}
+
+
+def _cell(rate: dict[str, Any]) -> str:
+    if not rate["n"]:
+        return "–"
+    return f"{rate['rate']:.2f} [{rate['low']:.2f}, {rate['high']:.2f}]"
+
+
+TABLE_HEADER = (
+    "| policy | robots | fleet episodes | success (robot tours) | all tours | "
+    "robot–robot coll. | static coll. | episodes w/ robot–robot coll. | deadlock | "
+    "time to all tours (s) |",
+    "|---|---|---|---|---|---|---|---|---|---|",
+)
+
+
+def table_row(name: str, summary: dict[str, Any]) -> str:
+    """One Markdown row of `TABLE_HEADER` (rates with their 95 % Wilson intervals)."""
+    time = summary["time_all_tours_s"]
+    when = f"{time['mean']:.1f} (n={time['n']})" if time["n"] else "–"
+    cells = [
+        name,
+        str(summary["robots"]),
+        str(summary["fleet_episodes"]),
+        _cell(summary["success"]),
+        _cell(summary["all_tours_completed"]),
+        _cell(summary["robot_collision"]),
+        _cell(summary["static_collision"]),
+        _cell(summary["episodes_with_robot_collision"]),
+        _cell(summary["deadlock"]),
+        when,
+    ]
+    return "| " + " | ".join(cells) + " |"

@@ -1,0 +1,176 @@
+"""Tests for experiments/fleet_eval.py and the `python -m experiments.fleet` CLI.
+
+The evaluator runs on a scripted two-robot fleet whose motions, ends and contacts are
+fixed by hand, so each recorded outcome, end step, contact kind and deadlock is known
+in advance; the summary is checked against counts done by hand and Wilson intervals
+from the closed form. The CLI's `--quick` run trains and evaluates on `e1-fleet`, and
+its run directory then serves as the `--baseline` of a baseline-only run with another
+number of robots.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from brax.envs.base import State
+
+from envs.outcomes import Outcome
+from experiments import fleet, fleet_eval
+
+
+class _Robot(NamedTuple):
+    pose: jax.Array
+
+
+class _Task(NamedTuple):
+    target: jax.Array
+
+
+class _Legs(NamedTuple):
+    reached: jax.Array
+
+
+END_0 = 5  # robot 0 reaches its target (the tour's last) at step 5
+END_1 = 7  # robot 1, standing still, is hit at step 7
+DEADLOCK = 3
+
+
+class ScriptedPair:
+    """Two robots: robot 0 drives 0.2 m a step straight at its target, 1 m away, and
+    succeeds at step `END_0`; robot 1 stands still (no progress) until a collision at
+    step `END_1`, a contact with the other robot when `contact`, else with the scene.
+    Afterwards both carry on without ending again."""
+
+    observation_size = 2
+    action_size = 2
+    num_robots = 2
+
+    def __init__(self, contact: bool):
+        self.contact = contact
+
+    def reset(self, key) -> State:
+        del key
+        pose = jnp.asarray([[0.0, 0.0, 0.0], [3.0, 3.0, 0.0]], jnp.float32)
+        target = jnp.asarray([[1.0, 0.0], [3.0, 5.0]], jnp.float32)
+        zero = jnp.zeros((2,), jnp.float32)
+        info = {
+            "robot": _Robot(pose),
+            "task": _Task(target),
+            "legs": _Legs(jnp.zeros((2, 3), bool)),
+            "t": jnp.zeros((), jnp.int32),
+        }
+        metrics = {"success": zero, "collision": zero, "timeout": zero}
+        return State(None, jnp.zeros((2, 2), jnp.float32), zero, zero, metrics, info)
+
+    def robot_contacts(self, state: State, action) -> jax.Array:
+        del action
+        hit_next = state.info["t"] + 1 == END_1
+        return jnp.asarray([False, self.contact]) & hit_next
+
+    def step(self, state: State, action) -> State:
+        del action
+        t = state.info["t"] + 1
+        pose = state.info["robot"].pose
+        moving = t <= END_0
+        pose = pose.at[0, 0].add(jnp.where(moving, 0.2, 0.0))
+        success = jnp.asarray([t == END_0, False]).astype(jnp.float32)
+        collision = jnp.asarray([False, t == END_1]).astype(jnp.float32)
+        done = jnp.maximum(success, collision)
+        reached = jnp.zeros((2, 3), bool).at[0].set(t == END_0)
+        info = {**state.info, "robot": _Robot(pose), "legs": _Legs(reached), "t": t}
+        metrics = {"success": success, "collision": collision, "timeout": 0.0 * done}
+        return state.replace(reward=done, done=done, metrics=metrics, info=info)
+
+
+@pytest.mark.parametrize("contact", [True, False])
+def test_evaluator_records_what_the_script_did(contact):
+    env = ScriptedPair(contact)
+    evaluate = fleet_eval.make_fleet_evaluate(
+        env, lambda params, obs: jnp.zeros(obs.shape[:-1], jnp.int32), 3, 20, DEADLOCK
+    )
+    ep = jax.jit(evaluate)(None, jax.random.key(0))
+    assert ep.outcome.shape == (3, 2)
+    np.testing.assert_array_equal(ep.outcome[0], [Outcome.SUCCESS, Outcome.COLLISION])
+    np.testing.assert_array_equal(ep.end_step[0], [END_0, END_1])
+    np.testing.assert_array_equal(ep.robot_collision[0], [False, contact])
+    # Robot 0 gets 0.2 m closer every step: no deadlock. Robot 1 makes no progress for
+    # END_1 - 1 >= DEADLOCK steps before its collision.
+    np.testing.assert_array_equal(ep.deadlock[0], [False, True])
+    np.testing.assert_array_equal(ep.legs[0], [3, 0])
+    np.testing.assert_allclose(ep.episode_return[0], [1.0, 1.0])
+    summary = fleet_eval.summarize(ep, action_duration=0.5)
+    assert summary["success"]["count"] == 3 and summary["success"]["n"] == 6
+    assert summary["robot_collision"]["count"] == (3 if contact else 0)
+    assert summary["static_collision"]["count"] == (0 if contact else 3)
+    assert summary["episodes_with_robot_collision"]["count"] == (3 if contact else 0)
+    assert summary["all_tours_completed"]["count"] == 0
+    assert summary["time_all_tours_s"]["n"] == 0
+
+
+def _wilson(k: int, n: int, z: float = 1.959963984540054):
+    """Wilson's score interval, written out from its formula."""
+    p = k / n
+    centre = (p + z * z / (2 * n)) / (1 + z * z / n)
+    half = z / (1 + z * z / n) * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n))
+    return centre - half, centre + half
+
+
+def test_summary_counts_and_intervals():
+    s, c, t, u = Outcome.SUCCESS, Outcome.COLLISION, Outcome.TIMEOUT, Outcome.UNFINISHED
+    episodes = {
+        "outcome": np.array([[s, s, s], [s, c, c], [t, s, u], [s, s, s]], np.int8),
+        "end_step": np.array([[10, 40, 30], [12, 5, 5], [800, 50, 0], [20, 25, 60]]),
+        "robot_collision": np.array([[0, 0, 0], [0, 1, 0], [0, 0, 0], [0, 0, 0]], bool),
+        "legs": np.array([[7, 7, 7], [7, 2, 1], [4, 7, 3], [7, 7, 7]]),
+        "deadlock": np.array([[0, 0, 0], [0, 0, 0], [1, 0, 1], [0, 0, 0]], bool),
+        "episode_return": np.zeros((4, 3), np.float32),
+    }
+    summary = fleet_eval.summarize(episodes, action_duration=0.5)
+    assert summary["success"]["count"] == 8 and summary["success"]["n"] == 12
+    low, high = _wilson(8, 12)
+    assert summary["success"]["low"] == pytest.approx(low)
+    assert summary["success"]["high"] == pytest.approx(high)
+    assert [r["count"] for r in summary["success_per_robot"]] == [3, 3, 2]
+    assert summary["all_tours_completed"]["count"] == 2
+    assert summary["robot_collision"]["count"] == 1
+    assert summary["static_collision"]["count"] == 1
+    assert summary["episodes_with_robot_collision"]["count"] == 1
+    assert summary["timeout"]["count"] == 1 and summary["unfinished"]["count"] == 1
+    assert summary["deadlock"]["count"] == 2 and summary["episodes_with_deadlock"]["count"] == 1
+    # Episodes 0 and 3 completed every tour, at steps 40 and 60: 20 s and 30 s.
+    assert summary["time_all_tours_s"] == {"mean": 25.0, "max": 30.0, "n": 2}
+    pooled = fleet_eval.pooled([episodes, episodes])
+    assert fleet_eval.summarize(pooled, 0.5)["success"]["n"] == 24
+
+
+def test_quick_run_and_a_baseline_with_other_robots(tmp_path):
+    out = tmp_path / "fleet"
+    assert fleet.cli_main(["--quick", "--robots", "2", "--out", str(out), "--no-progress"]) == 0
+    data = json.loads((out / "eval.json").read_text())
+    assert data["robots"] == 2 and data["training"]["rows"] == 2 * fleet.QUICK["num_envs"]
+    assert data["training"]["robot_steps"] == fleet.QUICK["total_steps"]
+    (record,) = data["policies"].values()
+    summary = record["per_seed"][0]
+    assert summary["fleet_episodes"] == fleet.QUICK["eval_episodes"]
+    n = summary["success"]["n"]
+    assert n == 2 * fleet.QUICK["eval_episodes"]
+    ends = ("success", "robot_collision", "static_collision", "timeout", "unfinished")
+    assert sum(summary[name]["count"] for name in ends) == n
+    assert len(summary["success_per_robot"]) == 2
+    assert "| policy |" in (out / "summary.md").read_text()
+    config = json.loads((out / "config.json").read_text())
+    assert config["env_overrides"]["num_robots"] == 2 and config["agent"]["num_envs"] == 4
+    # The run's policy as a baseline on a fleet of 3, with no training.
+    base_out = tmp_path / "baseline"
+    argv = ["--quick", "--robots", "3", "--total-steps", "0", "--baseline", str(out)]
+    assert fleet.cli_main([*argv, "--out", str(base_out), "--no-progress"]) == 0
+    data = json.loads((base_out / "eval.json").read_text())
+    (name,) = data["policies"]
+    assert name.startswith("baseline") and "training" not in data
+    assert data["policies"][name]["per_seed"][0]["success"]["n"] == 3 * fleet.QUICK["eval_episodes"]
