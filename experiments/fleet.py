@@ -129,8 +129,10 @@ def run(session: cli.Session, args) -> int:
     policies = []  # (name, agent, params [S, ...], fleet env, seeds)
     session.check("before training (nothing trained yet)")
     if sizes["total_steps"]:
+        # E1's learner for the DQN family (2 updates per iteration); PPO keeps its own.
+        learner = {} if args.algo == "ppo" else dict(E1.learner)
         agent_config = agent_options.agent_config(
-            E1, args.algo, sizes["total_steps"], rows, args.quick, dict(E1.learner)
+            E1, args.algo, sizes["total_steps"], rows, args.quick, learner
         )
         reward = {"reward": "shaped", "shaping_gamma": agent_config.gamma}
         overrides = {"num_robots": args.robots, **robot}
