@@ -174,3 +174,48 @@ def test_quick_run_and_a_baseline_with_other_robots(tmp_path):
     (name,) = data["policies"]
     assert name.startswith("baseline") and "training" not in data
     assert data["policies"][name]["per_seed"][0]["success"]["n"] == 3 * fleet.QUICK["eval_episodes"]
+
+
+def test_a_single_robot_e1_run_as_the_baseline(tmp_path, capsys):
+    """A run trained on `e1` itself (one robot, E1's 17 rays) drives every robot."""
+    import dataclasses
+
+    import envs
+    from experiments.robot_options import sensor_angles
+    from nddqn_jax import train
+    from nddqn_jax.agents import dqn
+
+    overrides = {"sensor_angles": list(sensor_angles(17))}
+    env = envs.make("e1", task="random-goals", **overrides)
+    config = dqn.DQNConfig(
+        num_envs=2, iterations_per_chunk=8, capacity=256, batch_size=8, learning_starts=8,
+        hidden_sizes=(16,),
+    )  # fmt: skip
+    run_config = train.RunConfig(total_env_steps=16, num_seeds=1)
+    run = tmp_path / "e1"
+    train.run(dqn.make_train(config, env), run_config, run, progress=False)
+    record = {
+        "experiment": "e1",
+        "env": "e1",
+        "env_overrides": overrides,
+        "eval_env_overrides": {"task": "tour"},
+        "algo": "nddqn",
+        "reward": "shaped",
+        "agent": config.to_dict(),
+        "run": dataclasses.asdict(run_config),
+    }
+    (run / "config.json").write_text(json.dumps(record))
+    out = tmp_path / "fleet"
+    argv = ["--quick", "--robots", "2", "--total-steps", "0", "--baseline", str(run)]
+    assert fleet.cli_main([*argv, "--out", str(out), "--no-progress"]) == 0
+    data = json.loads((out / "eval.json").read_text())
+    (name,) = data["policies"]
+    assert "trained on e1" in name
+    assert data["policies"][name]["pooled"]["success"]["n"] == 2 * fleet.QUICK["eval_episodes"]
+    # A grid run cannot drive an MJX scene.
+    grid = tmp_path / "grid"
+    grid.mkdir()
+    (grid / "config.json").write_text(json.dumps({**record, "env": "grid10"}))
+    capsys.readouterr()
+    assert fleet.cli_main(["--total-steps", "0", "--baseline", str(grid), "--out", str(out)]) == 2
+    assert "trained on a grid map" in capsys.readouterr().err
