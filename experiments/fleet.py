@@ -17,11 +17,13 @@ differs from that fleet's). `--baseline` with `--total-steps 0` evaluates the ba
 alone.
 
 Writes `config.json`, the training logs and checkpoints (`nddqn_jax.train.run`),
-`eval.json` and `summary.md` under `--out`.
+`eval.json` and `summary.md` under `--out`. `--resume --out DIR` continues a stopped
+run from its newest checkpoint with the options config.json recorded.
 """
 
 from __future__ import annotations
 
+import argparse
 import dataclasses
 import json
 import time
@@ -66,13 +68,19 @@ def parser() -> cli.Parser:
     p.add_argument("--baseline", default=None, help="a single-robot run dir to evaluate too")
     p.add_argument("--out", default=None, help="output dir (default runs/fleet/<time>)")
     p.add_argument("--quick", action="store_true", help="a smoke run: tiny budget and eval")
+    p.add_argument(
+        "--resume",
+        action="store_true",
+        help="continue the run in --out from its newest checkpoint, with its own options",
+    )
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     return p
 
 
 def cli_main(argv: list[str] | None = None) -> int:
-    args = parser().parse_args(argv)
-    return cli.run_cli("experiments.fleet", lambda session: run(session, args))
+    p = parser()
+    args = p.parse_args(argv)
+    return cli.run_cli(p.prog, lambda session: run(session, args))
 
 
 def _check(args) -> None:
@@ -89,17 +97,36 @@ def _check(args) -> None:
         )
 
 
+# Options that --resume takes from the command line; every other one is the run's own.
+_RESUME_OWN = ("resume", "out", "no_progress")
+
+
+def _resumed_args(args):
+    """With `--resume`: the options saved in `--out`'s config.json (its `cli` entry),
+    with `--resume`, `--out` and `--no-progress` from this command line."""
+    if not args.resume:
+        return args
+    if args.out is None:
+        raise ValueError("--resume needs --out, the run directory to continue")
+    path = Path(args.out) / "config.json"
+    if not path.is_file():
+        raise FileNotFoundError(f"--resume: {path} is missing (no fleet run there)")
+    saved = json.loads(path.read_text()).get("cli")
+    if saved is None:
+        raise ValueError(f"--resume: {path} records no experiments.fleet options")
+    own = {name: getattr(args, name) for name in _RESUME_OWN}
+    return argparse.Namespace(**{**saved, **own})
+
+
 def run(session: cli.Session, args) -> int:
     import jax
     import numpy as np
 
-    from experiments import agent_options, fleet_eval
-    from experiments.defaults import E1
+    from experiments import fleet_eval
     from experiments.eval_runs import EVAL_KEY
-    from experiments.robot_options import sensor_angles
-    from nddqn_jax import train
     from nddqn_jax.runtime import enable_compilation_cache
 
+    args = _resumed_args(args)
     _check(args)
     enable_compilation_cache()
     sizes = {
@@ -112,8 +139,6 @@ def run(session: cli.Session, args) -> int:
         if not args.total_steps:  # the baseline alone stays so
             sizes["total_steps"] = 0
     out = Path(args.out) if args.out else Path("runs/fleet") / time.strftime("%Y%m%d-%H%M%S")
-    rows = sizes["num_envs"] * args.robots
-    robot = {"sensor_angles": list(sensor_angles(RAYS))}
     evaluation: dict[str, Any] = {
         "env": ENV,
         "robots": args.robots,
@@ -129,48 +154,8 @@ def run(session: cli.Session, args) -> int:
     policies = []  # (name, agent, params [S, ...], fleet env, seeds)
     session.check("before training (nothing trained yet)")
     if sizes["total_steps"]:
-        # E1's learner for the DQN family (2 updates per iteration); PPO keeps its own.
-        learner = {} if args.algo == "ppo" else dict(E1.learner)
-        agent_config = agent_options.agent_config(
-            E1, args.algo, sizes["total_steps"], rows, args.quick, learner
-        )
-        reward = {"reward": "shaped", "shaping_gamma": agent_config.gamma}
-        overrides = {"num_robots": args.robots, **robot}
-        train_env = _make(session, {**overrides, **reward, "task": "random-goals"})
-        eval_env = _make(session, {**overrides, **reward, "task": "tour"})
-        run_config = train.RunConfig(
-            total_env_steps=sizes["total_steps"], num_seeds=args.seeds, seed=args.seed
-        )
-        out.mkdir(parents=True, exist_ok=True)
-        config = {
-            "experiment": "fleet",
-            "env": ENV,
-            "env_overrides": {**overrides, "reward": "shaped"},
-            "train_env_overrides": {"task": "random-goals"},
-            "eval_env_overrides": {"task": "tour"},
-            "algo": args.algo,
-            "reward": "shaped",
-            "agent": agent_config.to_dict(),
-            "run": dataclasses.asdict(run_config),
-            "eval_episodes": sizes["eval_episodes"],
-            "quick": args.quick,
-            "fleet_envs": sizes["num_envs"],
-        }
-        (out / "config.json").write_text(json.dumps(config, indent=2))
-        print(
-            f"fleet: training {args.algo} on {ENV} with {args.robots} robots x "
-            f"{sizes['num_envs']} envs = {rows} rows ({args.seeds} seed(s), budget "
-            f"{sizes['total_steps']} robot steps/seed); outputs in {out}",
-            flush=True,
-        )
-        agent = _make_agent(args.algo, agent_config, train_env)
-        result = train.run(
-            agent, run_config, out, progress=not args.no_progress, metadata={"algo": args.algo}
-        )
-        evaluation["training"] = _training_record(result, rows)
-        seeds = [args.seed + k for k in range(args.seeds)]
-        name = f"shared {args.algo} (fleet-trained)"
-        policies.append((name, agent, result.state.params, eval_env, seeds))
+        policy, evaluation["training"] = _train(session, args, sizes, out)
+        policies.append(policy)
         session.check(f"after training {args.algo}, before its evaluation (checkpoint kept)")
     if args.baseline is not None:
         policies.append(_baseline(session, args.baseline, args.robots))
@@ -193,6 +178,66 @@ def run(session: cli.Session, args) -> int:
     print(text)
     print(f"outputs: {out}")
     return 0
+
+
+def _train(session: cli.Session, args, sizes: dict[str, int], out: Path):
+    """Train the shared policy in `out` (continuing its newest checkpoint with
+    `--resume`): ((name, agent, params [S, ...], tour fleet env, seeds), training record)."""
+    from experiments import agent_options
+    from experiments.defaults import E1
+    from experiments.robot_options import sensor_angles
+    from nddqn_jax import checkpoint, train
+
+    rows = sizes["num_envs"] * args.robots
+    # E1's learner for the DQN family (2 updates per iteration); PPO keeps its own.
+    learner = {} if args.algo == "ppo" else dict(E1.learner)
+    agent_config = agent_options.agent_config(
+        E1, args.algo, sizes["total_steps"], rows, args.quick, learner
+    )
+    reward = {"reward": "shaped", "shaping_gamma": agent_config.gamma}
+    overrides = {"num_robots": args.robots, "sensor_angles": list(sensor_angles(RAYS))}
+    train_env = _make(session, {**overrides, **reward, "task": "random-goals"})
+    eval_env = _make(session, {**overrides, **reward, "task": "tour"})
+    run_config = train.RunConfig(
+        total_env_steps=sizes["total_steps"], num_seeds=args.seeds, seed=args.seed
+    )
+    out.mkdir(parents=True, exist_ok=True)
+    config = {
+        "experiment": "fleet",
+        "env": ENV,
+        "env_overrides": {**overrides, "reward": "shaped"},
+        "train_env_overrides": {"task": "random-goals"},
+        "eval_env_overrides": {"task": "tour"},
+        "algo": args.algo,
+        "reward": "shaped",
+        "agent": agent_config.to_dict(),
+        "run": dataclasses.asdict(run_config),
+        "eval_episodes": sizes["eval_episodes"],
+        "quick": args.quick,
+        "fleet_envs": sizes["num_envs"],
+        "cli": {k: v for k, v in vars(args).items() if k not in _RESUME_OWN},
+    }
+    (out / "config.json").write_text(json.dumps(config, indent=2))
+    session.out = out  # a stop signal from here on names --resume --out
+    resume = bool(args.resume) and checkpoint.latest(out / "checkpoints") is not None
+    print(
+        f"fleet: training {args.algo} on {ENV} with {args.robots} robots x "
+        f"{sizes['num_envs']} envs = {rows} rows ({args.seeds} seed(s), budget "
+        f"{sizes['total_steps']} robot steps/seed); outputs in {out}",
+        flush=True,
+    )
+    agent = _make_agent(args.algo, agent_config, train_env)
+    result = train.run(
+        agent,
+        run_config,
+        out,
+        resume=resume,
+        progress=not args.no_progress,
+        metadata={"algo": args.algo},
+    )
+    seeds = [args.seed + k for k in range(args.seeds)]
+    name = f"shared {args.algo} (fleet-trained)"
+    return (name, agent, result.state.params, eval_env, seeds), _training_record(result, rows)
 
 
 def _make(session: cli.Session, overrides: dict[str, Any]):

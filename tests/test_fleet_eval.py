@@ -149,7 +149,7 @@ def test_summary_counts_and_intervals():
     assert fleet_eval.summarize(pooled, 0.5)["success"]["n"] == 24
 
 
-def test_quick_run_and_a_baseline_with_other_robots(tmp_path):
+def test_quick_run_and_a_baseline_with_other_robots(tmp_path, capsys):
     out = tmp_path / "fleet"
     assert fleet.cli_main(["--quick", "--robots", "2", "--out", str(out), "--no-progress"]) == 0
     data = json.loads((out / "eval.json").read_text())
@@ -166,6 +166,13 @@ def test_quick_run_and_a_baseline_with_other_robots(tmp_path):
     assert "| policy |" in (out / "summary.md").read_text()
     config = json.loads((out / "config.json").read_text())
     assert config["env_overrides"]["num_robots"] == 2 and config["agent"]["num_envs"] == 4
+    # --resume takes the run's own options; its budget is spent, so it only evaluates.
+    chunks = (out / "metrics.csv").read_text().count("\n")
+    capsys.readouterr()
+    assert fleet.cli_main(["--resume", "--out", str(out), "--no-progress"]) == 0
+    assert "resumed from chunk" in capsys.readouterr().out
+    assert (out / "metrics.csv").read_text().count("\n") == chunks
+    assert json.loads((out / "eval.json").read_text())["robots"] == 2
     # The run's policy as a baseline on a fleet of 3, with no training.
     base_out = tmp_path / "baseline"
     argv = ["--quick", "--robots", "3", "--total-steps", "0", "--baseline", str(out)]
