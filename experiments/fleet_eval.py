@@ -98,7 +98,6 @@ def make_fleet_evaluate(
             state = step(state, action)
             running = ~finished
             ends = running & (state.done > 0)
-            collided = state.metrics["collision"] > 0
             outcome = outcome_code(state.metrics)
             legs = jnp.sum(state.info["legs"].reached, axis=-1).astype(jnp.int32)
             # Progress on the leg: a new target (or a fresh episode) restarts the count.
@@ -111,11 +110,7 @@ def make_fleet_evaluate(
             ep = FleetEpisodes(
                 jnp.where(ends, outcome, ep.outcome),
                 jnp.where(ends, t + 1, ep.end_step),
-                jnp.where(
-                    ends,
-                    robot_contact & collided & (outcome == Outcome.COLLISION),
-                    ep.robot_collision,
-                ),
+                jnp.where(ends, robot_contact & (outcome == Outcome.COLLISION), ep.robot_collision),
                 jnp.where(ends, legs, ep.legs),
                 ep.deadlock | (running & (since >= deadlock_steps)),
                 ep.episode_return
