@@ -35,10 +35,10 @@ from experiments import cli
 ENV = "e1-fleet"
 ROBOTS = 4
 NUM_ENVS = 4  # fleet envs: 16 rows with 4 robots, as E1's 16 envs
-# Robot steps per seed: 7.5 times E1's 400 000 env steps. An estimate, not a measured
-# run: 3 000 000 robot steps at the 3 600 to 4 800 robot steps/s that a short run's
-# chunks after the first measured on 2 busy CPU cores (4 robots x 4 envs) are 10 to 14
-# minutes, about 16 with compilation and the evaluations (docs/fleet.md).
+# Robot steps per seed: 7.5 times E1's 400 000 env steps. An estimate, not a timed run:
+# the default learner (4 robots x 4 envs) measured 5 059 robot steps per CPU second, so
+# on a free core 3 000 000 robot steps train in about 10 minutes, about 12 with
+# compilation and the evaluations (docs/fleet.md, "The command").
 TOTAL_STEPS = 3_000_000
 EVAL_EPISODES = 50  # fleet episodes per seed
 RAYS = 17  # E1's experiment robot (experiments.defaults.SCENE_ROBOT)
