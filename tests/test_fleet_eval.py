@@ -226,3 +226,21 @@ def test_a_single_robot_e1_run_as_the_baseline(tmp_path, capsys):
     capsys.readouterr()
     assert fleet.cli_main(["--total-steps", "0", "--baseline", str(grid), "--out", str(out)]) == 2
     assert "trained on a grid map" in capsys.readouterr().err
+
+
+def test_e1_and_a_one_robot_fleet_observe_alike_with_the_baseline_robot():
+    """The baseline's premise with E1's experiment robot (17 rays), not only the default
+    one of tests/test_fleet.py: a one-robot fleet observes what `e1` observes."""
+    import envs
+    from experiments.robot_options import sensor_angles
+
+    robot = {"sensor_angles": list(sensor_angles(fleet.RAYS)), "task": "tour"}
+    single, one = envs.make("e1", **robot), envs.make("e1-fleet", num_robots=1, **robot)
+    assert one.observation_size == single.observation_size == 22
+    key = jax.random.key(11)
+    s1, sk = jax.jit(single.reset)(key), jax.jit(one.reset)(key)
+    step1, stepk = jax.jit(single.step), jax.jit(one.step)
+    for action in (0, 1, 0, 2, 0):
+        np.testing.assert_allclose(np.asarray(sk.obs[0]), np.asarray(s1.obs), atol=1e-5)
+        s1 = step1(s1, jnp.asarray(action, jnp.int32))
+        sk = stepk(sk, jnp.asarray([action], jnp.int32))
