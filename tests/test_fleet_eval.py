@@ -149,6 +149,7 @@ def test_summary_counts_and_intervals():
     assert fleet_eval.summarize(pooled, 0.5)["success"]["n"] == 24
 
 
+@pytest.mark.slow  # a CLI's quick runs (pyproject's slow marker)
 def test_quick_run_and_a_baseline_with_other_robots(tmp_path, capsys):
     out = tmp_path / "fleet"
     assert fleet.cli_main(["--quick", "--robots", "2", "--out", str(out), "--no-progress"]) == 0
@@ -183,6 +184,7 @@ def test_quick_run_and_a_baseline_with_other_robots(tmp_path, capsys):
     assert data["policies"][name]["per_seed"][0]["success"]["n"] == 3 * fleet.QUICK["eval_episodes"]
 
 
+@pytest.mark.slow  # a CLI's quick runs (pyproject's slow marker)
 def test_a_single_robot_e1_run_as_the_baseline(tmp_path, capsys):
     """A run trained on `e1` itself (one robot, E1's 17 rays) drives every robot."""
     import dataclasses
