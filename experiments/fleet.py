@@ -171,7 +171,10 @@ def run(session: cli.Session, args) -> int:
         if len(record["seeds"]) > 1:
             lines.append(fleet_eval.table_row(f"{name}, seeds pooled", record["pooled"]))
         session.check("between the evaluations")
-    lines += ["", _protocol_text(evaluation["protocol"]), ""]
+    lines += ["", _protocol_text(evaluation["protocol"])]
+    if "training" in evaluation:
+        lines += ["", _training_text(evaluation["training"])]
+    lines.append("")
     (out / "eval.json").write_text(json.dumps(_nan_to_none(evaluation), indent=2))
     text = "\n".join(lines)
     (out / "summary.md").write_text(text)
@@ -346,6 +349,15 @@ def _protocol_text(protocol: dict[str, Any]) -> str:
         f"steps without getting {protocol['progress_m']} m closer to the current target; "
         f"the time to all tours is over the fleet episodes in which every robot completed "
         f"its tour (docs/fleet.md)."
+    )
+
+
+def _training_text(training: dict[str, Any]) -> str:
+    return (
+        f"Training: {training['robot_steps']} robot steps per seed over {training['rows']} "
+        f"rows in {training['wall_s']:.0f} s, {training['robot_steps_per_s']:.0f} robot "
+        f"steps/s with compilation, {training['last_chunk_robot_steps_per_s']:.0f} in the "
+        f"last chunk."
     )
 
 
