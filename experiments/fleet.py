@@ -65,6 +65,12 @@ def parser() -> cli.Parser:
         default=30,
         help="steps without progress to the target that count as a deadlock",
     )
+    p.add_argument(
+        "--no-jitter",
+        action="store_true",
+        help="start every fleet episode from the tour's own starts (default: each robot's "
+        "start moved up to 0.3 m and turned up to 0.5 rad)",
+    )
     p.add_argument("--baseline", default=None, help="a single-robot run dir to evaluate too")
     p.add_argument("--out", default=None, help="output dir (default runs/fleet/<time>)")
     p.add_argument("--quick", action="store_true", help="a smoke run: tiny budget and eval")
@@ -123,7 +129,7 @@ def run(session: cli.Session, args) -> int:
     import numpy as np
 
     from experiments import fleet_eval
-    from experiments.eval_runs import EVAL_KEY
+    from experiments.eval_runs import EVAL_KEY, JITTER
     from nddqn_jax.runtime import enable_compilation_cache
 
     args = _resumed_args(args)
@@ -149,6 +155,9 @@ def run(session: cli.Session, args) -> int:
             "progress_m": fleet_eval.PROGRESS_M,
             "intervals": "95 % Wilson",
             "eval_key": EVAL_KEY,
+            "start_jitter": None
+            if args.no_jitter
+            else {"radius_m": JITTER[0], "angle_rad": JITTER[1]},
         },
     }
     policies = []  # (name, agent, params [S, ...], fleet env, seeds)
@@ -320,11 +329,12 @@ def _evaluate(agent, params, env, seeds, episodes: int, args, key) -> dict[str, 
     import numpy as np
 
     from experiments import fleet_eval
-    from experiments.eval_runs import episode_limit
+    from experiments.eval_runs import JITTER, episode_limit
 
+    reset = None if args.no_jitter else fleet_eval.jittered_fleet_reset(env, *JITTER)
     evaluate = jax.jit(
         fleet_eval.make_fleet_evaluate(
-            env, agent.greedy_action, episodes, episode_limit(env) + 1, args.deadlock_steps
+            env, agent.greedy_action, episodes, episode_limit(env) + 1, args.deadlock_steps, reset
         )
     )
     num_seeds = jax.tree.leaves(params)[0].shape[0]
@@ -341,8 +351,15 @@ def _evaluate(agent, params, env, seeds, episodes: int, args, key) -> dict[str, 
 
 
 def _protocol_text(protocol: dict[str, Any]) -> str:
+    jitter = protocol["start_jitter"]
+    starts = (
+        "from the tour's own starts"
+        if jitter is None
+        else f"from starts moved up to {jitter['radius_m']} m and turned up to "
+        f"{jitter['angle_rad']} rad"
+    )
     return (
-        f"Each fleet episode: every robot drives its own tour of E1's points once "
+        f"Each fleet episode: every robot drives its own tour of E1's points once, {starts} "
         f"(greedy; {protocol['fleet_episodes_per_seed']} fleet episodes per seed, the same "
         f"for every policy); rates count robots' first episodes, with "
         f"{protocol['intervals']} intervals; a deadlock is {protocol['deadlock_steps']} "

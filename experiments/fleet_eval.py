@@ -15,6 +15,11 @@ episode it records:
   progress meaning that its distance to its current target fell `PROGRESS_M` below
   the least distance it had reached on that leg (a new target starts a new count).
 
+The tour's starts are fixed, so a greedy policy would drive nearly the same fleet
+episode every time (only robots that restart early, or robots beyond the tour's seven
+points, draw their starts): `jittered_fleet_reset` moves and turns each robot's start a little at
+random (what `experiments.fleet` does unless `--no-jitter`).
+
 `summarize` turns the episodes of each seed into rates with 95 % Wilson intervals
 (`experiments.stats.wilson_interval`): per robot success (tours completed), all tours
 of an episode completed, robot–robot and static collisions (per robot episode), the
@@ -51,22 +56,45 @@ class FleetEpisodes(NamedTuple):
     episode_return: jax.Array  # f32 task return (no shaping)
 
 
+def jittered_fleet_reset(env, radius: float, max_angle: float):
+    """`reset_fn(key)` for `make_fleet_evaluate`: every robot's own start (`env.reset`)
+    moved by up to `radius` metres (uniform over the disc) and turned by up to
+    `max_angle` radians, each robot drawn on its own, as `envs.jitter.jittered_reset`
+    does for one robot. Tour starts lie metres apart and other starts `start_gap` apart,
+    so a jitter well under half the gap keeps the robots apart."""
+    num = int(env.num_robots)
+
+    def reset(key):
+        key, offset_key = jax.random.split(key)
+        start = env.reset(key).info["robot"].pose  # [K, 3]
+        r_key, phi_key, theta_key = jax.random.split(offset_key, 3)
+        r = radius * jnp.sqrt(jax.random.uniform(r_key, (num,)))
+        phi = jax.random.uniform(phi_key, (num,), minval=-jnp.pi, maxval=jnp.pi)
+        turn = jax.random.uniform(theta_key, (num,), minval=-max_angle, maxval=max_angle)
+        offset = jnp.stack([r * jnp.cos(phi), r * jnp.sin(phi), turn], axis=-1)
+        return env.reset_at(key, start + offset.astype(start.dtype))
+
+    return reset
+
+
 def make_fleet_evaluate(
     env,
     policy_fn: Callable[[Any, jax.Array], jax.Array],
     num_episodes: int,
     max_steps: int,
     deadlock_steps: int = DEADLOCK_STEPS,
+    reset_fn: Callable[[jax.Array], Any] | None = None,
 ) -> Callable[[Any, jax.Array], FleetEpisodes]:
     """`evaluate(params, key) -> FleetEpisodes` of `num_episodes` fleet episodes on the
     fleet `env` (a `FleetEnv`); `policy_fn(params, obs [..., O]) -> [...]` i32 acts for
-    every robot with the same parameters."""
+    every robot with the same parameters. `reset_fn(key) -> State` replaces `env.reset`
+    for the fleet episodes' starts (e.g. `jittered_fleet_reset`)."""
     if num_episodes < 1 or max_steps < 1 or deadlock_steps < 1:
         raise ValueError(
             f"num_episodes, max_steps and deadlock_steps must be >= 1, got "
             f"{num_episodes}, {max_steps}, {deadlock_steps}"
         )
-    reset = jax.vmap(env.reset)
+    reset = jax.vmap(env.reset if reset_fn is None else reset_fn)
     step = jax.vmap(env.step)
     contacts = jax.vmap(env.robot_contacts)
     shape = (num_episodes, int(env.num_robots))

@@ -246,3 +246,19 @@ def test_e1_and_a_one_robot_fleet_observe_alike_with_the_baseline_robot():
         np.testing.assert_allclose(np.asarray(sk.obs[0]), np.asarray(s1.obs), atol=1e-5)
         s1 = step1(s1, jnp.asarray(action, jnp.int32))
         sk = stepk(sk, jnp.asarray([action], jnp.int32))
+
+
+def test_jittered_fleet_starts_stay_within_the_jitter():
+    import envs
+
+    env = envs.make("e1-fleet", num_robots=3)  # tour: fixed starts at tour points
+    keys = jax.random.split(jax.random.key(4), 6)
+    plain = np.asarray(jax.jit(jax.vmap(env.reset))(keys).info["robot"].pose)
+    reset = jax.vmap(fleet_eval.jittered_fleet_reset(env, 0.3, 0.5))
+    state = jax.jit(reset)(keys)
+    moved = np.asarray(state.info["robot"].pose)
+    shift = np.linalg.norm(moved[..., :2] - plain[..., :2], axis=-1)
+    turn = np.angle(np.exp(1j * (moved[..., 2] - plain[..., 2])))
+    assert np.all(shift <= 0.3 + 1e-5) and np.all(np.abs(turn) <= 0.5 + 1e-5)
+    assert np.all(shift > 0) and len({round(float(x), 6) for x in shift.ravel()}) == shift.size
+    assert state.obs.shape == (6, 3, env.observation_size)
