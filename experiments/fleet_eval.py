@@ -60,8 +60,10 @@ def jittered_fleet_reset(env, radius: float, max_angle: float):
     """`reset_fn(key)` for `make_fleet_evaluate`: every robot's own start (`env.reset`)
     moved by up to `radius` metres (uniform over the disc) and turned by up to
     `max_angle` radians, each robot drawn on its own, as `envs.jitter.jittered_reset`
-    does for one robot. Tour starts lie metres apart and other starts `start_gap` apart,
-    so a jitter well under half the gap keeps the robots apart."""
+    does for one robot. Starts keep `goal_clearance` from the scene and `start_gap`
+    from each other (1 m each in `e1-fleet`), so with E1's 0.3 m no jittered start
+    touches the scene or another robot (two starts 1 m apart stay 0.4 m = two radii
+    apart at worst)."""
     num = int(env.num_robots)
 
     def reset(key):
