@@ -285,8 +285,8 @@ def _training_record(result, rows: int) -> dict[str, Any]:
 
 
 def _baseline(session: cli.Session, run_dir: str, robots: int):
-    """(name, agent, params [S, ...], fleet env) of a single-robot run's policy on a
-    fleet with the run's robot and reward options."""
+    """(name, agent, params [S, ...], fleet env, seeds) of a single-robot run's policy
+    on a fleet with the run's robot and reward options."""
     import jax
 
     from experiments import export
@@ -313,7 +313,12 @@ def _baseline(session: cli.Session, run_dir: str, robots: int):
             f"{env.observation_size}"
         )
     algo, agent_config = export.run_agent_config(config)
-    agent_config = dataclasses.replace(agent_config, num_envs=robots)  # one fleet env
+    # One fleet env to build the network on; only the parameters are read, so a run
+    # trained with the teacher (refused on a fleet) loads without it.
+    fields = {"num_envs": robots}
+    if getattr(agent_config, "teacher_weight", 0.0) > 0:
+        fields["teacher_weight"] = 0.0
+    agent_config = dataclasses.replace(agent_config, **fields)
     agent = _make_agent(algo, agent_config, env)
     seeds = export.run_seeds(config)
     like = jax.eval_shape(

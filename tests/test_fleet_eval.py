@@ -210,7 +210,9 @@ def test_a_single_robot_e1_run_as_the_baseline(tmp_path, capsys):
         "eval_env_overrides": {"task": "tour"},
         "algo": "nddqn",
         "reward": "shaped",
-        "agent": config.to_dict(),
+        # Recorded as trained with the teacher, which a fleet refuses: the baseline
+        # reads the parameters alone, so it loads them without it.
+        "agent": {**config.to_dict(), "teacher_weight": 1.0, "teacher_envs": 2},
         "run": dataclasses.asdict(run_config),
     }
     (run / "config.json").write_text(json.dumps(record))
