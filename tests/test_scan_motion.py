@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from nddqn_jax import scan_motion
+from tests.shield_reference import cast_fan
 
 ANGLES = np.linspace(-math.pi / 2, math.pi / 2, 17)
 DIRS = np.stack([np.cos(ANGLES), np.sin(ANGLES)], axis=-1).astype(np.float32)
@@ -19,24 +20,8 @@ SPEEDS, OMEGAS, INTERVAL = (0.8, 0.8, 0.8), (0.0, 0.5, -0.5), 1.0
 
 
 def cast(pose, wall_x=None, disc=None):
-    """Normalised ranges of the fan from world pose (x, y, θ): the nearest of a wall
-    x = wall_x and a disc (cx, cy, r), by the closed-form line and circle crossings."""
-    x, y, th = pose
-    out = []
-    for a in ANGLES:
-        d = np.array([math.cos(th + a), math.sin(th + a)])
-        best = MAX_RANGE
-        if wall_x is not None and d[0] > 1e-9:
-            best = min(best, (wall_x - x) / d[0])
-        if disc is not None:
-            cx, cy, r = disc
-            f = np.array([x - cx, y - cy])
-            b, c = f @ d, f @ f - r * r
-            disc2 = b * b - c
-            if disc2 >= 0 and -b - math.sqrt(disc2) > 0:
-                best = min(best, -b - math.sqrt(disc2))
-        out.append(best / MAX_RANGE)
-    return np.asarray(out, np.float32)
+    """Normalised ranges of the fan from world pose (x, y, θ) (`cast_fan`)."""
+    return (cast_fan(ANGLES, MAX_RANGE, pose, wall_x, disc) / MAX_RANGE).astype(np.float32)
 
 
 def after(pose, action):

@@ -15,42 +15,9 @@ from experiments.export import policy_metadata
 from experiments.robot_options import sensor_angles
 from nddqn_jax import shield
 from nddqn_jax.export import Policy, to_onnx
+from tests.shield_reference import brute_clearance, observation
 
 ROBOT17 = rb.RobotConfig(sensor_angles=sensor_angles(17), distance_scale=12.0)
-
-
-def observation(robot, ranges):
-    """An observation whose range block is `ranges` (metres); the rest arbitrary."""
-    rest = np.asarray([0.5, 0.0, 1.0, 1.0, 0.0], np.float32)
-    ranges = np.asarray(ranges, np.float32)
-    scaled = np.clip(ranges / robot.max_range, 0.0, 1.0)
-    frames = np.tile(scaled, robot.range_frames)
-    return np.concatenate([frames, rest]).astype(np.float32)
-
-
-def brute_clearance(robot, config, pose, world_hits):
-    """Per first action: the best, over every sequence of `config.depth` actions that
-    starts with it, of the smallest `|robot position - hit| - radius - speed * t` over
-    the sample times, in the world frame, the robot moved by `envs.robot`'s own arc
-    integration (an independent kinematics code path), by plain loops."""
-    import itertools
-
-    step_times = [config.horizon * k / config.num_points for k in range(1, config.num_points + 1)]
-    actions = list(zip(robot.action_speeds, robot.omegas, strict=True))
-    best = [-np.inf] * len(actions)
-    for sequence in itertools.product(range(len(actions)), repeat=config.depth):
-        start, worst = jnp.asarray(pose, jnp.float32), shield.NO_HIT
-        for step, a in enumerate(sequence):
-            v, w = actions[a]
-            for t in step_times:
-                p = np.asarray(rb.integrate_arc(start, jnp.float32(v), jnp.float32(w), t))
-                elapsed = step * config.horizon + t
-                for h in world_hits:
-                    d = math.hypot(p[0] - h[0], p[1] - h[1]) - robot.radius
-                    worst = min(worst, d - config.obstacle_speed * elapsed)
-            start = rb.integrate_arc(start, jnp.float32(v), jnp.float32(w), config.horizon)
-        best[sequence[0]] = max(best[sequence[0]], worst)
-    return np.asarray(best)
 
 
 def test_config_refuses_bad_values():

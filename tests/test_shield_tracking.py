@@ -16,67 +16,19 @@ from experiments.export import policy_metadata
 from experiments.robot_options import sensor_angles
 from nddqn_jax import scan_motion, shield
 from nddqn_jax.export import Policy, PolicyError, to_onnx
+from tests.shield_reference import brute_clearance, cast_fan, observation
 
 ROBOT17 = rb.RobotConfig(sensor_angles=sensor_angles(17), distance_scale=12.0)
 
 
-def observation(robot, ranges):
-    """An observation whose range block is `ranges` (metres); the rest arbitrary."""
-    rest = np.asarray([0.5, 0.0, 1.0, 1.0, 0.0], np.float32)
-    scaled = np.clip(np.asarray(ranges, np.float32) / robot.max_range, 0.0, 1.0)
-    return np.concatenate([np.tile(scaled, robot.range_frames), rest]).astype(np.float32)
-
-
 def cast(robot, pose, wall_x=None, disc=None):
-    """Ranges (metres) of `robot`'s fan from world pose (x, y, θ): the nearest of a wall
-    x = wall_x and a disc (cx, cy, r), by closed-form line and circle crossings."""
-    x, y, th = pose
-    out = []
-    for a in robot.sensor_angles:
-        d = np.array([math.cos(th + a), math.sin(th + a)])
-        best = robot.max_range
-        if wall_x is not None and d[0] > 1e-9:
-            best = min(best, (wall_x - x) / d[0])
-        if disc is not None:
-            cx, cy, r = disc
-            f = np.array([x - cx, y - cy])
-            b, c = f @ d, f @ f - r * r
-            if b * b - c >= 0 and -b - math.sqrt(b * b - c) > 0:
-                best = min(best, -b - math.sqrt(b * b - c))
-        out.append(best)
-    return np.asarray(out)
+    return cast_fan(robot.sensor_angles, robot.max_range, pose, wall_x, disc)
 
 
 def memory_of(robot, ranges, action):
     """The layer's memory after `action` on a scan of `ranges` metres."""
     scaled = np.clip(np.asarray(ranges, np.float32) / robot.max_range, 0.0, 1.0)
     return scan_motion.ScanMemory(scaled, np.int32(action), np.bool_(True))
-
-
-def brute_tracked(robot, config, pose, world_hits, world_velocity):
-    """Per first action: the best, over the sequences it starts, of the smallest
-    `min(|robot - (hit + v t)|, |robot - hit|) - radius - track_spread t`, the robot
-    moved by `envs.robot`'s arc integration, in the world frame, by plain loops."""
-    import itertools
-
-    step_times = [config.horizon * k / config.num_points for k in range(1, config.num_points + 1)]
-    actions = list(zip(robot.action_speeds, robot.omegas, strict=True))
-    best = [-np.inf] * len(actions)
-    for sequence in itertools.product(range(len(actions)), repeat=config.depth):
-        start, worst = jnp.asarray(pose, jnp.float32), shield.NO_HIT
-        for step, a in enumerate(sequence):
-            v, w = actions[a]
-            for t in step_times:
-                p = np.asarray(rb.integrate_arc(start, jnp.float32(v), jnp.float32(w), t))
-                elapsed = step * config.horizon + t
-                for h, u in zip(world_hits, world_velocity, strict=True):
-                    moved = (h[0] + u[0] * elapsed, h[1] + u[1] * elapsed)
-                    d = min(math.hypot(p[0] - moved[0], p[1] - moved[1]),
-                            math.hypot(p[0] - h[0], p[1] - h[1])) - robot.radius  # fmt: skip
-                    worst = min(worst, d - config.track_spread * elapsed)
-            start = rb.integrate_arc(start, jnp.float32(v), jnp.float32(w), config.horizon)
-        best[sequence[0]] = max(best[sequence[0]], worst)
-    return np.asarray(best)
 
 
 @pytest.mark.parametrize("seed", range(3))
@@ -123,7 +75,7 @@ def test_tracked_clearance_matches_brute_force(seed):
         marks.append(bool(matched[j]))
     assert any(marks) and len(hits) > 3
     assert max(math.hypot(*u) for u in vels) > 0.1  # the disc's hits move
-    want = brute_tracked(robot, config, now_pose, hits, vels)
+    want = brute_clearance(robot, config, now_pose, hits, vels)
     np.testing.assert_allclose(got, want, atol=3e-4)
     got_jax = shield.clearance(jnp.asarray(obs), tables, jnp,
                                jax.tree_util.tree_map(jnp.asarray, memory))  # fmt: skip
