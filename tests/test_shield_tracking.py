@@ -201,3 +201,18 @@ def test_evaluate_carries_the_memory_and_counts_overrides():
     # Driving straight on into E2's arena, the layer turns the robot at some point.
     assert int(np.sum(result.overrides)) > 0
     assert result.overrides.shape == (4,)
+
+
+def test_shielded_cli_combines_tracking_options():
+    from experiments import shielded
+
+    args = shielded.build_parser().parse_args(
+        ["RUN", "--track", "off", "on", "--track-spread", "0.05", "0.2", "--depth", "2", "3"]
+    )
+    configs = shielded.shield_configs(args)
+    # Untracked rows once per depth; tracked rows per depth and spread.
+    off = [(c.depth, c.track_spread) for c in configs if not c.track]
+    on = [(c.depth, c.track_spread) for c in configs if c.track]
+    assert off == [(2, 0.05), (3, 0.05)]
+    assert on == [(2, 0.05), (3, 0.05), (2, 0.2), (3, 0.2)]
+    assert "on (0.2)" in shielded._track(configs[-1].to_dict())
