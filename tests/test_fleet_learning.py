@@ -210,6 +210,7 @@ def test_rows_step_sends_each_row_its_own_action():
         dqn.make_train(dqn.DQNConfig(num_envs=K, teacher_weight=1.0), ScriptedFleet())
 
 
+@pytest.mark.slow  # end to end through train.run: in .ci/run's slow pass
 def test_tiny_training_on_e1_fleet(tmp_path):
     import envs
 

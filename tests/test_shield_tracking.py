@@ -185,6 +185,7 @@ def test_config_and_export_option_check_the_tracking_fields():
         shield_spec("track=maybe")
 
 
+@pytest.mark.slow  # compiles E2's evaluation: in .ci/run's slow pass
 def test_evaluate_carries_the_memory_and_counts_overrides():
     import envs
     from nddqn_jax.evaluate import make_evaluate
