@@ -264,7 +264,8 @@ def clearance(obs, tables: ShieldTables, xp=np, memory: scan_motion.ScanMemory |
         diff = xp.asarray(tables.arc)[:, :, None, :] - hits[..., None, None, :, :]
         dist = xp.sqrt(xp.sum(diff * diff, axis=-1)) - xp.asarray(tables.allowance)[:, None]
     else:
-        velocity, matched = hit_motion(obs, memory, tables, xp)
+        # An unmatched hit has zero velocity: it is taken as standing.
+        velocity, _ = hit_motion(obs, memory, tables, xp)
         times = xp.asarray(tables.times)  # [T]
         moved = hits[..., None, :, :] + velocity[..., None, :, :] * times[:, None, None]
         arc = xp.asarray(tables.arc)[:, :, None, :]
@@ -272,7 +273,6 @@ def clearance(obs, tables: ShieldTables, xp=np, memory: scan_motion.ScanMemory |
         # Each hit also counts where it stands now: an estimate that has it moving away
         # (a wall's samples sliding, a noisy match) never makes an action look safer.
         still = arc - hits[..., None, None, :, :]
-        del matched  # an unmatched hit has no velocity: it is taken as standing
         allowance = tables.radius + tables.spread * times  # [T]
         nearest = xp.minimum(
             xp.sqrt(xp.sum(diff * diff, axis=-1)), xp.sqrt(xp.sum(still * still, axis=-1))
