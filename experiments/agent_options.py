@@ -21,8 +21,8 @@ from experiments.defaults import PPO_GAMMA, QUICK, ExperimentDefaults
 # keeps `agent_config`'s value. PPO trains with `PPOConfig`'s own and refuses them;
 # `--algo all` gives them to its DQN-family algorithms only.
 LEARNER_OPTIONS = (
-    "learning_rate", "learning_rate_end", "batch_size", "updates_per_iteration", "capacity",
-    "teacher_weight", "teacher_envs", "teacher_horizon",
+    "learning_rate", "learning_rate_end", "gamma", "batch_size", "updates_per_iteration",
+    "capacity", "teacher_weight", "teacher_envs", "teacher_horizon",
 )  # fmt: skip
 # The experiments' gradient updates per iteration (`agent_config`), unless the
 # experiment's own learner (`ExperimentDefaults.learner`) says otherwise.
@@ -31,6 +31,7 @@ UPDATES_PER_ITERATION = 4
 LEARNER_DEFAULTS = {
     "learning_rate": "5e-4, the paper's",
     "learning_rate_end": "none, a constant rate",
+    "gamma": "0.95, the paper's",
     "batch_size": "64, the paper's",
     "updates_per_iteration": UPDATES_PER_ITERATION,
     "capacity": "50000, the paper's",
@@ -120,6 +121,9 @@ def learner_options(args) -> dict[str, Any]:
     weight = given.get("teacher_weight")
     if weight is not None and not (math.isfinite(weight) and weight >= 0):
         raise ValueError(f"--teacher-weight must be a finite number >= 0, got {weight}")
+    gamma = given.get("gamma")
+    if gamma is not None and not (0 < gamma < 1):
+        raise ValueError(f"--gamma must be in (0, 1), got {gamma}")
     for name in ("learning_rate", "learning_rate_end"):
         rate = given.get(name)
         if rate is not None and not (math.isfinite(rate) and rate > 0):

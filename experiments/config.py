@@ -144,6 +144,11 @@ class ExperimentConfig:
         "DQN family ({learning_rate_end})",
         default=None,
     )
+    gamma: float | None = _option(
+        "the DQN family's discount; the shaped reward's potential follows it "
+        "(docs/reward.md; {gamma})",
+        default=None,
+    )
     batch_size: int | None = _option(
         "replay batch of each gradient update, DQN family ({batch_size})", default=None
     )
@@ -272,6 +277,8 @@ def sweep_grid(options) -> dict[str, tuple[float, ...]]:
             "--learning-rate-end is refused with --sweep over learning_rate or "
             "max_grad_norm: a swept rate stays constant"
         )
+    if "gamma" in grid and getattr(options, "gamma", None) is not None:
+        raise ValueError("--gamma and --sweep gamma=... both set the discount; give one of them")
     if "gamma" in grid and options.reward == "shaped":
         raise ValueError(sweep.gamma_refusal())
     return grid

@@ -86,13 +86,14 @@ def add_greedy_options(p: argparse.ArgumentParser, shown: dict[str, str] | None 
 
 
 def add_learner_options(p: argparse.ArgumentParser, shown: dict[str, str] | None = None) -> None:
-    """--learning-rate, --learning-rate-end, --batch-size, --updates-per-iteration,
+    """--learning-rate, --learning-rate-end, --gamma, --batch-size, --updates-per-iteration,
     --replay-capacity and the teacher's --teacher-weight, --teacher-envs,
     --teacher-horizon (DQN family); `shown` as in `add_greedy_options`."""
     shown = {name: f"default {value}" for name, value in LEARNER_DEFAULTS.items()} | (shown or {})
     for name, kind in (
         ("learning_rate", float),
         ("learning_rate_end", float),
+        ("gamma", float),
         ("batch_size", int),
         ("updates_per_iteration", int),
         ("teacher_weight", float),

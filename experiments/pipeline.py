@@ -235,14 +235,7 @@ def train_and_evaluate(
     session.check("before training (nothing trained yet)")
     # The shaped reward's discount is the learner's own (make_train checks it).
     gamma = {"reward": spec.reward, "shaping_gamma": spec.agent.gamma}
-    env = make_env(
-        session,
-        spec.env,
-        **gamma,
-        **spec.env_overrides,
-        **spec.train_env_overrides,
-        **spec.train_only_overrides,
-    )
+    env = training_env(session, spec)
     eval_env = make_env(
         session, spec.eval_env_name, **gamma, **spec.env_overrides, **spec.eval_env_overrides
     )
@@ -327,13 +320,27 @@ def greedy_hook(session: cli.Session, spec: RunSpec, agent, env, eval_env):
     )  # fmt: skip
 
 
+def training_env(session: cli.Session, spec: RunSpec):
+    """The env `spec`'s agent trains in: the scene with its training task and the
+    training-only options (`--train-movers`, `--train-clutter`, `--train-task`) on top."""
+    gamma = {"reward": spec.reward, "shaping_gamma": spec.agent.gamma}
+    overrides = {**spec.train_env_overrides, **spec.train_only_overrides}
+    return make_env(session, spec.env, **gamma, **spec.env_overrides, **overrides)
+
+
 def training_task_env(session: cli.Session, spec: RunSpec, env):
     """The training task evaluated with the scene's own movers: the training env `env`
-    itself, or rebuilt without `spec.train_only_overrides` (`--train-movers`)."""
+    itself, or rebuilt without `spec.train_only_overrides` (`--train-movers`,
+    `--train-clutter`) but with a grid map's `--train-task`."""
     if not spec.train_only_overrides:
         return env
+    # A grid map's --train-task is the training task itself: it stays.
+    task = {k: v for k, v in spec.train_only_overrides.items() if k == "task"}
+    if task == spec.train_only_overrides:
+        return env
     gamma = {"reward": spec.reward, "shaping_gamma": spec.agent.gamma}
-    return make_env(session, spec.env, **gamma, **spec.env_overrides, **spec.train_env_overrides)
+    overrides = {**spec.train_env_overrides, **task}
+    return make_env(session, spec.env, **gamma, **spec.env_overrides, **overrides)
 
 
 def evaluate_and_report(

@@ -9,7 +9,8 @@ every evaluation env, and are recorded in config.json's `env_overrides` (what th
 export and the replay read back); the options themselves are in its `cli` entry (what
 `--resume` reads). `train_overrides(args, env_name)` gives the one option that changes
 the training env only, `--train-movers` (more bouncing movers while training, the
-scene's own in every evaluation), recorded as config.json's `train_only_overrides`.
+scene's own in every evaluation), `--train-clutter` and a grid map's `--train-task`,
+recorded as config.json's `train_only_overrides`.
 An option left out keeps the env's own default. docs/robot.md describes the robot.
 """
 
@@ -22,11 +23,18 @@ from typing import Any
 # The options of this module, as `argparse` dests (all default to None: the env's own).
 OPTIONS = (
     "range_frames", "action_duration", "rays", "fan", "action_set", "mover_speed",
-    "train_movers", "train_clutter", "range_rate",
+    "train_movers", "train_clutter", "range_rate", "train_task",
 )  # fmt: skip
 # The options that change the training env only (config.json's train_only_overrides),
 # and the scenes each applies to (whose movers are drawn at random places).
-TRAIN_ONLY = {"train_movers": ("e2", "e2-static"), "train_clutter": ("e1", "e2", "e2-static")}
+TRAIN_ONLY = {
+    "train_movers": ("e2", "e2-static"),
+    "train_clutter": ("e1", "e2", "e2-static"),
+    "train_task": ("grid*",),  # every grid env (its name starts with "grid")
+}
+# The grid maps' training tasks (`GridConfig.task`): random starts to the map's own
+# target (the grid experiments' default), or random start/target pairs.
+TRAIN_TASKS = ("random-starts", "random-pairs")
 FANS = ("front", "360")
 ACTION_SETS = ("paper", "paper-stop")
 
@@ -110,6 +118,15 @@ def add_options(parser: argparse.ArgumentParser, own: dict[str, Any] | None = No
         "places each episode, clear of the robot and its targets (e1, e2, e2-static); "
         "every evaluation keeps the scene's own obstacles",
     )
+    parser.add_argument(
+        "--train-task",
+        default=None,
+        choices=TRAIN_TASKS,
+        help="what a grid map trains on: random starts to the map's own target "
+        "(default), or random start/target pairs among the map's random-pair targets "
+        "(the random-pairs evaluation's); the main evaluation stays the map's start "
+        "and target (grid envs only; docs/scenes.md)",
+    )
 
 
 def sensor_angles(rays: int, fan: str = "front") -> tuple[float, ...]:
@@ -192,8 +209,9 @@ def train_overrides(args: argparse.Namespace, env_name: str) -> dict[str, Any]:
     Raises ValueError for M < 1, C < 0 or a scene whose movers are not drawn at random."""
     count = getattr(args, "train_movers", None)
     clutter = getattr(args, "train_clutter", None)
+    task = train_task(args, env_name)
     if count is None and not clutter:
-        return {}
+        return task
     from envs.layouts import get_layout
 
     if count is not None and env_name not in TRAIN_ONLY["train_movers"]:
@@ -219,3 +237,21 @@ def train_overrides(args: argparse.Namespace, env_name: str) -> dict[str, Any]:
     if clutter:
         out["num_static_movers"] = clutter
     return out
+
+
+def train_task(args: argparse.Namespace, env_name: str) -> dict[str, Any]:
+    """`--train-task`'s training-env override (`{"task": ...}`; empty when left out).
+
+    Raises ValueError off the grid maps (the scenes train on random goals) or for an
+    unknown task."""
+    task = getattr(args, "train_task", None)
+    if task is None:
+        return {}
+    if task not in TRAIN_TASKS:
+        raise ValueError(f"--train-task must be one of {', '.join(TRAIN_TASKS)}, got {task!r}")
+    if not env_name.startswith("grid"):
+        raise ValueError(
+            f"--train-task needs a grid env (grid10, grid20, grid30, grid-file, "
+            f"gridN-random), got --env {env_name}: the MJX scenes train on random goals"
+        )
+    return {"task": task}

@@ -122,7 +122,7 @@ def gamma_refusal() -> str:
         "--sweep gamma is refused under --reward shaped: the shaped reward's potential term "
         "uses the env's own discount (shaping_gamma), compiled into the env once per "
         "training call, and the shaping keeps the optimal policy only when it equals the "
-        "learner's gamma; sweep gamma under --reward paper or progress, or run one gamma "
+        "learner's gamma; sweep gamma under --reward paper or progress, or run one --gamma "
         "per command"
     )
 

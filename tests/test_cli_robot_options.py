@@ -335,3 +335,50 @@ def test_learning_rate_end_anneals_over_the_budget_and_is_checked():
     for bad in ("0", "-1e-4", "nan"):
         with pytest.raises(ValueError, match="--learning-rate-end"):
             _spec(E2, [f"--learning-rate-end={bad}"])
+
+
+def test_gamma_sets_the_learners_discount_and_the_shapings_and_is_checked():
+    from experiments import pipeline
+    from experiments.defaults import E1, grid_defaults
+
+    _, spec = _spec(grid_defaults(30), ["--gamma", "0.99"])
+    assert spec.agent.gamma == 0.99
+    assert _spec(E1, [])[1].agent.gamma == 0.95  # the paper's unless told
+    # The train env's potential discounts with the learner's gamma, not the default.
+    env = pipeline.make_env(cli_session(), spec.env, reward=spec.reward,
+                            shaping_gamma=spec.agent.gamma, **spec.train_env_overrides)  # fmt: skip
+    assert env.config.reward.shaping_gamma == 0.99
+    env.check_gamma(0.99)  # what make_train asks of it
+    for bad in ("0", "1", "1.5", "nan"):
+        with pytest.raises(ValueError, match="--gamma"):
+            _spec(E1, [f"--gamma={bad}"])
+    with pytest.raises(ValueError, match="--gamma"):
+        _spec(E1, ["--algo", "ppo", "--gamma", "0.99"])
+
+
+def cli_session():
+    from experiments import cli
+
+    return cli.Session("test")
+
+
+def test_train_task_trains_a_grid_map_on_random_pairs_and_evaluates_its_start():
+    from experiments import pipeline
+    from experiments.defaults import E1, grid_defaults
+
+    _, spec = _spec(grid_defaults(10), ["--train-task", "random-pairs"])
+    assert spec.train_only_overrides == {"task": "random-pairs"}
+    assert spec.cli["train_task"] == "random-pairs"  # what --resume reads back
+    session = cli_session()
+    env = pipeline.training_env(session, spec)
+    assert env.config.task == "random-pairs"
+    # The stop rule's second batch is the training task itself; the main evaluation
+    # stays the map's own start and target.
+    assert pipeline.training_task_env(session, spec, env) is env
+    assert spec.eval_env_overrides == {"task": "fixed"}
+    # Left out: random starts to the map's target, as before.
+    _, plain = _spec(grid_defaults(10), [])
+    assert plain.train_only_overrides == {}
+    assert pipeline.training_env(session, plain).config.task == "random-starts"
+    with pytest.raises(ValueError, match="--train-task needs a grid env"):
+        _spec(E1, ["--train-task", "random-pairs"])
