@@ -120,7 +120,7 @@ def examine(args) -> tuple[Path, dict[str, Any]]:
     import numpy as np
 
     import envs
-    from experiments.export import load_agent, read_run, run_reward, run_seeds
+    from experiments.export import action_spec, load_agent, read_run, run_reward, run_seeds
 
     run_dir, config = read_run(args.run_dir)
     if not str(config["env"]).startswith("grid"):
@@ -149,9 +149,14 @@ def examine(args) -> tuple[Path, dict[str, Any]]:
     greedy = replay(env, values_fn)
     plan = tuple(getattr(env.layouts_info[0], "plan", ()) or ())
     planned = replay(env, values_fn, plan) if plan else []
+    if config.get("algo") == "ppo":  # logits: also the probability of the action taken
+        for row in (*greedy, *planned):
+            z = np.asarray(row["values"]) - max(row["values"])
+            row["probability"] = round(float(np.exp(z[row["action"]]) / np.exp(z).sum()), 3)
     summary = {
         "run_dir": str(run_dir), "seed": seed, "checkpoint": path.name, "gamma": gamma,
         "algo": config.get("algo"), "values": "logits" if config.get("algo") == "ppo" else "Q",
+        "actions": [a["name"] for a in action_spec(robot)],
         "drivable_length_m": env.drivable_length, "shortest_length_m": env.shortest_length,
         "greedy": path_summary(greedy, gamma, step_length),
         "plan": path_summary(planned, gamma, step_length) if planned else None,
@@ -167,17 +172,21 @@ def examine(args) -> tuple[Path, dict[str, Any]]:
 
 
 def _table(rows: list[dict[str, Any]], plan: bool) -> list[str]:
+    probability = bool(rows) and "probability" in rows[0]
     head = "| step | pose (x, y, θ) | nearest range | values | policy's action | "
     head += "plan's action |" if plan else "end |"
-    lines = [head, "|" + "---|" * (6 if plan else 6)]
+    head += " probability of the action taken |" if probability else ""
+    lines = [head, "|" + "---|" * (7 if probability else 6)]
     for r in rows:
         values = ", ".join(f"{v:.2f}" for v in r["values"])
         pose = ", ".join(f"{v:.2f}" for v in r["pose"])
         last = f"{r['action']}{' ≠' if r['greedy'] != r['action'] else ''}" if plan else (
             r["end"] or ""
         )
+        extra = f" {r['probability']:.3f} |" if probability else ""
         lines.append(
-            f"| {r['step']} | {pose} | {r['nearest_range']:.3f} | {values} | {r['greedy']} | {last} |"
+            f"| {r['step']} | {pose} | {r['nearest_range']:.3f} | {values} | {r['greedy']} "
+            f"| {last} |{extra}"
         )
     return lines
 
@@ -189,9 +198,10 @@ def markdown(summary: dict[str, Any], greedy, planned) -> str:
         "",
         f"{summary['algo']}, {summary['checkpoint']}, γ = {summary['gamma']}; values are "
         f"{summary['values']}. A* {summary['shortest_length_m']:.2f} m, drivable "
-        + (f"{summary['drivable_length_m']:.2f} m." if summary["drivable_length_m"] else "n/a."),
+        + (f"{summary['drivable_length_m']:.2f} m." if summary["drivable_length_m"] else "n/a.")
+        + " Actions: " + ", ".join(f"{k} {n}" for k, n in enumerate(summary["actions"])) + ".",
         "",
-        "| path | steps | end | length | band entries | discounted task return |",
+        "| path | steps | end | length (whole steps) | band entries | discounted task return |",
         "|---|---|---|---|---|---|",
         f"| greedy | {g['steps']} | {g['end']} | {g['length_m']:.1f} m | {g['band_entries']} | "
         f"{g['discounted_task_return']:.3f} |",

@@ -31,6 +31,7 @@ TARGETS: dict[str, Target] = {
         targets.E1_RAYS,
         more_targets.E1_SEARCH,
         more_targets.GRID30_SEARCH,
+        more_targets.GRID30_PATHS,
         more_targets.E2_ABLATION,
     )
 }

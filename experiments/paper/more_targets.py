@@ -1,5 +1,6 @@
 """The tables of RESULTS.md beyond the paper's: E1's main job as a user runs it, the
-configuration searches of E1 and grid30, and E2's robot options.
+configuration searches of E1 and grid30, grid30's path-length levers, and E2's robot
+options.
 
 Their runs are one seed per command (`--seed k`), timed end to end, as a user's
 command is; a folder's `flags` (paper.json) are added to every run, which is how one
@@ -10,9 +11,10 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from experiments.paper import grid_tables, scene_tables
+from experiments.paper import files, grid_tables, scene_tables
 from experiments.paper.launch import Run
 from experiments.paper.targets import Options, Part, Target
+from experiments.search_table import pooled_success
 
 
 def _seeded(module: str, key: str, seed: int, args: tuple[str, ...], opts: Options) -> Run:
@@ -180,4 +182,64 @@ E2_ABLATION = Target(
             lambda out, opts: scene_tables.ablation_table(out, E2_ROWS, opts.seeds),
         )
     },
+)
+
+# grid30's long paths: the levers tried on `python -m experiments.grid --size 30` (its
+# defaults: stop rule B, 2 updates per iteration), name -> the flags each adds; every
+# configuration is one command of `--seeds N` seeds.
+GRID30_PATH_LEVERS = {
+    "base": "",
+    "rays17": "--rays 17",
+    "gamma99": "--gamma 0.99",
+    "lrend": "--learning-rate-end 5e-5",
+}
+GRID30_PATHS_HEAD = (
+    "| configuration | env steps per seed | reach | length ÷ drivable, reaching seeds "
+    "| SPL (drivable) | SPL (A*) | σ = 0.05 m success | random pairs success |"
+)
+
+
+def _grid30_path_runs(out: Path, opts: Options) -> list[Run]:
+    common = ("--size", "30", "--seeds", str(opts.seeds), "--reward", opts.reward, *opts.flags)
+    return [
+        Run(name, "experiments.grid", (*common, *flags.split()), timed=True)
+        for name, flags in GRID30_PATH_LEVERS.items()
+    ]
+
+
+def grid30_paths_row(e: dict, name: str, flags: str) -> str:
+    """One configuration's row from its eval.json `e` (every seed of one command)."""
+    per = e["per_seed"]
+    reached = [m for m in per if m["success_rate"] > 0.5]
+    ratios = [m["length_ratio_drivable"] for m in reached]
+    noise = scene_tables.section(e, "robustness", "noise_0.05")
+    pairs = scene_tables.section(e, "random_pairs")
+    cells = [
+        f"`{name}` {flags}".strip(),
+        f"{e['train_env_steps'] // 1000}k",
+        f"{len(reached)}/{len(per)}",
+        (f"{sum(ratios) / len(ratios):.2f} ({min(ratios):.2f}–{max(ratios):.2f})"
+         if ratios else scene_tables.MISSING),
+        f"{sum(m['spl_drivable'] for m in per) / len(per):.3f}",
+        f"{sum(m['spl'] for m in per) / len(per):.3f}",
+        pooled_success([noise]) if noise else scene_tables.MISSING,
+        pooled_success([pairs]) if pairs else scene_tables.MISSING,
+    ]  # fmt: skip
+    return "| " + " | ".join(cells) + " |"
+
+
+def _grid30_paths_table(out: Path, opts: Options) -> list[str]:
+    lines = [GRID30_PATHS_HEAD, "|" + "---|" * 8]
+    for name, flags in GRID30_PATH_LEVERS.items():
+        e = files.read_json(out, name)
+        if e is not None:
+            lines.append(grid30_paths_row(e, name, flags))
+    return lines
+
+
+GRID30_PATHS = Target(
+    "grid30-paths",
+    "grid30's greedy path lengths under the levers tried on them",
+    3,
+    {"": Part(_grid30_path_runs, _grid30_paths_table)},
 )

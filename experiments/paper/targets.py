@@ -65,7 +65,9 @@ def _learner(algo: str) -> tuple[str, ...]:
 
 
 def _grid_run(size: int, algo: str, opts: Options) -> Run:
-    args = ("--size", str(size), "--algo", algo, *_common(opts))
+    # Table 3 is the grids' whole budget at 4 updates per iteration (the rows as made),
+    # whatever stop rule and learner `experiments.grid` defaults to for a size.
+    args = ("--size", str(size), "--algo", algo, *WHOLE_BUDGET, *_learner(algo), *_common(opts))
     return Run(f"grid{size}/{algo}", "experiments.grid", args)
 
 
