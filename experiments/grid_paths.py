@@ -9,7 +9,9 @@ PPO), the action taken and the reward's parts. It does the same along the map's
 certified plan (the layout header's `plan`, a fewest-step plan: on the committed maps
 its length is the robot's shortest drivable length), with the action the policy would
 take at each of the plan's states and how far below the best its value puts the plan's
-action.
+action. Beside each value of an action taken it puts the discounted return that
+actually followed (shaping included, as the values learn it): a value far above it is
+an overestimate, e.g. a high value for the step into a wall.
 
 Both paths are scored by the learner's own objective: the discounted task return (the
 reward without its potential-based shaping term, which adds the same to every episode
@@ -88,12 +90,26 @@ def replay(env, values_fn, actions=None) -> list[dict[str, Any]]:
     return rows
 
 
+def add_returns_to_go(rows: list[dict[str, Any]], gamma: float) -> None:
+    """Each row's `return_to_go`: the discounted reward (shaping included, what the
+    values learn) from that step to the episode's end; with the value of the action
+    taken, what an overestimate is measured against (exact for an episode that ended
+    in a success or a collision, a truncation for a time-out)."""
+    g = 0.0
+    for row in reversed(rows):
+        g = row["reward"] + gamma * g
+        row["return_to_go"] = round(g, 3)
+
+
 def path_summary(rows: list[dict[str, Any]], gamma: float, step_length: float) -> dict[str, Any]:
     """Steps, how the episode ended, its length in whole steps, band entries and the
     discounted task return of one replayed path."""
+    gaps = [r["values"][r["action"]] - r["return_to_go"] for r in rows]
     return {
         "steps": len(rows),
         "end": rows[-1]["end"] if rows else None,
+        "value_minus_return_mean": round(sum(gaps) / len(gaps), 3) if gaps else None,
+        "value_minus_return_last": round(gaps[-1], 3) if gaps else None,
         "length_m": round(len(rows) * step_length, 3),
         "band_entries": sum(r["band_entry"] for r in rows),
         "discounted_task_return": round(discounted([r["task_reward"] for r in rows], gamma), 3),
@@ -149,6 +165,8 @@ def examine(args) -> tuple[Path, dict[str, Any]]:
     greedy = replay(env, values_fn)
     plan = tuple(getattr(env.layouts_info[0], "plan", ()) or ())
     planned = replay(env, values_fn, plan) if plan else []
+    for rows in (greedy, planned):
+        add_returns_to_go(rows, gamma)
     if config.get("algo") == "ppo":  # logits: also the probability of the action taken
         for row in (*greedy, *planned):
             z = np.asarray(row["values"]) - max(row["values"])
@@ -175,8 +193,9 @@ def _table(rows: list[dict[str, Any]], plan: bool) -> list[str]:
     probability = bool(rows) and "probability" in rows[0]
     head = "| step | pose (x, y, θ) | nearest range | values | policy's action | "
     head += "plan's action |" if plan else "end |"
+    head += " return to go |"
     head += " probability of the action taken |" if probability else ""
-    lines = [head, "|" + "---|" * (7 if probability else 6)]
+    lines = [head, "|" + "---|" * (8 if probability else 7)]
     for r in rows:
         values = ", ".join(f"{v:.2f}" for v in r["values"])
         pose = ", ".join(f"{v:.2f}" for v in r["pose"])
@@ -186,9 +205,17 @@ def _table(rows: list[dict[str, Any]], plan: bool) -> list[str]:
         extra = f" {r['probability']:.3f} |" if probability else ""
         lines.append(
             f"| {r['step']} | {pose} | {r['nearest_range']:.3f} | {values} | {r['greedy']} "
-            f"| {last} |{extra}"
+            f"| {last} | {r['return_to_go']:.2f} |{extra}"
         )
     return lines
+
+
+def _summary_row(name: str, p: dict[str, Any]) -> str:
+    return (
+        f"| {name} | {p['steps']} | {p['end']} | {p['length_m']:.1f} m | {p['band_entries']} "
+        f"| {p['discounted_task_return']:.3f} | {p['value_minus_return_mean']:.2f} "
+        f"({p['value_minus_return_last']:.2f}) |"
+    )
 
 
 def markdown(summary: dict[str, Any], greedy, planned) -> str:
@@ -201,16 +228,13 @@ def markdown(summary: dict[str, Any], greedy, planned) -> str:
         + (f"{summary['drivable_length_m']:.2f} m." if summary["drivable_length_m"] else "n/a.")
         + " Actions: " + ", ".join(f"{k} {n}" for k, n in enumerate(summary["actions"])) + ".",
         "",
-        "| path | steps | end | length (whole steps) | band entries | discounted task return |",
-        "|---|---|---|---|---|---|",
-        f"| greedy | {g['steps']} | {g['end']} | {g['length_m']:.1f} m | {g['band_entries']} | "
-        f"{g['discounted_task_return']:.3f} |",
+        "| path | steps | end | length (whole steps) | band entries | discounted task return "
+        "| value − return to go, mean (last step) |",
+        "|---|---|---|---|---|---|---|",
+        _summary_row("greedy", g),
     ]
     if p:
-        lines.append(
-            f"| the map's plan | {p['steps']} | {p['end']} | {p['length_m']:.1f} m | "
-            f"{p['band_entries']} | {p['discounted_task_return']:.3f} |"
-        )
+        lines.append(_summary_row("the map's plan", p))
         lines += [
             "",
             f"Along the plan the policy's argmax is the plan's action at {a['agrees']} of "

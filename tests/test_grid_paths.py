@@ -67,3 +67,16 @@ def test_discounting_against_the_closed_form():
 def test_a_run_that_is_not_on_a_grid_map_is_refused(tmp_path):
     (tmp_path / "config.json").write_text(json.dumps({"env": "e1", "algo": "nddqn"}))
     assert grid_paths.main([str(tmp_path)]) == 2
+
+
+def test_returns_to_go_against_a_hand_computed_episode():
+    rows = [{"reward": r} for r in (1.0, -1.0, 10.0)]
+    grid_paths.add_returns_to_go(rows, 0.5)
+    # G2 = 10, G1 = -1 + 0.5 * 10 = 4, G0 = 1 + 0.5 * 4 = 3
+    assert [r["return_to_go"] for r in rows] == [3.0, 4.0, 10.0]
+
+
+def test_the_greedy_rows_return_to_go_ends_with_the_last_reward(examined):
+    _, result, _ = examined
+    last = result["greedy"][-1]
+    assert last["return_to_go"] == pytest.approx(last["reward"], abs=1e-3)
