@@ -147,6 +147,7 @@ class GridEnv(episode.RobotEnv):
         self.pairs = None
         if config.task != "fixed":
             self._set_pairs(pool)
+        self.plan_poses = self._certified_plan_poses(pool) if config.plan_start_fraction else None
         # True ranges at the start of every layout: a reset is then a lookup.
         self._start_ranges = jax.jit(
             jax.vmap(lambda m: pose_ranges(self._layouts, config.robot, self._start_pose, m))
@@ -155,6 +156,22 @@ class GridEnv(episode.RobotEnv):
         self._needs_key = (
             config.robot.range_noise_std > 0 or len(pool) > 1 or self.pairs is not None
         )
+
+    def _certified_plan_poses(self, pool) -> np.ndarray:
+        """``[P, 3]`` f32: the poses of the layout's certified plan before each of its
+        actions, from the map's start (``plan_start_fraction``'s starts). ValueError for a
+        robot that moves otherwise than the one the plan was certified for."""
+        robot = self.config.robot
+        if maps.motion_robot(robot) != maps.motion_robot(rb.RobotConfig()):
+            raise ValueError(
+                "plan_start_fraction needs the default robot's motion (speed, turn rates, "
+                "action duration, radius): the layout's plan was certified for it"
+            )
+        poses = [jnp.asarray(self.start_pose, jnp.float32)]
+        for action in pool[0].plan[:-1]:
+            v, omega = rb.action_velocity(robot, jnp.asarray(action, jnp.int32))
+            poses.append(rb.integrate_arc(poses[-1], v, omega, robot.action_duration))
+        return np.asarray(jnp.stack(poses), dtype=np.float32)
 
     def _set_distance_fields(self, pool) -> None:
         """``distance_fields`` ``[M, NY, NX]`` f32 (and on the device ``_fields``) when the
@@ -326,16 +343,24 @@ class GridEnv(episode.RobotEnv):
         heading = pairs.headings[pair, start] + turn
         pose = jnp.concatenate([pairs.starts[start], heading[None]]).astype(jnp.float32)
         shortest = pairs.shortest[pair, start]
-        if self.config.map_start_fraction > 0:  # random-starts only (checked by the config)
-            at_map_start = jax.random.bernoulli(
-                jax.random.fold_in(key, 1), self.config.map_start_fraction
-            )
-            pose = jnp.where(at_map_start, self._start_pose, pose)
+        # random-starts only (checked by the config): some starts at the map's own start
+        # or on its certified plan, the shares drawn from one uniform number.
+        map_share, plan_share = self.config.map_start_fraction, self.config.plan_start_fraction
+        if map_share > 0 or plan_share > 0:
+            u = jax.random.uniform(jax.random.fold_in(key, 1))
             field = self._pair_field(map_index, pair)
-            at_start = field_lookup(
-                self._pair_fields, self._start_pose[:2], self.field_resolution, field
-            )
-            shortest = jnp.where(at_map_start, at_start, shortest)
+
+            def start_at(where, other, pose, shortest):
+                there = field_lookup(self._pair_fields, other[:2], self.field_resolution, field)
+                return jnp.where(where, other, pose), jnp.where(where, there, shortest)
+
+            if plan_share > 0:
+                plan = jnp.asarray(self.plan_poses)
+                k = jax.random.randint(jax.random.fold_in(key, 2), (), 0, plan.shape[0])
+                on_plan = (u >= map_share) & (u < map_share + plan_share)
+                pose, shortest = start_at(on_plan, plan[k], pose, shortest)
+            if map_share > 0:
+                pose, shortest = start_at(u < map_share, self._start_pose, pose, shortest)
         return {
             "pair": pair,
             "start": pose,

@@ -53,6 +53,14 @@ class GridConfig:
         grid30 with 4 targets each are about 90 MB).
       map_start_fraction: in the ``random-starts`` task, the probability that an
         episode starts at the map's own start pose instead of a random cell (0: never).
+      plan_start_fraction: in the ``random-starts`` task, the probability that an
+        episode starts at a pose of the map's certified plan (the layout header's
+        ``plan``, a fewest-step plan replayed from the map's start; one of its poses
+        before the last action, uniformly) instead of a random cell: exploring starts
+        along the robot's own shortest route, so that its values are learned there
+        (0: never). One committed layout under the default robot's motion, for which
+        the plan was certified. With ``map_start_fraction`` the two shares are drawn
+        from one number and must sum to at most 1.
     """
 
     size: int = 10
@@ -73,6 +81,7 @@ class GridConfig:
     min_pair_distance: float = 2.0
     pair_heading_jitter: float = math.pi / 6
     map_start_fraction: float = 0.0
+    plan_start_fraction: float = 0.0
 
     def __post_init__(self):
         if not (isinstance(self.size, int) and self.size >= 5):
@@ -136,6 +145,25 @@ class GridConfig:
             raise ValueError(
                 f"map_start_fraction needs task='random-starts' (got task={self.task!r}): "
                 "the other tasks start at the map's start always or never"
+            )
+        if not 0.0 <= self.plan_start_fraction <= 1.0:
+            raise ValueError(
+                f"plan_start_fraction must be in [0, 1], got {self.plan_start_fraction!r}"
+            )
+        if self.plan_start_fraction > 0 and self.task != "random-starts":
+            raise ValueError(
+                f"plan_start_fraction needs task='random-starts' (got task={self.task!r}): "
+                "it replaces some of that task's random starts"
+            )
+        if self.plan_start_fraction > 0 and (self.random_maps or self.map_path is not None):
+            raise ValueError(
+                "plan_start_fraction needs one committed layout (gridN): a pool or a map "
+                "file has no certified plan of the map's start"
+            )
+        if self.map_start_fraction + self.plan_start_fraction > 1.0:
+            raise ValueError(
+                f"map_start_fraction + plan_start_fraction must be <= 1, got "
+                f"{self.map_start_fraction} + {self.plan_start_fraction}"
             )
 
     def follow_overrides(self, before: GridConfig, given: frozenset[str]) -> GridConfig:

@@ -334,8 +334,10 @@ def training_task_env(session: cli.Session, spec: RunSpec, env):
     `--train-clutter`) but with a grid map's `--train-task`."""
     if not spec.train_only_overrides:
         return env
-    # A grid map's --train-task is the training task itself: it stays.
-    task = {k: v for k, v in spec.train_only_overrides.items() if k == "task"}
+    # A grid map's --train-task and --plan-starts are the training task itself: they stay.
+    task = {
+        k: v for k, v in spec.train_only_overrides.items() if k in ("task", "plan_start_fraction")
+    }
     if task == spec.train_only_overrides:
         return env
     gamma = {"reward": spec.reward, "shaping_gamma": spec.agent.gamma}

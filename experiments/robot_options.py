@@ -23,7 +23,7 @@ from typing import Any
 # The options of this module, as `argparse` dests (all default to None: the env's own).
 OPTIONS = (
     "range_frames", "action_duration", "rays", "fan", "action_set", "mover_speed",
-    "train_movers", "train_clutter", "range_rate", "train_task",
+    "train_movers", "train_clutter", "range_rate", "train_task", "plan_starts",
 )  # fmt: skip
 # The options that change the training env only (config.json's train_only_overrides),
 # and the scenes each applies to (whose movers are drawn at random places).
@@ -31,6 +31,7 @@ TRAIN_ONLY = {
     "train_movers": ("e2", "e2-static"),
     "train_clutter": ("e1", "e2", "e2-static"),
     "train_task": ("grid*",),  # every grid env (its name starts with "grid")
+    "plan_starts": ("grid10", "grid20", "grid30"),
 }
 # The grid maps' training tasks (`GridConfig.task`): random starts to the map's own
 # target (the grid experiments' default), or random start/target pairs.
@@ -126,6 +127,15 @@ def add_options(parser: argparse.ArgumentParser, own: dict[str, Any] | None = No
         "(default), or random start/target pairs among the map's random-pair targets "
         "(the random-pairs evaluation's); the main evaluation stays the map's start "
         "and target (grid envs only; docs/scenes.md)",
+    )
+    parser.add_argument(
+        "--plan-starts",
+        type=float,
+        default=None,
+        metavar="FRACTION",
+        help="start this share of the random-start training episodes at a pose of the "
+        "map's certified shortest plan (exploring starts along the robot's own shortest "
+        "route; grid10, grid20, grid30 with random starts; default 0; docs/scenes.md)",
     )
 
 
@@ -240,13 +250,27 @@ def train_overrides(args: argparse.Namespace, env_name: str) -> dict[str, Any]:
 
 
 def train_task(args: argparse.Namespace, env_name: str) -> dict[str, Any]:
-    """`--train-task`'s training-env override (`{"task": ...}`; empty when left out).
+    """A grid map's training-task overrides: `--train-task` (`{"task": ...}`) and
+    `--plan-starts` (`{"plan_start_fraction": ...}`); empty when both are left out.
 
-    Raises ValueError off the grid maps (the scenes train on random goals) or for an
-    unknown task."""
+    Raises ValueError off the grid maps (the scenes train on random goals), for an
+    unknown task, or for a share outside [0, 1]."""
     task = getattr(args, "train_task", None)
+    share = getattr(args, "plan_starts", None)
+    out: dict[str, Any] = {}
+    if share is not None:
+        if not (math.isfinite(share) and 0 <= share <= 1):
+            raise ValueError(f"--plan-starts must be a share in [0, 1], got {share}")
+        if env_name not in TRAIN_ONLY["plan_starts"]:
+            raise ValueError(
+                f"--plan-starts needs grid10, grid20 or grid30 (a committed map with a "
+                f"certified plan), got --env {env_name}"
+            )
+        if task == "random-pairs":
+            raise ValueError("--plan-starts replaces random starts; --train-task random-pairs has none")
+        out["plan_start_fraction"] = float(share)
     if task is None:
-        return {}
+        return out
     if task not in TRAIN_TASKS:
         raise ValueError(f"--train-task must be one of {', '.join(TRAIN_TASKS)}, got {task!r}")
     if not env_name.startswith("grid"):
@@ -254,4 +278,4 @@ def train_task(args: argparse.Namespace, env_name: str) -> dict[str, Any]:
             f"--train-task needs a grid env (grid10, grid20, grid30, grid-file, "
             f"gridN-random), got --env {env_name}: the MJX scenes train on random goals"
         )
-    return {"task": task}
+    return {**out, "task": task}

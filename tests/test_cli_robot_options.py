@@ -382,3 +382,22 @@ def test_train_task_trains_a_grid_map_on_random_pairs_and_evaluates_its_start():
     assert pipeline.training_env(session, plain).config.task == "random-starts"
     with pytest.raises(ValueError, match="--train-task needs a grid env"):
         _spec(E1, ["--train-task", "random-pairs"])
+
+
+def test_plan_starts_mixes_the_maps_plan_into_a_grids_random_starts():
+    from experiments import pipeline
+    from experiments.defaults import E1, grid_defaults
+
+    _, spec = _spec(grid_defaults(30), ["--plan-starts", "0.25"])
+    assert spec.train_only_overrides == {"plan_start_fraction": 0.25}
+    env = pipeline.training_env(cli_session(), spec)
+    assert (env.config.task, env.config.plan_start_fraction) == ("random-starts", 0.25)
+    assert pipeline.training_task_env(cli_session(), spec, env) is env
+    for argv, message in (
+        (["--plan-starts", "1.5"], "in \\[0, 1\\]"),
+        (["--plan-starts", "0.2", "--train-task", "random-pairs"], "has none"),
+    ):
+        with pytest.raises(ValueError, match=message):
+            _spec(grid_defaults(30), argv)
+    with pytest.raises(ValueError, match="--plan-starts needs grid10"):
+        _spec(E1, ["--plan-starts", "0.2"])

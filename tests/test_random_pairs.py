@@ -170,3 +170,54 @@ def test_map_start_fraction_mixes_the_maps_own_start_into_random_starts():
                 {"map_start_fraction": 0.2}):  # fmt: skip
         with pytest.raises(ValueError, match="map_start_fraction"):
             envs.make("grid10", **bad)
+
+
+def test_plan_start_fraction_starts_on_the_certified_plan_as_the_env_drives_it():
+    # The reference: the map's plan driven by the env itself from the map's start.
+    fixed = envs.make("grid10", auto_reset=False)
+    plan = fixed.layouts_info[0].plan
+    state, poses = fixed.reset(jax.random.key(0)), []
+    step = jax.jit(fixed.step)
+    for action in plan:
+        poses.append(np.asarray(state.info["robot"].pose))
+        state = step(state, jnp.asarray(action, jnp.int32))
+    assert float(state.metrics["success"]) == 1.0  # the plan reaches the target
+    driven = np.stack(poses)  # [P, 3]: the pose before each action
+    always = envs.make("grid10", task="random-starts", plan_start_fraction=1.0, auto_reset=False)
+    np.testing.assert_allclose(always.plan_poses, driven, atol=1e-5)
+    keys = jax.random.split(jax.random.key(5), 400)
+    states = jax.vmap(always.reset)(keys[:64])
+    starts = np.asarray(states.info["start"])
+    nearest = np.abs(starts[:, None, :] - driven[None]).max(axis=-1).min(axis=1)
+    assert nearest.max() < 1e-5  # every start is a pose of the plan
+    assert len(np.unique(starts.round(4), axis=0)) > len(plan) // 2  # spread along it
+    np.testing.assert_allclose(
+        states.info["shortest"], fixed.distance_at(starts), rtol=1e-4, atol=1e-4
+    )
+    # Mixed with the map's own start: the shares come from one draw.
+    mixed = envs.make("grid10", task="random-starts", map_start_fraction=0.25,
+                      plan_start_fraction=0.5, auto_reset=False)  # fmt: skip
+    starts = np.asarray(jax.vmap(mixed.reset)(keys).info["start"])
+    at_start = np.all(starts == np.asarray(fixed.start_pose, np.float32), axis=1)
+    on_plan = np.abs(starts[:, None, :] - driven[None]).max(axis=-1).min(axis=1) < 1e-5
+    assert 70 <= at_start.sum() <= 130  # Binomial(400, 0.25): mean 100, sd 8.7
+    # The plan's first pose is the map's start: those count for both.
+    assert 250 <= on_plan.sum() <= 350  # mean 300 + the first pose's share of the plan
+
+
+@pytest.mark.parametrize(
+    "bad, message",
+    [
+        ({"plan_start_fraction": 0.5}, "needs task='random-starts'"),
+        ({"plan_start_fraction": 1.5, "task": "random-starts"}, "in \\[0, 1\\]"),
+        ({"plan_start_fraction": 0.7, "map_start_fraction": 0.5, "task": "random-starts"},
+         "must be <= 1"),
+        ({"plan_start_fraction": 0.5, "task": "random-starts", "random_maps": True},
+         "one committed layout"),
+        ({"plan_start_fraction": 0.5, "task": "random-starts", "action_duration": 0.5},
+         "default robot's motion"),
+    ],
+)
+def test_plan_start_fraction_is_refused_where_there_is_no_certified_plan(bad, message):
+    with pytest.raises(ValueError, match=message):
+        envs.make("grid10", **bad)
