@@ -191,6 +191,7 @@ GRID30_PATH_LEVERS = {
     "base": "",
     "rays17": "--rays 17",
     "gamma99": "--gamma 0.99",
+    "plan25": "--plan-starts 0.25",
     "lrend": "--learning-rate-end 5e-5",
 }
 GRID30_PATHS_HEAD = (
