@@ -4,9 +4,8 @@ the textbook ones, and its command line fails in one line.
 The page test reads every `- command: `python -m experiments.paper ...`` line of
 RESULTS.md, regenerates that table from the committed `results/` data (`--tables-only`)
 and requires the output, table and provenance lines, to stand in the page verbatim; a
-second test requires every table of the page, but the overview, section E2's (being
-rewritten elsewhere) and the older paper-terms set's (hand-made from runs of the time),
-to be such an output.
+second test requires every table of the page before section E2 (being converted), but
+the overview, to be such an output.
 """
 
 from __future__ import annotations
@@ -24,7 +23,7 @@ from experiments.stats import mean_ci, wilson_interval
 REPO = Path(__file__).resolve().parents[1]
 COMMAND = re.compile(r"^- command: `python -m experiments\.paper ([^`]*)`$", re.M)
 # Sections whose tables are not this command's output (see the module docstring).
-HAND_MADE = ("\n## The paper-terms set", "\n## E2\n")
+HAND_MADE = ("\n## E2\n",)
 
 
 def regenerate(argv: list[str], capsys) -> str:

@@ -16,7 +16,7 @@ import sys
 from pathlib import Path
 
 from experiments import cli
-from experiments.paper import files, launch, more_targets, targets
+from experiments.paper import files, launch, more_targets, targets, versus
 from experiments.paper.targets import Options, Target
 
 TARGETS: dict[str, Target] = {
@@ -33,6 +33,7 @@ TARGETS: dict[str, Target] = {
         more_targets.GRID30_SEARCH,
         more_targets.GRID30_PATHS,
         more_targets.E2_ABLATION,
+        versus.VERSUS,
     )
 }
 PAPER = ("table3", "table4", "table5", "e2", "generalise")  # what `all` makes
