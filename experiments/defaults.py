@@ -191,21 +191,24 @@ GENERALISE_ENVS = ("scene-random", "scene-random-movers")
 # NDDQN on grid30 its shortest paths, so it is off (docs/reward.md).
 GRID_TRAIN_TASK = (("task", "random-starts"),)
 GRID_EVAL_TASK = (("task", "fixed"),)
-# grid30 stops when its policy is trusted, the 1.2M-step budget a cap: a greedy
-# evaluation every 5 chunks (20 000 env steps) of 32 episodes from the map's start under
-# range noise sigma = 0.05 m (the final evaluation's middle noise level), and 32 from
-# random starts to the map's target (the training task), stopping once every seed
-# reaches the target in >= 90 % of each, twice in a row. The noise keeps the 32 map-start
-# episodes distinct; without it the rule stops at policies with longer paths and less
-# robustness (RESULTS.md, "grid30: the fastest configuration to a stop rule"). The other
-# sizes train their whole budget. `--stop-when none` trains the whole budget.
+# Every grid map stops when its policy is trusted, the budget a cap: a greedy evaluation
+# every few chunks (grid10: 2, 8 000 env steps; grid20 and grid30: 5, 20 000) of 32
+# episodes from the map's start under range noise sigma = 0.05 m (the final evaluation's
+# middle noise level), and 32 of the training task (random starts to the map's target,
+# or random pairs with --train-task random-pairs), stopping once every seed reaches the
+# target in >= 90 % of each, twice in a row. The noise keeps the 32 map-start episodes
+# distinct; without it the rule stops at policies with longer paths and less robustness
+# (RESULTS.md, "grid30: the fastest configuration to a stop rule"). `--stop-when none`
+# trains the whole budget.
+GRID_RULE = (
+    ("eval_batch", 32),
+    ("eval_noise", 0.05),
+    ("stop_when", "success=0.9,goals_success=0.9,consecutive=2"),
+)
 GRID_STOPS = {
-    30: (
-        ("eval_every", 5),
-        ("eval_batch", 32),
-        ("eval_noise", 0.05),
-        ("stop_when", "success=0.9,goals_success=0.9,consecutive=2"),
-    ),
+    10: (("eval_every", 2), *GRID_RULE),
+    20: (("eval_every", 5), *GRID_RULE),
+    30: (("eval_every", 5), *GRID_RULE),
 }
 # grid30's learner: 2 gradient updates per iteration of 16 env steps instead of 4, as
 # E1's: the same stop and policies in about half the training time (RESULTS.md, "grid30:

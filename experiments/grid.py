@@ -2,8 +2,8 @@
 
 The budget follows the size (`experiments.defaults.GRID_BUDGETS`); `--env` names
 another grid env (e.g. `grid20-random`) and `--map FILE` trains on a map of your own.
-`--size 30` stops once its greedy policy is trusted (the budget a cap) and learns with
-2 updates per iteration (`GRID_STOPS`, `GRID_LEARNERS`; docs/training.md).
+Every size stops once its greedy policy is trusted (the budget a cap; `GRID_STOPS`), and
+`--size 30` learns with 2 updates per iteration (`GRID_LEARNERS`; docs/training.md).
 """
 
 from __future__ import annotations
