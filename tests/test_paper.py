@@ -48,7 +48,7 @@ def page(monkeypatch) -> str:
 
 
 def test_every_results_table_is_the_commands_output(page, capsys):
-    assert len(COMMAND.findall(page)) >= 16
+    assert len(COMMAND.findall(page)) >= 19
     assert mismatches(page, capsys) == []
 
 

@@ -16,7 +16,7 @@ import sys
 from pathlib import Path
 
 from experiments import cli
-from experiments.paper import files, launch, more_targets, targets
+from experiments.paper import e2_tables, files, launch, more_targets, targets
 from experiments.paper.targets import Options, Target
 
 TARGETS: dict[str, Target] = {
@@ -33,6 +33,9 @@ TARGETS: dict[str, Target] = {
         more_targets.GRID30_SEARCH,
         more_targets.GRID30_PATHS,
         more_targets.E2_ABLATION,
+        e2_tables.E2_LEVERS,
+        e2_tables.E2_FAILURES,
+        e2_tables.E2_SAFETY,
     )
 }
 PAPER = ("table3", "table4", "table5", "e2", "generalise")  # what `all` makes
