@@ -32,6 +32,7 @@ TARGETS: dict[str, Target] = {
         more_targets.E1_SEARCH,
         more_targets.GRID30_SEARCH,
         more_targets.GRID30_PATHS,
+        more_targets.GRID_TASKS_TARGET,
         more_targets.E2_ABLATION,
         e2_tables.E2_LEVERS,
         e2_tables.E2_FAILURES,

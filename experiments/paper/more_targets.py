@@ -244,3 +244,70 @@ GRID30_PATHS = Target(
     3,
     {"": Part(_grid30_path_runs, _grid30_paths_table)},
 )
+
+# The grid maps on their defaults (every size stops on its rule now) and trained on
+# random start/target pairs (`--train-task random-pairs`): name -> the command's options,
+# one command of `--seeds N` seeds each.
+GRID_TASKS = {
+    "grid10": "--size 10",
+    "grid20": "--size 20",
+    "grid10_pairs": "--size 10 --train-task random-pairs",
+    "grid20_pairs": "--size 20 --train-task random-pairs",
+    "grid30_pairs": "--size 30 --train-task random-pairs",
+}
+GRID_TASKS_HEAD = (
+    "| `python -m experiments.grid` | stopped | env steps per seed | end to end s | reach "
+    "| SPL (A*) | SPL (drivable) | σ = 0.05 m success | random pairs success [95 %] |"
+)
+
+
+def _grid_task_runs(out: Path, opts: Options) -> list[Run]:
+    common = ("--seeds", str(opts.seeds), "--reward", opts.reward, *opts.flags)
+    return [
+        Run(name, "experiments.grid", (*flags.split(), *common), timed=True)
+        for name, flags in GRID_TASKS.items()
+    ]
+
+
+def grid_task_row(out: Path, name: str, flags: str) -> str | None:
+    e = files.read_json(out, name)
+    if e is None:
+        return None
+    per = e["per_seed"]
+    noise = scene_tables.section(e, "robustness", "noise_0.05")
+    pairs = scene_tables.section(e, "random_pairs")
+    seconds = files.find(out, name, "time.txt")
+    if pairs is not None:
+        low, high = pairs["pooled"]["success_wilson95"]
+        pair_cell = f"{pooled_success([pairs])} [{low:.3f}, {high:.3f}]"
+    else:
+        pair_cell = scene_tables.MISSING
+    cells = [
+        f"`{flags}`",
+        "yes" if e.get("stopped_by") else f"no ({e['train_env_steps'] // 1000}k budget)",
+        f"{e['train_env_steps'] // 1000}k",
+        f"{float(seconds.read_text()):.0f}" if seconds else scene_tables.MISSING,
+        f"{sum(m['success_rate'] > 0.5 for m in per)}/{len(per)}",
+        f"{sum(m['spl'] for m in per) / len(per):.3f}",
+        f"{sum(m.get('spl_drivable', 0.0) for m in per) / len(per):.3f}",
+        pooled_success([noise]) if noise else scene_tables.MISSING,
+        pair_cell,
+    ]
+    return "| " + " | ".join(cells) + " |"
+
+
+GRID_TASKS_TARGET = Target(
+    "grid-tasks",
+    "the grid maps on their stop rules, and trained on random start/target pairs",
+    3,
+    {
+        "": Part(
+            _grid_task_runs,
+            lambda out, opts: [
+                GRID_TASKS_HEAD,
+                "|" + "---|" * 9,
+                *(r for n, f in GRID_TASKS.items() if (r := grid_task_row(out, n, f))),
+            ],
+        )
+    },
+)
