@@ -80,6 +80,11 @@ def parser() -> cli.Parser:
         help="continue the run in --out from its newest checkpoint, with its own options",
     )
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    from experiments.options import add_learner_options
+
+    # The DQN family's learner (E1's unless told: 2 updates of 64 per iteration, a
+    # 50 000-transition replay); e.g. E2's scaled learner for the robots as movers.
+    add_learner_options(p, {"updates_per_iteration": "default 2, E1's"})
     return p
 
 
@@ -195,17 +200,11 @@ def run(session: cli.Session, args) -> int:
 def _train(session: cli.Session, args, sizes: dict[str, int], out: Path):
     """Train the shared policy in `out` (continuing its newest checkpoint with
     `--resume`): ((name, agent, params [S, ...], tour fleet env, seeds), training record)."""
-    from experiments import agent_options
-    from experiments.defaults import E1
     from experiments.robot_options import sensor_angles
     from nddqn_jax import checkpoint, train
 
     rows = sizes["num_envs"] * args.robots
-    # E1's learner for the DQN family (2 updates per iteration); PPO keeps its own.
-    learner = {} if args.algo == "ppo" else dict(E1.learner)
-    agent_config = agent_options.agent_config(
-        E1, args.algo, sizes["total_steps"], rows, args.quick, learner
-    )
+    agent_config = fleet_agent_config(args, sizes["total_steps"], rows)
     reward = {"reward": "shaped", "shaping_gamma": agent_config.gamma}
     overrides = {"num_robots": args.robots, "sensor_angles": list(sensor_angles(RAYS))}
     train_env = _make(session, {**overrides, **reward, "task": "random-goals"})
@@ -250,6 +249,18 @@ def _train(session: cli.Session, args, sizes: dict[str, int], out: Path):
     seeds = [args.seed + k for k in range(args.seeds)]
     name = f"shared {args.algo} (fleet-trained)"
     return (name, agent, result.state.params, eval_env, seeds), _training_record(result, rows)
+
+
+def fleet_agent_config(args, total_steps: int, rows: int):
+    """The learner of a fleet run: E1's for the DQN family (2 updates per iteration)
+    under the learner options given, over `rows` = fleet envs x robots; PPO keeps its
+    own and refuses them (ValueError)."""
+    from experiments import agent_options
+    from experiments.defaults import E1
+
+    given = agent_options.learner_options(args)
+    learner = given if args.algo == "ppo" else {**dict(E1.learner), **given}
+    return agent_options.agent_config(E1, args.algo, total_steps, rows, args.quick, learner)
 
 
 def _make(session: cli.Session, overrides: dict[str, Any]):

@@ -38,7 +38,9 @@ def build_parser() -> argparse.ArgumentParser:
         prog="python -m experiments.grid_paths", description=__doc__.split("\n\n")[0]
     )
     p.add_argument("run_dir", help="a finished grid run's directory (config.json, checkpoints/)")
-    p.add_argument("--seed", type=int, default=None, help="which of the run's seeds (default first)")
+    p.add_argument(
+        "--seed", type=int, default=None, help="which of the run's seeds (default first)"
+    )
     p.add_argument("--out", default=None, help="output directory (default RUN_DIR)")
     return p
 
@@ -199,8 +201,10 @@ def _table(rows: list[dict[str, Any]], plan: bool) -> list[str]:
     for r in rows:
         values = ", ".join(f"{v:.2f}" for v in r["values"])
         pose = ", ".join(f"{v:.2f}" for v in r["pose"])
-        last = f"{r['action']}{' ≠' if r['greedy'] != r['action'] else ''}" if plan else (
-            r["end"] or ""
+        last = (
+            f"{r['action']}{' ≠' if r['greedy'] != r['action'] else ''}"
+            if plan
+            else (r["end"] or "")
         )
         extra = f" {r['probability']:.3f} |" if probability else ""
         lines.append(
@@ -226,7 +230,9 @@ def markdown(summary: dict[str, Any], greedy, planned) -> str:
         f"{summary['algo']}, {summary['checkpoint']}, γ = {summary['gamma']}; values are "
         f"{summary['values']}. A* {summary['shortest_length_m']:.2f} m, drivable "
         + (f"{summary['drivable_length_m']:.2f} m." if summary["drivable_length_m"] else "n/a.")
-        + " Actions: " + ", ".join(f"{k} {n}" for k, n in enumerate(summary["actions"])) + ".",
+        + " Actions: "
+        + ", ".join(f"{k} {n}" for k, n in enumerate(summary["actions"]))
+        + ".",
         "",
         "| path | steps | end | length (whole steps) | band entries | discounted task return "
         "| value − return to go, mean (last step) |",

@@ -267,7 +267,9 @@ def train_task(args: argparse.Namespace, env_name: str) -> dict[str, Any]:
                 f"certified plan), got --env {env_name}"
             )
         if task == "random-pairs":
-            raise ValueError("--plan-starts replaces random starts; --train-task random-pairs has none")
+            raise ValueError(
+                "--plan-starts replaces random starts; --train-task random-pairs has none"
+            )
         out["plan_start_fraction"] = float(share)
     if task is None:
         return out

@@ -239,3 +239,19 @@ def test_tiny_training_on_e1_fleet(tmp_path):
     state = jax.jit(ppo_agent.init)(jax.random.key_data(jax.random.key(0)))
     state, metrics, _ = jax.jit(ppo_agent.train_chunk)(state)
     assert not bool(metrics.nonfinite) and int(metrics.env_steps) == 32
+
+
+def test_the_fleets_learner_is_e1s_under_the_learner_options_given():
+    from experiments import fleet
+
+    parse = fleet.parser().parse_args
+    plain = fleet.fleet_agent_config(parse([]), 3_000_000, 16)
+    assert (plain.updates_per_iteration, plain.batch_size, plain.capacity) == (2, 64, 50_000)
+    argv = ["--num-envs", "16", "--updates-per-iteration", "4", "--batch-size", "128",
+            "--replay-capacity", "2000000", "--learning-rate-end", "5e-5"]  # fmt: skip
+    scaled = fleet.fleet_agent_config(parse(argv), 12_800_000, 64)
+    assert (scaled.updates_per_iteration, scaled.batch_size, scaled.capacity) == (4, 128, 2_000_000)
+    assert scaled.learning_rate_end == 5e-5 and scaled.learning_rate_decay_steps == 12_800_000
+    assert scaled.num_envs == 64
+    with pytest.raises(ValueError, match="PPO trains with PPOConfig's own"):
+        fleet.fleet_agent_config(parse(["--algo", "ppo", "--batch-size", "32"]), 3_000_000, 16)

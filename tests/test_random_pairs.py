@@ -210,12 +210,18 @@ def test_plan_start_fraction_starts_on_the_certified_plan_as_the_env_drives_it()
     [
         ({"plan_start_fraction": 0.5}, "needs task='random-starts'"),
         ({"plan_start_fraction": 1.5, "task": "random-starts"}, "in \\[0, 1\\]"),
-        ({"plan_start_fraction": 0.7, "map_start_fraction": 0.5, "task": "random-starts"},
-         "must be <= 1"),
-        ({"plan_start_fraction": 0.5, "task": "random-starts", "random_maps": True},
-         "one committed layout"),
-        ({"plan_start_fraction": 0.5, "task": "random-starts", "action_duration": 0.5},
-         "default robot's motion"),
+        (
+            {"plan_start_fraction": 0.7, "map_start_fraction": 0.5, "task": "random-starts"},
+            "must be <= 1",
+        ),
+        (
+            {"plan_start_fraction": 0.5, "task": "random-starts", "random_maps": True},
+            "one committed layout",
+        ),
+        (
+            {"plan_start_fraction": 0.5, "task": "random-starts", "action_duration": 0.5},
+            "default robot's motion",
+        ),
     ],
 )
 def test_plan_start_fraction_is_refused_where_there_is_no_certified_plan(bad, message):

@@ -125,7 +125,8 @@ def table4_rows(out: Path) -> list[str]:
             rows.append(
                 f"| Table 4, E2: tour success | NDDQN, E2's default (12.8M steps) | "
                 f"{PAPER_SUCCESS['e2']['nddqn']} % | {cell} | "
-                + ", ".join(f"`{k}`" for k in E2_DEFAULT) + " |"
+                + ", ".join(f"`{k}`" for k in E2_DEFAULT)
+                + " |"
             )
         for algo, name in ALGOS.items():
             e = files.read_json(out, where.format(algo=algo))
