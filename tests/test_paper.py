@@ -4,8 +4,8 @@ the textbook ones, and its command line fails in one line.
 The page test reads every `- command: `python -m experiments.paper ...`` line of
 RESULTS.md, regenerates that table from the committed `results/` data (`--tables-only`)
 and requires the output, table and provenance lines, to stand in the page verbatim; a
-second test requires every table of the page before the fleet's section (being
-converted), but the overview, to be such an output.
+second test requires every table of the page but the overview to be such an output.
+A slow test makes the paper's tables (`all --quick`) end to end.
 """
 
 from __future__ import annotations
@@ -22,8 +22,6 @@ from experiments.stats import mean_ci, wilson_interval
 
 REPO = Path(__file__).resolve().parents[1]
 COMMAND = re.compile(r"^- command: `python -m experiments\.paper ([^`]*)`$", re.M)
-# Sections whose tables are not this command's output (see the module docstring).
-HAND_MADE = ("\n## A fleet in E1's arena",)
 
 
 def regenerate(argv: list[str], capsys) -> str:
@@ -47,7 +45,7 @@ def page(monkeypatch) -> str:
 
 
 def test_every_results_table_is_the_commands_output(page, capsys):
-    assert len(COMMAND.findall(page)) >= 19
+    assert len(COMMAND.findall(page)) >= 25
     assert mismatches(page, capsys) == []
 
 
@@ -68,11 +66,10 @@ def _generated_spans(page: str, capsys) -> list[tuple[int, int]]:
 
 
 def test_no_hand_typed_table_is_left(page, capsys):
-    end = min(page.index(marker) for marker in HAND_MADE)
     spans = _generated_spans(page, capsys)
     overview = page.index("| paper | ours | status |")
     offset, loose = 0, []
-    for line in page[:end].split("\n"):
+    for line in page.split("\n"):
         inside = any(a <= offset < b for a, b in spans)
         if (
             line.startswith("|")
@@ -82,6 +79,17 @@ def test_no_hand_typed_table_is_left(page, capsys):
             loose.append(line)
         offset += len(line) + 1
     assert loose == []
+
+
+@pytest.mark.slow
+def test_all_quick_makes_every_paper_table(tmp_path, capsys):
+    # Every table of the paper, one smoke run each, from the CLIs to the markdown.
+    assert command.main(["all", "--quick", "--out", str(tmp_path)]) == 0
+    printed = capsys.readouterr().out
+    for name in command.PAPER:
+        text = (tmp_path / name / f"{name}.md").read_text()
+        shown = f"python -m experiments.paper {name} --quick --out {tmp_path / name}"
+        assert f"- command: `{shown}`" in text and text in printed
 
 
 def test_intervals_are_the_textbook_ones():

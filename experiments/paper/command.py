@@ -16,7 +16,15 @@ import sys
 from pathlib import Path
 
 from experiments import cli
-from experiments.paper import e2_tables, files, launch, more_targets, targets, versus
+from experiments.paper import (
+    e2_tables,
+    files,
+    fleet_tables,
+    launch,
+    more_targets,
+    targets,
+    versus,
+)
 from experiments.paper.targets import Options, Target
 
 TARGETS: dict[str, Target] = {
@@ -37,6 +45,7 @@ TARGETS: dict[str, Target] = {
         e2_tables.E2_FAILURES,
         e2_tables.E2_SAFETY,
         versus.VERSUS,
+        fleet_tables.FLEET_TABLE,
     )
 }
 PAPER = ("table3", "table4", "table5", "e2", "generalise")  # what `all` makes
