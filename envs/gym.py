@@ -111,10 +111,22 @@ def _scene_diagonal(env) -> float:
     return math.inf
 
 
+def _scene_bounds(env) -> tuple[float, float, float, float]:
+    """``(x_min, x_max, y_min, y_max)`` of the scene, metres (infinite if unknown)."""
+    drawing = env.scene_drawing()
+    if drawing.get("extent") is not None:
+        return tuple(float(v) for v in drawing["extent"])
+    if drawing.get("occupancy") is not None:
+        height, width = np.asarray(drawing["occupancy"]).shape
+        return 0.0, float(width), 0.0, float(height)
+    return -math.inf, math.inf, -math.inf, math.inf
+
+
 def observation_space(env) -> spaces.Box:
     """The ``Box`` of a JAX env's observation (layout: ``envs/robot.py``); module docstring.
 
-    Raises ValueError if the env's observation size is not the robot's ``k S + M + 5``.
+    Raises ValueError if the env's observation size is not the robot's ``k S + M + 5``
+    (and 4 more with ``observe_pose``).
     """
     robot = env.config.robot
     size = robot.observation_size
@@ -127,6 +139,11 @@ def observation_space(env) -> spaces.Box:
     max_distance = _scene_diagonal(env) / robot.distance_scale * (1 + 1e-4)
     low = np.concatenate([np.zeros(num_ranges), -np.ones(num_rates), [0.0, -1.0, -1.0, 0.0, -1.0]])
     high = np.concatenate([np.ones(num_ranges + num_rates), [max_distance, 1.0, 1.0, 1.0, 1.0]])
+    if robot.observe_pose:  # x, y over the scene's bounds, then sin and cos of the heading
+        x0, x1, y0, y1 = (v / robot.distance_scale for v in _scene_bounds(env))
+        margin = 1e-4 * max(1.0, abs(x1 - x0), abs(y1 - y0))
+        low = np.concatenate([low, [x0 - margin, y0 - margin, -1.0, -1.0]])
+        high = np.concatenate([high, [x1 + margin, y1 + margin, 1.0, 1.0]])
     return spaces.Box(low.astype(np.float32), high.astype(np.float32), (size,), np.float32)
 
 

@@ -37,9 +37,10 @@ Conventions of one step (one action held for ``action_duration`` seconds):
   default and why). The observation's distance feature is always the straight line; a
   geodesic ``distance_fn`` only changes the reward's potential.
 
-Observation layout (``O = R + M + 5`` float32 with ``R = k S`` range entries, ``k =
-range_frames``, 1 by default, and ``M = S`` range rates with ``range_rate``, else 0;
-this is the one place it is defined):
+Observation layout (``O = R + M + 5 + P`` float32 with ``R = k S`` range entries, ``k =
+range_frames``, 1 by default, ``M = S`` range rates with ``range_rate``, else 0, and
+``P = 4`` pose entries with ``observe_pose``, else 0; this is the one place it is
+defined):
 
 ====================  ========================================================
 index                 content
@@ -56,6 +57,8 @@ index                 content
                       the heading, ``atan2``-based (eq. 18 without its bug)
 ``R+M+3``, ``+4``     previous action's ``v / max v``, ``ω / max|ω|`` (zeros
                       after a reset): the robot's "current speed"
+``R+M+5 .. +8``       with ``observe_pose``: ``x / distance_scale``,
+                      ``y / distance_scale``, ``sin θ``, ``cos θ`` of the pose
 ====================  ========================================================
 
 The robot keeps ``RobotConfig.past_frames`` past scans (``k - 1``, at least one with
@@ -187,7 +190,7 @@ def observation(
       first (``range_stack``; the ``[S]`` current ranges when ``P = 0``);
       last_velocity: ``[2]`` f32 previous action's ``(v, ω)``.
     Returns:
-      ``[O]`` f32 with ``O = R + M + 5``.
+      ``[O]`` f32 with ``O = R + M + 5``, and 4 more with ``observe_pose``.
     """
     bearing = target_bearing(pose, target)
     speed_scale = jnp.asarray([config.speed_scale, config.max_abs_omega], jnp.float32)
@@ -202,8 +205,18 @@ def observation(
             jnp.sin(bearing)[None],
             jnp.cos(bearing)[None],
             last_velocity / speed_scale,
+            own_pose(config, pose),
         ]
     ).astype(jnp.float32)
+
+
+def own_pose(config: RobotConfig, pose: jax.Array) -> jax.Array:
+    """The observation's last entries: ``[4]`` ``(x / d, y / d, sin θ, cos θ)`` with
+    ``d = distance_scale`` when ``observe_pose``, else ``[0]``."""
+    if not config.observe_pose:
+        return jnp.zeros((0,), jnp.float32)
+    xy = pose[:2] / config.distance_scale
+    return jnp.concatenate([xy, jnp.sin(pose[2])[None], jnp.cos(pose[2])[None]])
 
 
 def range_stack(ranges: jax.Array, frames: jax.Array | None) -> jax.Array:

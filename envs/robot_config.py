@@ -47,6 +47,9 @@ class RobotConfig:
         change of its (clipped, observed) range since the previous step over the
         largest change one step can show (``max_range``), in [-1, 1]: motion seen
         in one observation, which stacked frames only give implicitly.
+      observe_pose: whether the observation also ends with the robot's own pose,
+        ``(x / distance_scale, y / distance_scale, sin θ, cos θ)`` in the scene's frame:
+        a localised robot (odometry or a map localiser), which the paper's is not.
       max_episode_time: None, or the time-out in seconds: the episode is truncated
         after ``round(max_episode_time / action_duration)`` steps. ``max_episode_steps``
         must then be left at its default (800) or equal that count.
@@ -70,6 +73,7 @@ class RobotConfig:
     range_frames: int = 1
     max_episode_time: float | None = None
     range_rate: bool = False
+    observe_pose: bool = False
 
     def __post_init__(self):
         check_field_types(self)
@@ -107,6 +111,7 @@ class RobotConfig:
         validation.check_action_speeds(self)
         validation.int_at_least(self, "range_frames", 1)
         validation.boolean(self, "range_rate")
+        validation.boolean(self, "observe_pose")
         validation.check_episode_time(self, DEFAULT_MAX_EPISODE_STEPS)
 
     @property
@@ -135,7 +140,7 @@ class RobotConfig:
 
     @property
     def observation_size(self) -> int:
-        return self.num_ranges + self.num_rates + 5
+        return self.num_ranges + self.num_rates + 5 + (4 if self.observe_pose else 0)
 
     @property
     def action_speeds(self) -> tuple[float, ...]:

@@ -133,14 +133,28 @@ def observation_spec(robot) -> dict[str, Any]:
             "step; counter-clockwise positive)",
         },
     ]
+    if getattr(robot, "observe_pose", False):
+        scale = float(robot.distance_scale)
+        pose = (
+            ("pose_x", "m", scale, "the robot's x in the scene's frame / distance_scale"),
+            ("pose_y", "m", scale, "the robot's y in the scene's frame / distance_scale"),
+            ("heading_sin", "1", 1.0, "sin(heading), counter-clockwise from +x"),
+            ("heading_cos", "1", 1.0, "cos(heading)"),
+        )
+        fields += [
+            {"index": s + 5 + k, "name": name, "unit": unit, "scale": scale_k,
+             "description": text}
+            for k, (name, unit, scale_k, text) in enumerate(pose)
+        ]  # fmt: skip
     return {
-        "size": s + 5,
+        "size": len(fields),
         "names": [f["name"] for f in fields],
         "fields": fields,
         "sensor_angles_rad": angles,
         "range_frames": frames,
         "num_ranges": frames * len(angles),
         "range_rate": bool(rates),
+        "observe_pose": bool(getattr(robot, "observe_pose", False)),
         "max_range": float(robot.max_range),
         "range_noise_std": float(robot.range_noise_std),
         "distance_scale": float(robot.distance_scale),

@@ -1,6 +1,7 @@
 """The experiments' robot and mover options: their CLI flags and the env overrides they give.
 
-`add_options(parser)` adds `--range-frames`, `--range-rate`, `--action-duration`, `--rays`, `--fan`,
+`add_options(parser)` adds `--range-frames`, `--range-rate`, `--observe-pose`,
+`--action-duration`, `--rays`, `--fan`,
 `--action-set`, `--mover-speed` and `--train-movers` to an experiment's parser
 (`experiments.options`); `env_overrides(args, env_name)` checks them and returns the
 `envs.make` overrides they stand for (fields of the env's `RobotConfig`, and of an E2
@@ -24,6 +25,7 @@ from typing import Any
 OPTIONS = (
     "range_frames", "action_duration", "rays", "fan", "action_set", "mover_speed",
     "train_movers", "train_clutter", "range_rate", "train_task", "plan_starts",
+    "observe_pose",
 )  # fmt: skip
 # The options that change the training env only (config.json's train_only_overrides),
 # and the scenes each applies to (whose movers are drawn at random places).
@@ -64,6 +66,13 @@ def add_options(parser: argparse.ArgumentParser, own: dict[str, Any] | None = No
         default=None,
         help="each ray's range rate in the observation: its change since the previous "
         "step (default off; docs/observation.md)",
+    )
+    parser.add_argument(
+        "--observe-pose",
+        action=argparse.BooleanOptionalAction,
+        default=None,
+        help="the robot's own pose (x, y, heading) at the end of the observation: a "
+        "localised robot, which the paper's is not (default off; docs/observation.md)",
     )
     parser.add_argument(
         "--action-duration",
@@ -175,6 +184,8 @@ def env_overrides(args: argparse.Namespace, env_name: str) -> dict[str, Any]:
         overrides["range_frames"] = frames
     if given["range_rate"] is not None:
         overrides["range_rate"] = bool(given["range_rate"])
+    if given["observe_pose"] is not None:
+        overrides["observe_pose"] = bool(given["observe_pose"])
     duration = given["action_duration"]
     if duration is not None:
         if not (math.isfinite(duration) and duration > 0):

@@ -246,6 +246,7 @@ class Policy:
         last_v: float = 0.0,
         last_omega: float = 0.0,
         previous_ranges=None,
+        pose=None,
     ) -> np.ndarray:
         """The observation vector `[O]` float32, built as the envs build it.
 
@@ -265,6 +266,8 @@ class Policy:
           previous_ranges: `[S]` metres, the scan of the previous step, needed (and
             only accepted) when `metadata["observation"]["range_rate"]` is true; at
             an episode's start pass the current scan again (the rates are then 0).
+          pose: `(x, y, heading)` (metres, metres, radians) in the scene's frame, needed
+            (and only accepted) when `metadata["observation"]["observe_pose"]` is true.
         """
         spec = self.metadata["observation"]
         max_range = float(spec["max_range"])
@@ -289,9 +292,24 @@ class Policy:
                     float(last_v) / float(spec["speed_scale"]),
                     float(last_omega) / float(spec["omega_scale"]),
                 ],
+                self._own_pose(pose),
             ]
         )
         return obs.astype(np.float32)
+
+    def _own_pose(self, pose) -> np.ndarray:
+        """`[4]` pose entries (module `envs.robot`'s observation layout); empty for a
+        policy that observes no pose."""
+        spec = self.metadata["observation"]
+        if not spec.get("observe_pose", False):
+            if pose is not None:
+                raise PolicyError("pose given, but this policy does not observe its pose")
+            return np.zeros(0)
+        if pose is None:
+            raise PolicyError("this policy observes its own pose: pass pose=(x, y, heading)")
+        x, y, heading = (float(v) for v in np.asarray(pose, dtype=np.float64).reshape(3))
+        scale = float(spec["distance_scale"])
+        return np.asarray([x / scale, y / scale, math.sin(heading), math.cos(heading)])
 
     def _range_rates(self, current: np.ndarray, previous_ranges) -> np.ndarray:
         """`[M]`: the current scan's scaled entries minus the previous scan's (module

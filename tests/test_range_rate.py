@@ -208,3 +208,44 @@ def test_cli_option_and_validation():
     for bad in ("yes", 1, None):
         with pytest.raises(ValueError, match="range_rate"):
             rb.RobotConfig(range_rate=bad)
+
+
+def test_observe_pose_ends_the_observation_with_the_pose_in_env_gym_and_export():
+    env = envs.make("grid10", observe_pose=True)
+    robot = env.config.robot
+    assert robot.observation_size == robot.num_sensors + 5 + 4
+    state = env.reset(jax.random.key(2))
+    space = eg.observation_space(env)
+    for a in (0, 1, 3, 0):
+        state = env.step(state, jnp.int32(a))
+        x, y, heading = np.asarray(state.info["robot"].pose, np.float64)
+        want = [
+            x / robot.distance_scale,
+            y / robot.distance_scale,
+            np.sin(heading),
+            np.cos(heading),
+        ]
+        np.testing.assert_allclose(np.asarray(state.obs[-4:]), want, atol=1e-6)
+        assert space.contains(np.asarray(state.obs))
+    spec = export_cli.observation_spec(robot)
+    assert spec["observe_pose"] is True and spec["size"] == robot.observation_size
+    assert spec["names"][-4:] == ["pose_x", "pose_y", "heading_sin", "heading_cos"]
+    assert [f["index"] for f in spec["fields"]] == list(range(spec["size"]))
+    # The exported policy builds the same vector from the pose.
+    rng = np.random.default_rng(1)
+    a = robot.num_actions
+    layers = [(rng.normal(size=(spec["size"], a)).astype(np.float32), np.zeros(a, np.float32))]
+    policy = Policy(layers, "relu", export_cli.policy_metadata(robot, algo="nddqn"))
+    scan = rng.uniform(0, 5, robot.num_sensors)
+    pose, target, last = np.array([3.0, 2.0, -0.4]), np.array([8.0, 7.0]), np.array([0.8, 0.5])
+    want = rb.observation(robot, *(jnp.asarray(v, jnp.float32) for v in (pose, target, scan, last)))
+    delta = target - pose[:2]
+    bearing = np.arctan2(delta[1], delta[0]) - pose[2]
+    got = policy.observation(scan, np.hypot(*delta), bearing, *last, pose=pose)
+    np.testing.assert_allclose(got, np.asarray(want), atol=2e-6)
+    with pytest.raises(PolicyError, match="observes its own pose"):
+        policy.observation(scan, 1.0, 0.0)
+    plain_spec = export_cli.policy_metadata(rb.RobotConfig(), algo="nddqn")
+    plain = Policy([(np.zeros((10, a), np.float32), np.zeros(a, np.float32))], "relu", plain_spec)
+    with pytest.raises(PolicyError, match="does not observe its pose"):
+        plain.observation(scan, 1.0, 0.0, pose=pose)

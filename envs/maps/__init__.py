@@ -190,6 +190,7 @@ def motion_robot(robot):
 # so the cached pools of robots that do not set them keep their names.
 _NEWER_FIELDS = {
     "speeds": None, "range_frames": 1, "max_episode_time": None, "range_rate": False,
+    "observe_pose": False,
 }  # fmt: skip
 
 

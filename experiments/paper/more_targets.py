@@ -193,6 +193,7 @@ GRID30_PATH_LEVERS = {
     "gamma99": "--gamma 0.99",
     "plan25": "--plan-starts 0.25",
     "lrend": "--learning-rate-end 5e-5",
+    "pose": "--observe-pose",
 }
 GRID30_PATHS_HEAD = (
     "| configuration | env steps per seed | reach | length ÷ drivable, reaching seeds "
