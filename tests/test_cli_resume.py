@@ -161,8 +161,10 @@ def test_a_run_from_before_the_learner_options_resumes_with_its_own_learner():
     saved = {"algo": "dqn", "agent": {**agent, "gamma": 0.95}, "cli": cli_entry}
     options = common.saved_options(saved)
     assert {name: options[name] for name in agent} == agent
+    assert options["gamma"] == 0.95  # the discount the run trained with, from its agent
     # Nor the teacher: a run from before it had none (None keeps the default, off).
-    assert all(options[name] is None for name in common.LEARNER_OPTIONS if name not in agent)
+    own = {*agent, "gamma"}
+    assert all(options[name] is None for name in common.LEARNER_OPTIONS if name not in own)
     # PPO, and a study.json (no agent), keep None: the options do not apply there.
     ppo = {"algo": "ppo", "agent": {"learning_rate": 3e-4}, "cli": {"algo": "ppo"}}
     assert all(common.saved_options(ppo)[name] is None for name in common.LEARNER_OPTIONS)

@@ -260,14 +260,23 @@ def test_grid30_stops_on_noisy_greedy_evaluations_with_2_updates_unless_told():
     for off in (["--eval-every", "0"], ["--stop-when", "none"], ["--quick"]):
         assert _spec(grid_defaults(30), off)[1].run.greedy_stop is None, off
     assert _spec(grid_defaults(30), ["--algo", "ppo"])[1].run.greedy_stop == rule
-    # The other sizes, the grid30 pool and another env through the grid experiment keep
-    # the whole budget and 4 updates.
-    others = [(grid_defaults(10), []), (grid_defaults(20), [])]
-    others += [(grid_defaults(30), ["--env", "grid10"]), (generalise_defaults("grid30-random"), [])]
-    for defaults, argv in others:
+    # grid10 and grid20 stop on the same rule (grid10 looks every 2 chunks) but learn
+    # with 4 updates; the grid30 pool keeps the whole budget.
+    for defaults, argv, every in (
+        (grid_defaults(10), [], 2),
+        (grid_defaults(20), [], 5),
+    ):
         _, spec = _spec(defaults, argv)
-        assert (spec.run.eval_every, spec.run.greedy_stop, spec.greedy_noise) == (0, None, 0.0)
+        assert (spec.run.eval_every, spec.run.greedy_stop, spec.greedy_noise) == (every, rule, 0.05)
         assert spec.agent.updates_per_iteration == 4, (defaults.name, argv)
+    # Another env under grid30's defaults, and the grid30 pool, keep the whole budget.
+    for defaults, argv in (
+        (grid_defaults(30), ["--env", "grid10"]),
+        (generalise_defaults("grid30-random"), []),
+    ):
+        _, other = _spec(defaults, argv)
+        assert (other.run.eval_every, other.run.greedy_stop, other.greedy_noise) == (0, None, 0.0)
+        assert other.agent.updates_per_iteration == 4
 
 
 def test_e1_learns_with_2_updates_per_iteration_unless_told():
