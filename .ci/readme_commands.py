@@ -37,6 +37,7 @@ SMOKE_OPTIONS = {
     "experiments.paper": ("--quick",),
     "experiments.oracle": ("--quick",),
     "experiments.shielded": ("--episodes", "2", "--no-random-goals", "--depth", "2"),
+    "experiments.grid_paths": (),
     "experiments.failures": ("--episodes", "4", "--count", "1", "--steps", "2", "--horizon", "1"),
     "experiments.figures": (),
     "experiments.export": (),
