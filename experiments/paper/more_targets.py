@@ -285,7 +285,7 @@ def grid_task_row(out: Path, name: str, flags: str) -> str | None:
         pair_cell = scene_tables.MISSING
     cells = [
         f"`{flags}`",
-        "yes" if e.get("stopped_by") else f"no ({e['train_env_steps'] // 1000}k budget)",
+        "yes" if e.get("stopped_by") == "greedy_stop" else "no: the budget",
         f"{e['train_env_steps'] // 1000}k",
         f"{float(seconds.read_text()):.0f}" if seconds else scene_tables.MISSING,
         f"{sum(m['success_rate'] > 0.5 for m in per)}/{len(per)}",
