@@ -58,20 +58,8 @@ ACTION_OUTPUT = "action"
 OUTPUT_NAMES = ("q_values", "logits")
 
 
-def _relu(x):
-    return np.maximum(x, np.float32(0))
-
-
-def _elu(x):
-    return np.where(x > 0, x, np.expm1(np.minimum(x, 0))).astype(np.float32)
-
-
 def _sigmoid(x):
     return (1.0 / (1.0 + np.exp(-x))).astype(np.float32)
-
-
-def _silu(x):
-    return (x * _sigmoid(x)).astype(np.float32)
 
 
 _GELU_C = np.float32(math.sqrt(2.0 / math.pi))
@@ -84,7 +72,13 @@ def _gelu(x):
 
 
 # The activations of `nddqn_jax.networks.ACTIVATIONS`, in numpy.
-ACTIVATIONS = {"relu": _relu, "tanh": np.tanh, "elu": _elu, "gelu": _gelu, "silu": _silu}
+ACTIVATIONS = {
+    "relu": lambda x: np.maximum(x, np.float32(0)),
+    "tanh": np.tanh,
+    "elu": lambda x: np.where(x > 0, x, np.expm1(np.minimum(x, 0))).astype(np.float32),
+    "gelu": _gelu,
+    "silu": lambda x: (x * _sigmoid(x)).astype(np.float32),
+}
 
 
 class PolicyError(ValueError):
@@ -282,48 +276,45 @@ class Policy:
         r = np.where(np.isfinite(r), r, max_range)
         scaled = np.clip(r / max_range, 0.0, 1.0)
         rates = self._range_rates(scaled[: len(spec["sensor_angles_rad"])], previous_ranges)
-        obs = np.concatenate(
-            [
-                scaled,
-                rates,
-                [float(target_distance) / float(spec["distance_scale"])],
-                [math.sin(float(target_bearing)), math.cos(float(target_bearing))],
-                [
-                    float(last_v) / float(spec["speed_scale"]),
-                    float(last_omega) / float(spec["omega_scale"]),
-                ],
-                self._own_pose(pose),
-            ]
-        )
+        bearing = float(target_bearing)
+        target = [float(target_distance) / float(spec["distance_scale"])]
+        target += [math.sin(bearing), math.cos(bearing)]
+        speeds = [float(last_v) / float(spec["speed_scale"])]
+        speeds += [float(last_omega) / float(spec["omega_scale"])]
+        obs = np.concatenate([scaled, rates, target, speeds, self._own_pose(pose)])
         return obs.astype(np.float32)
+
+    def _wants(self, flag: str, value, given: str, missing: str) -> bool:
+        """Whether the metadata's observation sets `flag`; PolicyError(`given`) when
+        `value` is passed to a policy without it, PolicyError(`missing`) when not to one
+        with it."""
+        wants = bool(self.metadata["observation"].get(flag, False))
+        if wants == (value is None):
+            raise PolicyError(missing if wants else given)
+        return wants
 
     def _own_pose(self, pose) -> np.ndarray:
         """`[4]` pose entries (module `envs.robot`'s observation layout); empty for a
         policy that observes no pose."""
-        spec = self.metadata["observation"]
-        if not spec.get("observe_pose", False):
-            if pose is not None:
-                raise PolicyError("pose given, but this policy does not observe its pose")
+        given = "pose given, but this policy does not observe its pose"
+        missing = "this policy observes its own pose: pass pose=(x, y, heading)"
+        if not self._wants("observe_pose", pose, given, missing):
             return np.zeros(0)
-        if pose is None:
-            raise PolicyError("this policy observes its own pose: pass pose=(x, y, heading)")
         x, y, heading = (float(v) for v in np.asarray(pose, dtype=np.float64).reshape(3))
-        scale = float(spec["distance_scale"])
+        scale = float(self.metadata["observation"]["distance_scale"])
         return np.asarray([x / scale, y / scale, math.sin(heading), math.cos(heading)])
 
     def _range_rates(self, current: np.ndarray, previous_ranges) -> np.ndarray:
         """`[M]`: the current scan's scaled entries minus the previous scan's (module
         `envs.robot`'s observation layout); empty without the range rate."""
-        spec = self.metadata["observation"]
-        if not spec.get("range_rate", False):
-            if previous_ranges is not None:
-                raise PolicyError("previous_ranges given, but this policy takes no range rates")
+        given = "previous_ranges given, but this policy takes no range rates"
+        missing = (
+            "this policy takes range rates: pass previous_ranges (the last step's scan; "
+            "the current one at an episode's start)"
+        )
+        if not self._wants("range_rate", previous_ranges, given, missing):
             return np.zeros(0)
-        if previous_ranges is None:
-            raise PolicyError(
-                "this policy takes range rates: pass previous_ranges (the last step's scan; "
-                "the current one at an episode's start)"
-            )
+        spec = self.metadata["observation"]
         max_range = float(spec["max_range"])
         p = np.asarray(previous_ranges, dtype=np.float64).reshape(-1)
         if p.size != current.size:
