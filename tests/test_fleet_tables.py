@@ -48,5 +48,5 @@ def test_the_target_regenerates_the_page(monkeypatch, capsys):
     assert command.main(["fleet", "--out", "results/fleet", "--tables-only"]) == 0
     text = capsys.readouterr().out
     assert text.endswith("- command: `python -m experiments.paper fleet --out results/fleet`\n")
-    assert "- commit: bbd068c\n" in text and len(text.splitlines()) == 2 + 5 + 4
+    assert "- commit: bbd068c" in text and len(text.splitlines()) == 2 + 6 + 4
     assert text.rstrip("\n") in (REPO / "RESULTS.md").read_text()

@@ -27,7 +27,16 @@ FLEET, BASELINE = "fleet-trained", "E1's policy"
 # The policy's name in eval.json starts with: (the row's text).
 POLICY_PREFIX = {FLEET: "shared ", BASELINE: "baseline "}
 # (the run folder in --out, the policy), in the page's order.
-ROWS = (("k4", FLEET), ("k4_12m", FLEET), ("k4", BASELINE), ("k8", FLEET), ("k8", BASELINE))
+ROWS = (
+    ("k4", FLEET),
+    ("k4_12m", FLEET),
+    ("k4_e2learner", FLEET),
+    ("k4", BASELINE),
+    ("k8", FLEET),
+    ("k8", BASELINE),
+)
+# What a row's policy column says beyond FLEET / BASELINE: the runs with another learner.
+LEARNERS = {"k4_e2learner": "E2's learner (64 rows, replay 2M, batch 128, 4 updates, anneal)"}
 # Column head -> eval.json's pooled rate.
 RATES = {
     "all tours of an episode": "all_tours_completed",
@@ -71,9 +80,10 @@ def fleet_row(out: Path, folder: str, policy: str) -> str:
     if evaluation is None:
         raise FileNotFoundError(f"{out}: no eval.json of {folder}")
     pooled = policy_of(evaluation, policy)
+    learner = LEARNERS.get(folder) if policy == FLEET else None
     cells = [
         str(evaluation["robots"]),
-        policy,
+        policy + (f", {learner}" if learner else ""),
         training(evaluation["training"]) if policy == FLEET else DASH,
         tours(pooled["success"]),
         *(f"{pooled[k]['count'] / pooled[k]['n']:.2f}" for k in RATES.values()),
