@@ -7,6 +7,8 @@ import json
 import math
 from pathlib import Path
 
+import pytest
+
 from experiments.paper import versus
 
 RESULTS = Path(__file__).resolve().parents[1] / "results"
@@ -50,3 +52,18 @@ def test_the_e2_default_pools_its_two_runs_with_the_wilson_interval():
 def test_a_missing_run_shows_as_a_dash(tmp_path):
     rows = versus.table4_rows(tmp_path)
     assert all("| – |" in r for r in rows)
+
+
+def test_table3s_drivable_spl_is_the_evaluations_own_where_it_has_one():
+    """The fallback (success x drivable / max(length, drivable)) against the SPL the
+    evaluation computed per episode, on runs that recorded it."""
+    from experiments.paper.grid_tables import spl_drivable
+
+    for name in ("grid10", "grid20"):
+        e = json.loads((RESULTS / f"grid_tasks/{name}_eval.json").read_text())
+        drivable = e["drivable_length_m"]
+        for m in e["per_seed"]:
+            own = m["spl_drivable"]
+            bare = {k: v for k, v in m.items() if k != "spl_drivable"}
+            assert spl_drivable(bare, drivable) == pytest.approx(own, abs=1e-6)
+            assert spl_drivable(m, drivable) == own

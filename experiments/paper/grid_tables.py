@@ -22,6 +22,7 @@ from typing import Any
 
 import numpy as np
 
+from envs.maps import load_layout
 from experiments.defaults import GRID_THRESHOLD
 from experiments.paper import files
 from experiments.paper.scene_tables import MISSING, section
@@ -30,7 +31,8 @@ from nddqn_jax.train import converged_at
 
 ALGOS = {"nddqn": "NDDQN", "dqn": "DQN", "ppo": "PPO"}
 TABLE3_HEAD = (
-    "| map | algorithm | reach | success [95 % Wilson] | SPL | length ÷ A* (reaching seeds) "
+    "| map | algorithm | reach | success [95 % Wilson] | SPL | SPL (drivable) "
+    "| length ÷ A* (reaching seeds) "
     "| random pairs success [95 %] | pairs SPL | σ = 0.05 m success "
     f"| converged (≥ {GRID_THRESHOLD} held), mean steps | env steps per seed |"
 )
@@ -59,6 +61,18 @@ def _pairs_cells(pairs: Mapping[str, Any] | None) -> list[str]:
     ]
 
 
+def spl_drivable(m: Mapping[str, Any], drivable: float) -> float:
+    """A seed's SPL against the robot's own shortest drivable length: eval.json's when
+    it has one, else from its success rate and mean successful path length, which is
+    exact for the grids' main task (a seed's evaluation episodes are all the same)."""
+    if m.get("spl_drivable") is not None:
+        return float(m["spl_drivable"])
+    length = m.get("path_length_m")
+    if not m["success_rate"] or length is None:
+        return 0.0
+    return float(m["success_rate"]) * drivable / max(float(length), drivable)
+
+
 def table3_row(out: Path, size: int, algo: str) -> str | None:
     """The row of run `gridN/<algo>` in `out`, or None when it is not there."""
     key = f"grid{size}/{algo}"
@@ -74,12 +88,14 @@ def table3_row(out: Path, size: int, algo: str) -> str | None:
     noise = section(e, "robustness", "noise_0.05")
     hist = history(files.find(out, key, "metrics.csv"))
     steps = [c["env_steps"] for s in e["seeds"] if (c := converged_at(hist, s, GRID_THRESHOLD))]
+    drivable = e.get("drivable_length_m") or load_layout(f"grid{size}").drivable_length
     cells = [
         f"{size}×{size}",
         ALGOS[algo],
         f"{code.count('S')}/{len(code)} ({code})",
         f"{_mean(m['success_rate'] for m in per):.2f} [{low:.2f}, {high:.2f}]",
         f"{_mean(m.get('spl', 0.0) for m in per):.3f}",
+        f"{_mean(spl_drivable(m, drivable) for m in per):.3f}",
         f"{min(ratios):.2f}–{max(ratios):.2f}" if ratios else "–",
         *_pairs_cells(section(e, "random_pairs")),
         f"{_mean(m['success_rate'] for m in noise['per_seed']):.2f}" if noise else MISSING,
@@ -92,7 +108,7 @@ def table3_row(out: Path, size: int, algo: str) -> str | None:
 def table3(out: Path, sizes: Sequence[int]) -> list[str]:
     """Table 3's lines for the runs of `sizes` × ALGOS that `out` holds."""
     rows = [r for n in sizes for a in ALGOS if (r := table3_row(out, n, a)) is not None]
-    return [TABLE3_HEAD, "|" + "---|" * 11, *rows]
+    return [TABLE3_HEAD, "|" + "---|" * 12, *rows]
 
 
 def search_runs(out: Path, name: str, seeds: int) -> SearchRuns:
