@@ -47,6 +47,8 @@ QUICK = {"total_steps": 2_048, "num_envs": 2, "eval_episodes": 4}
 
 
 def parser() -> cli.Parser:
+    from experiments.options import add_learner_options
+
     p = cli.Parser(
         prog="python -m experiments.fleet",
         description=__doc__.split("\n\n")[0],
@@ -80,8 +82,6 @@ def parser() -> cli.Parser:
         help="continue the run in --out from its newest checkpoint, with its own options",
     )
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
-    from experiments.options import add_learner_options
-
     # The DQN family's learner (E1's unless told: 2 updates of 64 per iteration, a
     # 50 000-transition replay); e.g. E2's scaled learner for the robots as movers.
     add_learner_options(p, {"updates_per_iteration": "default 2, E1's"})

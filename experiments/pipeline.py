@@ -335,9 +335,7 @@ def training_task_env(session: cli.Session, spec: RunSpec, env):
     if not spec.train_only_overrides:
         return env
     # A grid map's --train-task and --plan-starts are the training task itself: they stay.
-    task = {
-        k: v for k, v in spec.train_only_overrides.items() if k in ("task", "plan_start_fraction")
-    }
+    task = {k: v for k, v in spec.train_only_overrides.items() if k in robot_options.TASK_OVERRIDES}
     if task == spec.train_only_overrides:
         return env
     gamma = {"reward": spec.reward, "shaping_gamma": spec.agent.gamma}

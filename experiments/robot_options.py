@@ -38,6 +38,9 @@ TRAIN_ONLY = {
 # The grid maps' training tasks (`GridConfig.task`): random starts to the map's own
 # target (the grid experiments' default), or random start/target pairs.
 TRAIN_TASKS = ("random-starts", "random-pairs")
+# The train-only overrides that make a grid map's training task itself (`train_task`'s),
+# which the training task's greedy batch keeps, unlike the mover options.
+TASK_OVERRIDES = ("task", "plan_start_fraction")
 FANS = ("front", "360")
 ACTION_SETS = ("paper", "paper-stop")
 
