@@ -22,7 +22,7 @@ from experiments.defaults import PPO_GAMMA, QUICK, ExperimentDefaults
 # `--algo all` gives them to its DQN-family algorithms only.
 LEARNER_OPTIONS = (
     "learning_rate", "learning_rate_end", "gamma", "batch_size", "updates_per_iteration",
-    "capacity", "teacher_weight", "teacher_envs", "teacher_horizon",
+    "capacity", "n_step", "dueling", "teacher_weight", "teacher_envs", "teacher_horizon",
 )  # fmt: skip
 # The experiments' gradient updates per iteration (`agent_config`), unless the
 # experiment's own learner (`ExperimentDefaults.learner`) says otherwise.
@@ -35,6 +35,8 @@ LEARNER_DEFAULTS = {
     "batch_size": "64, the paper's",
     "updates_per_iteration": UPDATES_PER_ITERATION,
     "capacity": "50000, the paper's",
+    "n_step": "3, the paper's",
+    "dueling": "off, the paper's single head",
     "teacher_weight": "0, no teacher",
     "teacher_envs": 4,
     "teacher_horizon": 2,
@@ -112,7 +114,7 @@ def learner_options(args) -> dict[str, Any]:
     given = {name: getattr(args, name, None) for name in LEARNER_OPTIONS}
     given = {name: value for name, value in given.items() if value is not None}
     lows = (
-        ("batch_size", 1), ("updates_per_iteration", 0), ("capacity", 1),
+        ("batch_size", 1), ("updates_per_iteration", 0), ("capacity", 1), ("n_step", 1),
         ("teacher_envs", 1), ("teacher_horizon", 1),
     )  # fmt: skip
     for name, low in lows:

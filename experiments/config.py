@@ -160,6 +160,15 @@ class ExperimentConfig:
     capacity: int | None = _option(
         "transitions the replay holds, DQN family ({capacity})", default=None
     )
+    n_step: int | None = _option(
+        "steps of the n-step return, DQN family ({n_step}; 1 is the one-step target)",
+        default=None,
+    )
+    dueling: bool | None = _option(
+        "dueling heads: Q = V + A - mean(A) on the last hidden layer, DQN family "
+        "({dueling}; docs/training.md)",
+        default=None,
+    )
     teacher_weight: float | None = _option(
         "weight of the privileged teacher's margin loss (DQfD) on its labels of the "
         "student's most threatened states, DQN family on the MJX scenes ({teacher_weight}; "

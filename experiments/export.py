@@ -241,16 +241,27 @@ def _layers(params) -> list[tuple[np.ndarray, np.ndarray]]:
 
 
 def policy_from_params(
-    params, *, algo: str, robot, activation: str | None = None, source: dict | None = None
+    params,
+    *,
+    algo: str,
+    robot,
+    activation: str | None = None,
+    source: dict | None = None,
+    dueling: bool = False,
 ) -> Policy:
     """A numpy `Policy` from one seed's parameters (no seed axis).
 
     `params`: the DQN family's `MLPParams` (a tuple of `Dense`) or PPO's `PPOParams`
     (its actor is exported). `activation`: default relu (DQN family) or tanh (PPO,
-    `PPOConfig`'s default); pass the run's own.
+    `PPOConfig`'s default); pass the run's own. `dueling`: the DQN params have dueling
+    heads (`DQNConfig.dueling`), folded into one plain output layer.
     """
     is_ppo = hasattr(params, "actor")
     layers = _layers(params.actor if is_ppo else params)
+    if dueling and not is_ppo:
+        from nddqn_jax.networks import fold_dueling
+
+        layers = list(fold_dueling(layers))
     if activation is None:
         activation = "tanh" if is_ppo else "relu"
     meta = policy_metadata(robot, algo="ppo" if is_ppo else algo, source=source)
@@ -432,6 +443,10 @@ def policy_from_run(run_dir: str | Path, seed: int | None = None) -> Policy:
         )
     else:
         layers, activation = _flat_layers(flat, ".params"), agent.get("activation", "relu")
+        if layers and agent.get("dueling"):
+            from nddqn_jax.networks import fold_dueling
+
+            layers = list(fold_dueling(layers))  # one plain layer computes the same Q
     if not layers:
         raise ValueError(f"{path} holds no network parameters (.params[...])")
     num_seeds = int(layers[0][0].shape[0])

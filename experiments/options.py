@@ -87,7 +87,7 @@ def add_greedy_options(p: argparse.ArgumentParser, shown: dict[str, str] | None 
 
 def add_learner_options(p: argparse.ArgumentParser, shown: dict[str, str] | None = None) -> None:
     """--learning-rate, --learning-rate-end, --gamma, --batch-size, --updates-per-iteration,
-    --replay-capacity and the teacher's --teacher-weight, --teacher-envs,
+    --n-step, --dueling, --replay-capacity and the teacher's --teacher-weight, --teacher-envs,
     --teacher-horizon (DQN family); `shown` as in `add_greedy_options`."""
     shown = {name: f"default {value}" for name, value in LEARNER_DEFAULTS.items()} | (shown or {})
     for name, kind in (
@@ -96,11 +96,18 @@ def add_learner_options(p: argparse.ArgumentParser, shown: dict[str, str] | None
         ("gamma", float),
         ("batch_size", int),
         ("updates_per_iteration", int),
+        ("n_step", int),
         ("teacher_weight", float),
         ("teacher_envs", int),
         ("teacher_horizon", int),
     ):
         p.add_argument(cli.option_name(name), type=kind, default=None, help=help_text(name, shown))
+    p.add_argument(
+        cli.option_name("dueling"),
+        action="store_true",
+        default=None,
+        help=help_text("dueling", shown),
+    )
     p.add_argument(
         cli.option_name("capacity"),
         dest="capacity",

@@ -205,6 +205,47 @@ def make_mlp(config: MLPConfig, input_size: int, output_size: int) -> Network:
     return Network(init_fn=init_fn, apply_fn=apply_fn, sizes=sizes)
 
 
-def make_q_network(obs_size: int, num_actions: int, config: MLPConfig | None = None) -> Network:
-    """The paper's Q-network by default: `obs [..., O] f32 -> q [..., A] f32`."""
-    return make_mlp(config if config is not None else MLPConfig(), obs_size, num_actions)
+def make_q_network(
+    obs_size: int, num_actions: int, config: MLPConfig | None = None, *, dueling: bool = False
+) -> Network:
+    """The paper's Q-network by default: `obs [..., O] f32 -> q [..., A] f32`.
+
+    `dueling=True`: the last layer has `1 + A` outputs, a state value `V` and one
+    advantage per action, and `Q = V + A - mean(A)` (Wang et al., "Dueling network
+    architectures for deep reinforcement learning", ICML 2016, eq. 9). Both heads are
+    linear on the shared last hidden layer (the paper gives each stream a hidden layer
+    of its own), so the params stay an `MLPParams` and `fold_dueling` turns them into
+    the plain MLP that computes the same Q: what changes is how the updates spread,
+    since every TD error moves `V`, the value shared by all actions.
+    """
+    config = config if config is not None else MLPConfig()
+    if not dueling:
+        return make_mlp(config, obs_size, num_actions)
+    mlp = make_mlp(config, obs_size, num_actions + 1)
+
+    def apply_fn(params: MLPParams, x: jax.Array) -> jax.Array:
+        return dueling_q(mlp.apply_fn(params, x))
+
+    return Network(init_fn=mlp.init_fn, apply_fn=apply_fn, sizes=mlp.sizes)
+
+
+def dueling_q(heads):
+    """`[..., 1 + A]` heads (value first) -> `[..., A]` Q-values `V + A - mean(A)`."""
+    value, advantage = heads[..., :1], heads[..., 1:]
+    return value + advantage - advantage.mean(axis=-1, keepdims=True)
+
+
+def fold_dueling(layers):
+    """The plain layers computing the Q-values of a dueling network's `layers`.
+
+    `layers`: `Dense` (or `(w, b)`) layers, jax or numpy, any leading axes (seeds); the
+    last one has `1 + A` outputs, value first. `Q = V + A - mean(A)` is linear in the
+    last layer's outputs, so it folds into that layer: `w_q = w_A - mean_a(w_A) + w_V`
+    column by column and `b_q` likewise. Returns the layers as given, the last one
+    `[in, A]`.
+    """
+    *hidden, (w, b) = layers
+    if w.shape[-1] < 2:
+        raise ValueError(f"a dueling layer has 1 + A >= 2 outputs, got {w.shape[-1]}")
+    w, b = dueling_q(w), dueling_q(b)
+    return (*hidden, Dense(w, b) if isinstance(layers[-1], Dense) else (w, b))

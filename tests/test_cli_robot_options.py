@@ -410,3 +410,14 @@ def test_plan_starts_mixes_the_maps_plan_into_a_grids_random_starts():
             _spec(grid_defaults(30), argv)
     with pytest.raises(ValueError, match="--plan-starts needs grid10"):
         _spec(E1, ["--plan-starts", "0.2"])
+
+
+def test_n_step_and_dueling_reach_the_learner_and_are_checked():
+    from experiments.defaults import E2
+
+    _, spec = _spec(E2, ["--n-step", "5", "--dueling"])
+    assert (spec.agent.n_step, spec.agent.dueling, spec.agent.algorithm) == (5, True, "nddqn")
+    default = _spec(E2, [])[1].agent
+    assert (default.n_step, default.dueling) == (3, False)  # the paper's unless told
+    with pytest.raises(ValueError, match="--n-step"):
+        _spec(E2, ["--n-step", "0"])

@@ -107,7 +107,9 @@ def _agent(algo: str, env):
     if algo == "ppo":
         config = ppo.PPOConfig(num_envs=1, rollout_length=8, num_minibatches=2, hidden_sizes=PAPER)
         return config, ppo.make_train(config, env)
-    config = dqn.DQNConfig(num_envs=1, capacity=64, batch_size=32, hidden_sizes=PAPER)
+    config = dqn.DQNConfig(
+        num_envs=1, capacity=64, batch_size=32, hidden_sizes=PAPER, dueling=algo == "dueling"
+    )
     return config, dqn.make_train(config, env)
 
 
@@ -125,7 +127,7 @@ def _params(algo: str, config, env, seed: int):
         critic = networks.make_mlp(mlp, obs_size, 1).init_fn(critic_key)
         return ppo.PPOParams(actor=actor, critic=critic)
     mlp = networks.MLPConfig(hidden_sizes=config.hidden_sizes)
-    return networks.make_q_network(obs_size, num_actions, mlp).init_fn(key)
+    return networks.make_q_network(obs_size, num_actions, mlp, dueling=config.dueling).init_fn(key)
 
 
 def _reference(agent, params, obs):
@@ -145,8 +147,11 @@ def _assert_same_greedy(q_ref, a_ref, q, a, what):
     assert np.all(tie[differ]), f"{what}: actions differ at {differ[~tie[differ]][:10]}"
 
 
-@pytest.mark.parametrize("algo", ["nddqn", "ppo"])
-@pytest.mark.parametrize("scene_name", ["grid_scene", "mjx_scene"])
+@pytest.mark.parametrize(
+    "algo,scene_name",
+    [(a, s) for a in ("nddqn", "ppo") for s in ("grid_scene", "mjx_scene")]
+    + [("dueling", "mjx_scene")],  # dueling heads, folded into one plain output layer
+)
 def test_onnx_and_numpy_act_as_the_jax_policy(algo, scene_name, request, tmp_path):
     scene = request.getfixturevalue(scene_name)
     env, obs = scene.env, scene.obs
@@ -155,8 +160,15 @@ def test_onnx_and_numpy_act_as_the_jax_policy(algo, scene_name, request, tmp_pat
     params = _params(algo, config, env, seed=7)
     activation = config.activation if algo == "ppo" else "relu"
     policy = export_cli.policy_from_params(
-        params, algo=algo, robot=env.config.robot, activation=activation
+        params,
+        algo="nddqn" if algo == "dueling" else algo,
+        robot=env.config.robot,
+        activation=activation,
+        dueling=algo == "dueling",
     )
+    if algo == "dueling":
+        assert params[-1].w.shape[1] == env.action_size + 1
+        assert policy.num_actions == env.action_size
     q_ref, a_ref = _reference(agent, params, obs)
     assert len(np.unique(a_ref)) >= 3  # a policy that always does one thing tests little
 
@@ -312,6 +324,35 @@ def test_cli_exports_ppo_and_picks_the_seed(tmp_path, grid_scene):
     assert policy.metadata["source"]["env_steps"] == 200
     q_ref, a_ref = _reference(agent, seeds[1], obs)
     _assert_same_greedy(q_ref, a_ref, policy.q_values(obs), policy.act(obs), "ppo seed 4")
+
+
+class _DQNState(NamedTuple):
+    """The leaves of a DQN-family training state the export reads."""
+
+    params: tuple
+    env_steps: jax.Array
+
+
+def test_cli_exports_a_dueling_run_as_the_plain_network_of_the_same_q(tmp_path, grid_scene):
+    """A run trained with dueling heads (`DQNConfig.dueling`) exports the plain network
+    whose Q is the dueling one: numpy and ONNX against the agent's own JAX Q-values."""
+    env, obs = grid_scene
+    config, agent = _agent("dueling", env)
+    seeds = [_params("dueling", config, env, k) for k in (5, 6)]
+    stacked = jax.tree_util.tree_map(lambda *x: jnp.stack(x), *seeds)
+    run = tmp_path / "run"
+    state = _DQNState(stacked, jnp.asarray([10, 20], jnp.int32))
+    checkpoint.save(checkpoint.step_path(run / "checkpoints", 1), state, {"host": {"chunk": 1}})
+    (run / "config.json").write_text(json.dumps({
+        "experiment": "grid", "env": "grid10", "algo": "nddqn", "agent": config.to_dict(),
+        "run": {"seed": 0, "num_seeds": 2},
+    }))  # fmt: skip
+    q_ref, a_ref = _reference(agent, seeds[1], obs)
+    for name in ("d.onnx", "d.npz"):
+        assert export_cli.main([str(run), "--seed", "1", "--out", str(tmp_path / name)]) == 0
+        policy = export.load_policy(tmp_path / name)
+        assert policy.metadata["network"]["sizes"] == [env.observation_size, *PAPER, 5]
+        _assert_same_greedy(q_ref, a_ref, policy.q_values(obs), policy.act(obs), name)
 
 
 def test_cli_errors_are_one_line_and_exit_2(tmp_path_factory, tmp_path, capsys):

@@ -249,3 +249,31 @@ def test_gradient_matches_numpy(batch_shape):
         if i:
             dy = dy * (pre[i - 1] > 0)
     np.testing.assert_allclose(x_grad.reshape(-1, sizes[0]), dy, rtol=2e-5, atol=2e-4)
+
+
+def test_dueling_q_network_matches_a_numpy_value_and_advantage_forward():
+    """Q = V + A - mean(A) from the last layer's 1 + A outputs (value first), checked
+    against a float64 numpy forward pass of hand-made params, and `fold_dueling` gives
+    the plain layers that compute the same Q (jax and numpy, with a seed axis)."""
+    rng = np.random.default_rng(3)
+    sizes = (6, 16, 1 + 4)
+    params = random_params(rng, sizes)
+    net = networks.make_q_network(6, 4, networks.MLPConfig(hidden_sizes=(16,)), dueling=True)
+    assert net.sizes == sizes and jax.tree_util.tree_structure(net.init_fn(
+        jax.random.PRNGKey(0))) == jax.tree_util.tree_structure(params)  # fmt: skip
+    x = rng.normal(size=(7, 6))
+    heads = numpy_forward(params, x)
+    want = heads[:, :1] + heads[:, 1:] - heads[:, 1:].mean(axis=1, keepdims=True)
+    got = np.asarray(net.apply_fn(params, jnp.asarray(x, jnp.float32)))
+    np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-4)
+    assert not np.allclose(want, heads[:, 1:], atol=1e-2)  # the value and centring matter
+    folded = networks.fold_dueling(params)
+    assert isinstance(folded[-1], networks.Dense) and folded[-1].w.shape == (16, 4)
+    np.testing.assert_allclose(numpy_forward(folded, x), want, rtol=1e-5, atol=1e-4)
+    # numpy (w, b) pairs with a leading seed axis, as an export reads a checkpoint.
+    stacked = [(np.stack([np.asarray(p.w)] * 2), np.stack([np.asarray(p.b)] * 2)) for p in params]
+    w, b = networks.fold_dueling(stacked)[-1]
+    assert w.shape == (2, 16, 4) and b.shape == (2, 4)
+    np.testing.assert_allclose(w[1], np.asarray(folded[-1].w), rtol=1e-6, atol=1e-6)
+    with pytest.raises(ValueError, match="1 \\+ A"):
+        networks.fold_dueling(random_params(rng, (6, 1)))

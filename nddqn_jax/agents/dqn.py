@@ -192,7 +192,10 @@ def make_train(config: DQNConfig, env, traced=()) -> Agent:
     obs_size = int(env.observation_size)
     num_actions = int(env.action_size)
     q_net = networks.make_q_network(
-        obs_size, num_actions, networks.MLPConfig(hidden_sizes=config.hidden_sizes)
+        obs_size,
+        num_actions,
+        networks.MLPConfig(hidden_sizes=config.hidden_sizes),
+        dueling=config.dueling,
     )
     optimizer = make_optimizer(config)
     buffer_config = replay_config(config)

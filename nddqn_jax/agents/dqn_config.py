@@ -33,6 +33,9 @@ class DQNConfig:
     `learning_rate_end` (None: a constant rate) anneals Adam's rate linearly from
     `learning_rate` to it over `learning_rate_decay_steps`, then holds it.
 
+    `dueling` gives the Q-network dueling heads (`networks.make_q_network`): a state
+    value and one advantage per action on the last hidden layer.
+
     The `teacher_*` fields add the privileged teacher (`nddqn_jax.teacher`): with
     `teacher_weight > 0`, each iteration labels the `teacher_envs` most threatened envs
     with the look-ahead planner over `teacher_horizon` actions, keeps the labels in a
@@ -45,6 +48,7 @@ class DQNConfig:
     prioritized: bool = True
     n_step: int = 3
     hidden_sizes: tuple[int, ...] = networks.PAPER_HIDDEN_SIZES
+    dueling: bool = False
     learning_rate: float = 5e-4
     learning_rate_end: float | None = None
     learning_rate_decay_steps: int = 1_000_000
@@ -77,7 +81,7 @@ class DQNConfig:
     def __post_init__(self):
         v.hidden_sizes_tuple(self)
         networks.MLPConfig(hidden_sizes=self.hidden_sizes)  # validates the widths
-        for name in ("double", "prioritized"):
+        for name in ("double", "prioritized", "dueling"):
             v.boolean(self, name)
         for name in ("n_step", "batch_size", "capacity", "num_envs", "iterations_per_chunk"):
             v.int_at_least(self, name, 1)
