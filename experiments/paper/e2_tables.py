@@ -73,6 +73,11 @@ LEVERS: tuple[tuple[str, str, Mapping[str, str]], ...] = (
         {"levers/scale_3m2_rays33": "{s} s ({n} seeds together)"},
     ),
     (
+        "`scale_3m2_stop` (at c580591): `scale_3m2` with `--action-set paper-stop`",
+        "as `scale_3m2`, with a sixth action that stands still for the 1 s",
+        {"levers/scale_3m2_stop": "{s} s ({n} seeds together)"},
+    ),
+    (
         "`default_12m8`: `python -m experiments.e2 --seeds 2` and `--seed 2` (at 865fdf3, the "
         "default before the anneal)",
         "12.8M steps, 64 envs, 6 training movers, replay 2M, batch 128, 4 updates per "
