@@ -14,7 +14,13 @@ layout per robot.
 experiments.e1`) on the same fleet episodes, each robot driven by it; its fleet is
 built with the run's own robot and reward options (refused when its observation size
 differs from that fleet's). `--baseline` with `--total-steps 0` evaluates the baseline
-alone.
+alone; with a fleet run's directory as `RUN_DIR` it evaluates that run's policy without
+training it again.
+
+`--shield`: also evaluate every policy under the sensor-only tracking safety layer
+(`nddqn_jax.shield`, E2's setting: `experiments.fleet_eval.SHIELD`) on the same fleet
+episodes, one more row each; `--shield-speed V` caps the hits' estimated speeds (default
+0.4 m/s, E2's movers; a teammate robot drives at 0.8).
 
 Writes `config.json`, the training logs and checkpoints (`nddqn_jax.train.run`),
 `eval.json` and `summary.md` under `--out`. `--resume --out DIR` continues a stopped
@@ -74,6 +80,18 @@ def parser() -> cli.Parser:
         "start moved up to 0.3 m and turned up to 0.5 rad)",
     )
     p.add_argument("--baseline", default=None, help="a single-robot run dir to evaluate too")
+    p.add_argument(
+        "--shield",
+        action="store_true",
+        help="also evaluate each policy under the tracking safety layer (docs/fleet.md)",
+    )
+    p.add_argument(
+        "--shield-speed",
+        type=float,
+        default=None,
+        metavar="V",
+        help="with --shield: m/s cap on the hits' estimated speeds (default 0.4)",
+    )
     p.add_argument("--out", default=None, help="output dir (default runs/fleet/<time>)")
     p.add_argument("--quick", action="store_true", help="a smoke run: tiny budget and eval")
     p.add_argument(
@@ -106,15 +124,32 @@ def _check(args) -> None:
         raise ValueError(
             f"--total-steps must be >= 1 (0 only with --baseline), got {args.total_steps}"
         )
+    if args.shield_speed is not None and not args.shield:
+        raise ValueError("--shield-speed needs --shield")
 
 
-# Options that --resume takes from the command line; every other one is the run's own.
-_RESUME_OWN = ("resume", "out", "no_progress")
+def _shield_config(args):
+    """The tracking layer's `ShieldConfig` of `--shield` (None without it)."""
+    from experiments import fleet_eval
+
+    if not args.shield:
+        return None
+    speed = fleet_eval.SHIELD_SPEED if args.shield_speed is None else args.shield_speed
+    try:
+        return fleet_eval.shield_config(speed)
+    except ValueError as err:
+        raise ValueError(f"--shield-speed: {err}") from None
+
+
+# Options that --resume takes from the command line; every other one is the run's own
+# (the evaluation's safety layer too is this command's, not the training's).
+_RESUME_OWN = ("resume", "out", "no_progress", "shield", "shield_speed")
 
 
 def _resumed_args(args):
     """With `--resume`: the options saved in `--out`'s config.json (its `cli` entry),
-    with `--resume`, `--out` and `--no-progress` from this command line."""
+    with `_RESUME_OWN` from this command line; options the run predates take their
+    defaults."""
     if not args.resume:
         return args
     if args.out is None:
@@ -126,7 +161,8 @@ def _resumed_args(args):
     if saved is None:
         raise ValueError(f"--resume: {path} records no experiments.fleet options")
     own = {name: getattr(args, name) for name in _RESUME_OWN}
-    return argparse.Namespace(**{**saved, **own})
+    defaults = vars(parser().parse_args([]))
+    return argparse.Namespace(**{**defaults, **saved, **own})
 
 
 def run(session: cli.Session, args) -> int:
@@ -139,6 +175,7 @@ def run(session: cli.Session, args) -> int:
 
     args = _resumed_args(args)
     _check(args)
+    shield = _shield_config(args)
     enable_compilation_cache()
     sizes = {
         "total_steps": args.total_steps,
@@ -165,6 +202,8 @@ def run(session: cli.Session, args) -> int:
             else {"radius_m": JITTER[0], "angle_rad": JITTER[1]},
         },
     }
+    if shield is not None:
+        evaluation["protocol"]["shield"] = shield.to_dict()
     policies = []  # (name, agent, params [S, ...], fleet env, seeds)
     session.check("before training (nothing trained yet)")
     if sizes["total_steps"]:
@@ -177,13 +216,22 @@ def run(session: cli.Session, args) -> int:
     key = np.asarray(jax.random.PRNGKey(EVAL_KEY))  # the same fleet episodes for all
     title = f"# {args.robots} robots on {ENV}: each policy drives every robot"
     lines = [title, "", *fleet_eval.TABLE_HEADER]
+    rows = []  # (name, policy_fn, params, env, seeds, shield)
     for name, agent, params, env, seeds in policies:
-        record = _evaluate(agent, params, env, seeds, sizes["eval_episodes"], args, key)
+        rows.append((name, agent.greedy_action, params, env, seeds, None))
+        if shield is not None:
+            layer = fleet_eval.tracking_policy(agent.action_values, env, shield)
+            rows.append((f"shielded {name}", layer, params, env, seeds, shield))
+    for name, policy_fn, params, env, seeds, layer in rows:
+        record = _evaluate(policy_fn, params, env, seeds, sizes["eval_episodes"], args, key)
+        if layer is not None:
+            record = {"shield": layer.to_dict(), **record}
         evaluation.setdefault("policies", {})[name] = record
         for seed, summary in zip(record["seeds"], record["per_seed"], strict=True):
-            lines.append(fleet_eval.table_row(f"{name}, seed {seed}", summary))
+            lines.append(fleet_eval.table_row(_row_name(name, f"seed {seed}", summary), summary))
         if len(record["seeds"]) > 1:
-            lines.append(fleet_eval.table_row(f"{name}, seeds pooled", record["pooled"]))
+            pooled = record["pooled"]
+            lines.append(fleet_eval.table_row(_row_name(name, "seeds pooled", pooled), pooled))
         session.check("between the evaluations")
     lines += ["", _protocol_text(evaluation["protocol"])]
     if "training" in evaluation:
@@ -339,8 +387,17 @@ def _baseline(session: cli.Session, run_dir: str, robots: int):
     return f"baseline {algo} trained on {config['env']} ({run})", agent, params, env, seeds
 
 
-def _evaluate(agent, params, env, seeds, episodes: int, args, key) -> dict[str, Any]:
-    """Every seed's policy on the same fleet episodes: per seed and pooled summaries."""
+def _row_name(name: str, which: str, summary: dict[str, Any]) -> str:
+    """A table row's policy cell; a safety layer's row names its overridden steps."""
+    share = summary.get("override_share")
+    if share is None:
+        return f"{name}, {which}"
+    return f"{name}, {which} ({100 * share['share']:.1f} % of steps overridden)"
+
+
+def _evaluate(policy_fn, params, env, seeds, episodes: int, args, key) -> dict[str, Any]:
+    """Every seed's policy on the same fleet episodes: per seed and pooled summaries.
+    `policy_fn`: the greedy action, or a safety layer's `MemoryPolicy`."""
     import jax
     import numpy as np
 
@@ -350,14 +407,15 @@ def _evaluate(agent, params, env, seeds, episodes: int, args, key) -> dict[str, 
     reset = None if args.no_jitter else fleet_eval.jittered_fleet_reset(env, *JITTER)
     evaluate = jax.jit(
         fleet_eval.make_fleet_evaluate(
-            env, agent.greedy_action, episodes, episode_limit(env) + 1, args.deadlock_steps, reset
+            env, policy_fn, episodes, episode_limit(env) + 1, args.deadlock_steps, reset
         )
     )
     num_seeds = jax.tree.leaves(params)[0].shape[0]
     per_seed = []
     for s in range(num_seeds):
         one = jax.tree.map(lambda x, s=s: x[s], params)
-        per_seed.append({k: np.asarray(v) for k, v in evaluate(one, key)._asdict().items()})
+        episodes_of = evaluate(one, key)._asdict().items()
+        per_seed.append({k: np.asarray(v) for k, v in episodes_of if v is not None})
     duration = env.config.robot.action_duration
     return {
         "seeds": list(seeds),
@@ -381,7 +439,19 @@ def _protocol_text(protocol: dict[str, Any]) -> str:
         f"{protocol['intervals']} intervals; a deadlock is {protocol['deadlock_steps']} "
         f"steps without getting {protocol['progress_m']} m closer to the current target; "
         f"the time to all tours is over the fleet episodes in which every robot completed "
-        f"its tour (docs/fleet.md)."
+        f"its tour (docs/fleet.md)." + _shield_text(protocol.get("shield"))
+    )
+
+
+def _shield_text(shield: dict[str, Any] | None) -> str:
+    if shield is None:
+        return ""
+    return (
+        f" A shielded row drives the same fleet episodes with the tracking safety layer "
+        f"over that policy's network (depth {shield['depth']}, {shield['horizon']} s per "
+        f"action, margin {shield['margin']} m, estimated speeds capped at "
+        f"{shield['obstacle_speed']} m/s, allowance growing at {shield['track_spread']} "
+        f"m/s); its overridden steps are counted over the robots' first episodes."
     )
 
 

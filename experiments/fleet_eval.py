@@ -26,6 +26,14 @@ of an episode completed, robot–robot and static collisions (per robot episode)
 share of fleet episodes with any robot–robot collision, time-outs, deadlocks (per robot
 and per fleet episode), and the time until every robot had completed its tour (mean
 over the fleet episodes in which all did; steps x the action's duration).
+
+A `nddqn_jax.evaluate.MemoryPolicy` (the tracking safety layer,
+`nddqn_jax.shield.make_tracking_policy`) can drive the fleet in place of a plain
+policy: it sees the robots as rows `[N K, O]` (row `n K + k` is robot `k` of fleet
+episode `n`), a robot's memory starts afresh (the policy's `init`) wherever that
+robot's episode ended, since its next scan is of a new episode, and the steps on which
+it overrode its network are counted over each robot's first episode
+(`FleetEpisodes.overrides`, `summarize`'s `override_share`).
 """
 
 from __future__ import annotations
@@ -40,6 +48,7 @@ import numpy as np
 from envs.outcomes import Outcome
 from experiments import stats
 from nddqn_jax.episodes import outcome_code, task_reward
+from nddqn_jax.evaluate import MemoryPolicy
 
 PROGRESS_M = 0.05  # metres closer to the target that count as progress
 DEADLOCK_STEPS = 30  # steps without progress that make a deadlock
@@ -54,6 +63,11 @@ class FleetEpisodes(NamedTuple):
     legs: jax.Array  # i32 targets of the tour reached
     deadlock: jax.Array  # bool, no progress for deadlock_steps steps at some point
     episode_return: jax.Array  # f32 task return (no shaping)
+    # i32 steps of the first episode on which a `MemoryPolicy` overrode its network,
+    # and the steps that episode ran (its end step, or all steps run when unfinished);
+    # None for a plain policy.
+    overrides: Any = None
+    steps: Any = None
 
 
 def jittered_fleet_reset(env, radius: float, max_angle: float):
@@ -90,7 +104,9 @@ def make_fleet_evaluate(
     """`evaluate(params, key) -> FleetEpisodes` of `num_episodes` fleet episodes on the
     fleet `env` (a `FleetEnv`); `policy_fn(params, obs [..., O]) -> [...]` i32 acts for
     every robot with the same parameters. `reset_fn(key) -> State` replaces `env.reset`
-    for the fleet episodes' starts (e.g. `jittered_fleet_reset`)."""
+    for the fleet episodes' starts (e.g. `jittered_fleet_reset`). A `MemoryPolicy` as
+    `policy_fn` acts on rows `[N K, O]` with a memory per robot, reset to its `init`
+    where the robot's episode ended, and its overrides are counted (module docstring)."""
     if num_episodes < 1 or max_steps < 1 or deadlock_steps < 1:
         raise ValueError(
             f"num_episodes, max_steps and deadlock_steps must be >= 1, got "
@@ -100,6 +116,29 @@ def make_fleet_evaluate(
     step = jax.vmap(env.step)
     contacts = jax.vmap(env.robot_contacts)
     shape = (num_episodes, int(env.num_robots))
+    rows = shape[0] * shape[1]
+    with_memory = isinstance(policy_fn, MemoryPolicy)
+
+    def act(params, obs, memory):
+        """(action [N, K], overridden [N, K] bool or None, memory)."""
+        if not with_memory:
+            return policy_fn(params, obs), None, memory
+        action, overridden, memory = policy_fn.act(
+            params, jnp.reshape(obs, (rows, obs.shape[-1])), memory
+        )
+        return jnp.reshape(action, shape), jnp.reshape(overridden, shape), memory
+
+    def restart(memory, done):
+        """`memory` with each row whose episode ended (`done [N, K]`) set afresh."""
+        if not with_memory:
+            return memory
+        ended = jnp.reshape(done > 0, (rows,))
+
+        def pick(fresh, old):
+            mask = jnp.reshape(ended, (rows,) + (1,) * (old.ndim - 1))
+            return jnp.where(mask, fresh, old)
+
+        return jax.tree.map(pick, policy_fn.init(rows), memory)
 
     def distance(state):
         pose = state.info["robot"].pose[..., :2]
@@ -116,16 +155,21 @@ def make_fleet_evaluate(
             zero_i,
             false,
             jnp.zeros(shape, jnp.float32),
+            zero_i if with_memory else None,
+            zero_i if with_memory else None,
         )
-        # (state, finished, best distance on the leg, steps since progress, episodes)
-        carry0 = (state, false, distance(state), zero_i, episodes)
+        memory0 = policy_fn.init(rows) if with_memory else ()
+        # (state, finished, best distance on the leg, steps since progress, episodes,
+        # the policy's memory)
+        carry0 = (state, false, distance(state), zero_i, episodes, memory0)
 
         def body(loop):
-            t, (state, finished, best, since, ep) = loop
-            action = policy_fn(params, state.obs)  # [N, K]
+            t, (state, finished, best, since, ep, memory) = loop
+            action, overridden, memory = act(params, state.obs, memory)  # [N, K]
             robot_contact = contacts(state, action)
             target_tm1 = state.info["task"].target
             state = step(state, action)
+            memory = restart(memory, state.done)  # the next scan is a new episode's
             running = ~finished
             ends = running & (state.done > 0)
             outcome = outcome_code(state.metrics)
@@ -145,17 +189,44 @@ def make_fleet_evaluate(
                 ep.deadlock | (running & (since >= deadlock_steps)),
                 ep.episode_return
                 + jnp.where(running, task_reward(state.reward, state.metrics), 0.0),
+                None
+                if overridden is None
+                else ep.overrides + (overridden & running).astype(jnp.int32),
+                None if overridden is None else ep.steps + running.astype(jnp.int32),
             )
-            return t + 1, (state, finished | ends, best, since, ep)
+            return t + 1, (state, finished | ends, best, since, ep, memory)
 
         def unfinished(loop):
             t, (_, finished, *_) = loop
             return (t < max_steps) & ~jnp.all(finished)
 
-        _, (*_, episodes) = jax.lax.while_loop(unfinished, body, (jnp.zeros((), jnp.int32), carry0))
+        loop0 = (jnp.zeros((), jnp.int32), carry0)
+        _, (*_, episodes, _) = jax.lax.while_loop(unfinished, body, loop0)
         return episodes
 
     return evaluate
+
+
+# The tracking safety layer's setting for `experiments.fleet --shield`: E2's, chosen on
+# its validation bank (RESULTS.md, "The sensor-only safety layer"; docs/safety.md).
+SHIELD = {"depth": 3, "horizon": 1.0, "margin": 0.05, "track": True, "track_spread": 0.1}
+SHIELD_SPEED = 0.4  # m/s, the cap on a hit's estimated speed (E2's movers' speed)
+
+
+def shield_config(obstacle_speed: float = SHIELD_SPEED):
+    """`SHIELD` as a `nddqn_jax.shield.ShieldConfig` (default `num_points`), with its
+    speed cap `obstacle_speed` (ValueError when negative)."""
+    from nddqn_jax.shield import ShieldConfig
+
+    return ShieldConfig(**SHIELD, obstacle_speed=float(obstacle_speed))
+
+
+def tracking_policy(values_fn, env, config) -> MemoryPolicy:
+    """The tracking layer of `config` for the fleet robot of `env` over the network
+    `values_fn(params, obs) [..., A]` (`nddqn_jax.shield.make_tracking_policy`)."""
+    from nddqn_jax import shield
+
+    return shield.make_tracking_policy(values_fn, shield.make_tables(env.config.robot, config))
 
 
 def _rate(count: int, n: int) -> dict[str, Any]:
@@ -170,6 +241,7 @@ def summarize(episodes: FleetEpisodes | dict[str, np.ndarray], action_duration: 
     ep = {
         k: np.asarray(v)
         for k, v in (episodes._asdict() if hasattr(episodes, "_asdict") else episodes).items()
+        if v is not None
     }
     outcome = ep["outcome"]
     num, num_robots = outcome.shape
@@ -200,12 +272,28 @@ def summarize(episodes: FleetEpisodes | dict[str, np.ndarray], action_duration: 
         },
         "mean_legs": float(np.mean(ep["legs"])),
         "mean_return": float(np.mean(ep["episode_return"])),
+        **_override_share(ep),
     }
 
 
+def _override_share(ep: dict[str, np.ndarray]) -> dict[str, Any]:
+    """`{"override_share": {share, overridden, steps}}` over the robots' first episodes
+    when the episodes count a safety layer's overrides; `{}` for a plain policy."""
+    if ep.get("overrides") is None or ep.get("steps") is None:
+        return {}
+    overridden, steps = int(np.sum(ep["overrides"])), int(np.sum(ep["steps"]))
+    share = overridden / steps if steps else float("nan")
+    return {"override_share": {"share": share, "overridden": overridden, "steps": steps}}
+
+
 def pooled(per_seed: Sequence[dict[str, np.ndarray]]) -> dict[str, np.ndarray]:
-    """The fleet episodes of several seeds as one `[S N, K]` set (each array joined)."""
-    return {k: np.concatenate([np.asarray(s[k]) for s in per_seed]) for k in per_seed[0]}
+    """The fleet episodes of several seeds as one `[S N, K]` set (each array joined;
+    fields that are None, as a plain policy's overrides, are left out)."""
+    return {
+        k: np.concatenate([np.asarray(s[k]) for s in per_seed])
+        for k, v in per_seed[0].items()
+        if v is not None
+    }
 
 
 def _cell(rate: dict[str, Any]) -> str:
