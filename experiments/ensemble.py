@@ -39,9 +39,7 @@ def build_parser() -> argparse.ArgumentParser:
         prog="python -m experiments.ensemble", description=__doc__.split("\n\n")[0]
     )
     p.add_argument("run_dirs", nargs="+", help="finished runs (config.json, checkpoints/)")
-    p.add_argument(
-        "--episodes", type=int, default=None, help="main-task episodes per member seed"
-    )
+    p.add_argument("--episodes", type=int, default=None, help="main-task episodes per member seed")
     p.add_argument("--out", required=True, help="where ensemble.json/.md go")
     return p
 
