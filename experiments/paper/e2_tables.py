@@ -78,6 +78,11 @@ LEVERS: tuple[tuple[str, str, Mapping[str, str]], ...] = (
         {"levers/scale_3m2_stop": "{s} s ({n} seeds together)"},
     ),
     (
+        "`scale_3m2_dueling` (at 10ea173): `scale_3m2` plus `--dueling`",
+        "as `scale_3m2`, with dueling heads (a state value and one advantage per action)",
+        {"levers/scale_3m2_dueling": "{s} s ({n} seeds together, box shared)"},
+    ),
+    (
         "`default_12m8`: `python -m experiments.e2 --seeds 2` and `--seed 2` (at 865fdf3, the "
         "default before the anneal)",
         "12.8M steps, 64 envs, 6 training movers, replay 2M, batch 128, 4 updates per "
