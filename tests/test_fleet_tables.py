@@ -43,10 +43,21 @@ def test_the_baseline_row_stands_for_both_four_robot_runs():
     assert _pooled("k4", "baseline ") == _pooled("k4_12m", "baseline ")
 
 
+def test_a_shielded_row_names_its_cap_and_its_overridden_share():
+    evaluation = json.loads((OUT / "k4_e2learner_shield08" / "eval.json").read_text())
+    (record,) = [v for k, v in evaluation["policies"].items() if k.startswith("shielded ")]
+    share = record["pooled"]["override_share"]
+    assert share["share"] == pytest.approx(share["overridden"] / share["steps"])
+    row = fleet_tables.fleet_row(OUT, "k4_e2learner_shield08", fleet_tables.SHIELDED)
+    percent = f"{100 * share['overridden'] / share['steps']:.1f} %"
+    assert f"(speeds capped at 0.8 m/s; {percent} of steps overridden) | — |" in row
+    assert row.split(" | ")[3] == fleet_tables.tours(record["pooled"]["success"])
+
+
 def test_the_target_regenerates_the_page(monkeypatch, capsys):
     monkeypatch.chdir(REPO)
     assert command.main(["fleet", "--out", "results/fleet", "--tables-only"]) == 0
     text = capsys.readouterr().out
     assert text.endswith("- command: `python -m experiments.paper fleet --out results/fleet`\n")
-    assert "- commit: bbd068c" in text and len(text.splitlines()) == 2 + 6 + 4
+    assert "- commit: bbd068c" in text and len(text.splitlines()) == 2 + 8 + 4
     assert text.rstrip("\n") in (REPO / "RESULTS.md").read_text()

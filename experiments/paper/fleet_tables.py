@@ -3,8 +3,10 @@
 its `paper.json` names.
 
 A row is one policy of one run's `eval.json` (`ROWS`): the fleet-trained policy of every
-run, and the baseline (E1's policy) once per fleet size (`k4_12m` evaluated the same
-baseline on the same episodes as `k4`). The rates are over the pooled robot episodes
+run, the baseline (E1's policy) once per fleet size (`k4_12m` evaluated the same
+baseline on the same episodes as `k4`), and `k4_e2learner`'s policy evaluated again
+under the tracking safety layer (`--total-steps 0 --baseline RUN --shield`, one folder
+per speed cap). The rates are over the pooled robot episodes
 (tours, collisions) or fleet episodes (all tours, episodes with a robot–robot
 collision), from their counts; the tours with their 95 % Wilson interval
 (`experiments.stats.wilson_interval`). The training column is the run's own record,
@@ -24,13 +26,18 @@ from experiments.stats import wilson_interval
 
 DASH = "—"
 FLEET, BASELINE = "fleet-trained", "E1's policy"
+# A fleet run's policy evaluated again (`--total-steps 0 --baseline RUN --shield`) under
+# the tracking safety layer, its estimated speeds capped as the row says.
+SHIELDED = "E2's learner's fleet policy under the tracking safety layer"
 # The policy's name in eval.json starts with: (the row's text).
-POLICY_PREFIX = {FLEET: "shared ", BASELINE: "baseline "}
+POLICY_PREFIX = {FLEET: "shared ", BASELINE: "baseline ", SHIELDED: "shielded baseline "}
 # (the run folder in --out, the policy), in the page's order.
 ROWS = (
     ("k4", FLEET),
     ("k4_12m", FLEET),
     ("k4_e2learner", FLEET),
+    ("k4_e2learner_shield", SHIELDED),
+    ("k4_e2learner_shield08", SHIELDED),
     ("k4", BASELINE),
     ("k8", FLEET),
     ("k8", BASELINE),
@@ -52,15 +59,22 @@ HEAD = (
 
 
 def policy_of(evaluation: Mapping[str, Any], policy: str) -> Mapping[str, Any]:
-    """The pooled results of the one policy of `evaluation` that is `policy`."""
+    """The results (`pooled`, `shield`) of the one policy of `evaluation` that is `policy`."""
     found = [
-        v["pooled"]
-        for name, v in evaluation["policies"].items()
-        if name.startswith(POLICY_PREFIX[policy])
+        v for name, v in evaluation["policies"].items() if name.startswith(POLICY_PREFIX[policy])
     ]
     if len(found) != 1:
         raise ValueError(f"{len(found)} policies of the kind {policy!r}, not 1")
     return found[0]
+
+
+def _policy_text(folder: str, policy: str, record: Mapping[str, Any]) -> str:
+    if policy == SHIELDED:
+        speed = record["shield"]["obstacle_speed"]
+        share = record["pooled"]["override_share"]["share"]
+        return f"{policy} (speeds capped at {speed:g} m/s; {share * 100:.1f} % of steps overridden)"
+    learner = LEARNERS.get(folder) if policy == FLEET else None
+    return policy + (f", {learner}" if learner else "")
 
 
 def tours(rate: Mapping[str, int]) -> str:
@@ -79,11 +93,11 @@ def fleet_row(out: Path, folder: str, policy: str) -> str:
     evaluation = files.read_json(out, folder)
     if evaluation is None:
         raise FileNotFoundError(f"{out}: no eval.json of {folder}")
-    pooled = policy_of(evaluation, policy)
-    learner = LEARNERS.get(folder) if policy == FLEET else None
+    record = policy_of(evaluation, policy)
+    pooled = record["pooled"]
     cells = [
         str(evaluation["robots"]),
-        policy + (f", {learner}" if learner else ""),
+        _policy_text(folder, policy, record),
         training(evaluation["training"]) if policy == FLEET else DASH,
         tours(pooled["success"]),
         *(f"{pooled[k]['count'] / pooled[k]['n']:.2f}" for k in RATES.values()),
