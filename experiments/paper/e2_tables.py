@@ -103,6 +103,12 @@ LEVERS: tuple[tuple[str, str, Mapping[str, str]], ...] = (
         },
     ),
     (
+        "`default_12m8_stop` (at 7c27c7a): `python -m experiments.e2 --seeds 3 --action-set "
+        "paper-stop`",
+        "today's default with a sixth action that stands still for the 1 s",
+        {"levers/default_12m8_stop": "{s} s (seeds {seeds} together; a CI check beside it)"},
+    ),
+    (
         "`default_12m8_rays33` (at a40bd08): `python -m experiments.e2 --seeds 2 --rays 33`",
         "today's default with 33 front rays",
         {"levers/default_12m8_rays33": "{s} s (seeds {seeds} together)"},
