@@ -20,7 +20,7 @@ import shutil
 import subprocess
 import sys
 from pathlib import Path
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -298,25 +298,30 @@ def test_cli_exports_a_runs_policy(tmp_path_factory, tmp_path, capsys, grid_scen
         assert policy.metadata["network"]["sizes"] == [10, 64, 64, 5]
 
 
-class _PPOState(NamedTuple):
-    """The leaves of a PPO training state the export reads."""
+class _TrainState(NamedTuple):
+    """The leaves of a training state the export reads."""
 
-    params: ppo.PPOParams
+    params: Any  # the DQN family's MLPParams or PPO's PPOParams, [S, ...]
     env_steps: jax.Array
+
+
+def _hand_made_run(run, algo: str, config, seeds: list, first_seed: int, env_steps) -> None:
+    """A grid10 run directory of `seeds`' params stacked, as the CLI would leave one."""
+    stacked = jax.tree_util.tree_map(lambda *x: jnp.stack(x), *seeds)
+    state = _TrainState(stacked, jnp.asarray(env_steps, jnp.int32))
+    checkpoint.save(checkpoint.step_path(run / "checkpoints", 3), state, {"host": {"chunk": 3}})
+    (run / "config.json").write_text(json.dumps({
+        "experiment": "grid", "env": "grid10", "algo": algo, "agent": config.to_dict(),
+        "run": {"seed": first_seed, "num_seeds": len(seeds)},
+    }))  # fmt: skip
 
 
 def test_cli_exports_ppo_and_picks_the_seed(tmp_path, grid_scene):
     env, obs = grid_scene
     config, agent = _agent("ppo", env)
     seeds = [_params("ppo", config, env, k) for k in (11, 12)]
-    stacked = jax.tree_util.tree_map(lambda *x: jnp.stack(x), *seeds)
     run = tmp_path / "run"
-    state = _PPOState(stacked, jnp.asarray([100, 200], jnp.int32))
-    checkpoint.save(checkpoint.step_path(run / "checkpoints", 3), state, {"host": {"chunk": 3}})
-    (run / "config.json").write_text(json.dumps({
-        "experiment": "grid", "env": "grid10", "algo": "ppo", "agent": config.to_dict(),
-        "run": {"seed": 3, "num_seeds": 2},
-    }))  # fmt: skip
+    _hand_made_run(run, "ppo", config, seeds, 3, [100, 200])
     out = tmp_path / "ppo.onnx"
     assert export_cli.main([str(run), "--seed", "4", "--out", str(out)]) == 0
     policy = export.load_policy(out)
@@ -326,27 +331,14 @@ def test_cli_exports_ppo_and_picks_the_seed(tmp_path, grid_scene):
     _assert_same_greedy(q_ref, a_ref, policy.q_values(obs), policy.act(obs), "ppo seed 4")
 
 
-class _DQNState(NamedTuple):
-    """The leaves of a DQN-family training state the export reads."""
-
-    params: tuple
-    env_steps: jax.Array
-
-
 def test_cli_exports_a_dueling_run_as_the_plain_network_of_the_same_q(tmp_path, grid_scene):
     """A run trained with dueling heads (`DQNConfig.dueling`) exports the plain network
     whose Q is the dueling one: numpy and ONNX against the agent's own JAX Q-values."""
     env, obs = grid_scene
     config, agent = _agent("dueling", env)
     seeds = [_params("dueling", config, env, k) for k in (5, 6)]
-    stacked = jax.tree_util.tree_map(lambda *x: jnp.stack(x), *seeds)
     run = tmp_path / "run"
-    state = _DQNState(stacked, jnp.asarray([10, 20], jnp.int32))
-    checkpoint.save(checkpoint.step_path(run / "checkpoints", 1), state, {"host": {"chunk": 1}})
-    (run / "config.json").write_text(json.dumps({
-        "experiment": "grid", "env": "grid10", "algo": "nddqn", "agent": config.to_dict(),
-        "run": {"seed": 0, "num_seeds": 2},
-    }))  # fmt: skip
+    _hand_made_run(run, "nddqn", config, seeds, 0, [10, 20])
     q_ref, a_ref = _reference(agent, seeds[1], obs)
     for name in ("d.onnx", "d.npz"):
         assert export_cli.main([str(run), "--seed", "1", "--out", str(tmp_path / name)]) == 0
