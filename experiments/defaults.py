@@ -127,7 +127,11 @@ E1 = ExperimentDefaults(
     greedy=E1_STOP,
     learner=E1_LEARNER,
 )
-# E2 keeps E1's robot (17 rays) and trains its whole budget at scale: 12.8M env steps over
+# E2 keeps E1's robot (17 rays) with a sixth action that stands still for the interval
+# (`--action-set paper-stop`: waiting for a mover to pass is an escape the paper's five
+# turning actions lack; it lifts the tour and the random goals at 3.2M and at 12.8M env
+# steps, RESULTS.md, "E2 on today's defaults"; `--action-set paper` gives the five back),
+# and trains its whole budget at scale: 12.8M env steps over
 # 64 envs, among 6 bouncing movers instead of the scene's 2 (encounters are rare with
 # two), with a replay of 2M transitions so that rare encounters stay long enough to be
 # learned from, and a larger batch. A greedy evaluation every 50 chunks (800 000 env
@@ -148,7 +152,7 @@ E2 = dataclasses.replace(
     env="e2",
     total_steps=12_800_000,
     num_envs=64,
-    robot_options=(*SCENE_ROBOT, ("train_movers", 6)),
+    robot_options=(*SCENE_ROBOT, ("action_set", "paper-stop"), ("train_movers", 6)),
     greedy=E2_GREEDY,
     learner=E2_LEARNER,
 )

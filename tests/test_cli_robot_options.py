@@ -218,6 +218,31 @@ def test_the_scene_experiments_sense_with_17_front_rays_unless_told():
     assert args.rays is None
 
 
+def test_e2_acts_with_a_stop_action_unless_told():
+    import envs
+    from experiments import e2
+    from experiments.defaults import E1, E2, E2_PRESETS
+
+    # The scene's own five arcs (the paper's) at the robot's speed, and a sixth that
+    # stands still.
+    five = list(envs.default_config("e2").robot.omegas)
+    assert len(five) == 5
+    for env_name in ("e2", "e2-static", "e2-patrol"):
+        args, spec = _spec(E2, ["--env", env_name])
+        assert spec.cli["action_set"] == "paper-stop", env_name
+        omegas, speeds = spec.env_overrides["omegas"], spec.env_overrides["speeds"]
+        assert len(omegas) == len(speeds) == 6 and (omegas[5], speeds[5]) == (0.0, 0.0)
+        assert sorted(omegas[:5]) == pytest.approx(sorted(five)) and len(set(speeds[:5])) == 1
+        assert speeds[0] > 0
+    # Told otherwise, the paper's preset, E1 and another env keep the paper's five.
+    for defaults, argv in ((E2, ["--action-set", "paper"]), (E1, []), (E2, ["--env", "e1"])):
+        omegas = _spec(defaults, argv)[1].env_overrides.get("omegas")
+        assert omegas is None or len(omegas) == 5, argv
+    assert E2_PRESETS["paper"].robot_options == ()
+    assert dict(E2_PRESETS["default"].robot_options)["action_set"] == "paper-stop"
+    assert e2.E2_PRESETS is E2_PRESETS
+
+
 def test_e1_stops_on_its_greedy_evaluations_unless_told():
     from experiments.defaults import E1, E2
     from nddqn_jax.greedy import GreedyStop
