@@ -1,8 +1,10 @@
-"""`python -m experiments.encounters RUN_DIR --mix M,C [--mix M,C ...]`: how often a
+"""`python -m experiments.encounters RUN_DIR --mix M,C[,X] [--mix ...]`: how often a
 training distribution brings the robot near an obstacle of the movers' size.
 
 For each `--mix M,C` (M bouncing movers and C standing ones, `--train-movers M
---train-clutter C` on the run's scene; `M` = `own` keeps the scene's own movers) it runs
+--train-clutter C` on the run's scene; `M` = `own` keeps the scene's own movers; a third
+entry X is `--train-crossing X`, the share of episodes that start with one mover on a
+crossing course, default 0) it runs
 the run's greedy policy (one seed) on the training task (random start, 7 random goals,
 auto-reset) in `--envs` envs for `--steps` steps and counts *encounters*: a mover of
 either kind coming within `--radius` metres (centre to robot centre) after being
@@ -26,8 +28,9 @@ def build_parser() -> argparse.ArgumentParser:
         prog="python -m experiments.encounters", description=__doc__.split("\n\n")[0]
     )
     p.add_argument("run_dir", help="a finished run (its policy drives)")
-    p.add_argument("--mix", action="append", required=True, metavar="M,C",
-                   help="bouncing movers (own: the scene's) and standing ones")  # fmt: skip
+    p.add_argument("--mix", action="append", required=True, metavar="M,C[,X]",
+                   help="bouncing movers (own: the scene's), standing ones and the share "
+                   "of crossing starts (default 0)")  # fmt: skip
     p.add_argument("--envs", type=int, default=64, help="parallel envs (default 64)")
     p.add_argument("--steps", type=int, default=400, help="steps per env (default 400)")
     p.add_argument("--radius", type=float, default=1.5, help="encounter distance, m (1.5)")
@@ -35,12 +38,17 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
-def parse_mix(text: str) -> tuple[int | None, int]:
+def parse_mix(text: str) -> tuple[int | None, int, float | None]:
     try:
-        movers, clutter = text.split(",")
-        return (None if movers.strip() == "own" else int(movers)), int(clutter)
+        movers, clutter, *crossing = text.split(",")
+        if len(crossing) > 1:
+            raise ValueError(text)
+        share = float(crossing[0]) if crossing else None
+        return (None if movers.strip() == "own" else int(movers)), int(clutter), share
     except ValueError:
-        raise ValueError(f"--mix takes M,C (e.g. 6,4 or own,0), got {text!r}") from None
+        raise ValueError(
+            f"--mix takes M,C or M,C,X (e.g. 6,4 or own,0 or 6,0,0.5), got {text!r}"
+        ) from None
 
 
 def count_encounters(dist, done, radius: float):
@@ -67,8 +75,10 @@ def measure(run_dir, mixes, num_envs: int, steps: int, radius: float) -> list[di
     gamma = run_reward(config)
     base = {**gamma, **config.get("env_overrides", {}), **config.get("train_env_overrides", {})}
     rows = []
-    for movers, clutter in mixes:
-        args = argparse.Namespace(train_movers=movers, train_clutter=clutter)
+    for movers, clutter, crossing in mixes:
+        args = argparse.Namespace(
+            train_movers=movers, train_clutter=clutter, train_crossing=crossing
+        )
         env = envs.make(config["env"], **base, **robot_options.train_overrides(args, config["env"]))
         agent, params, _, _ = load_agent(run_dir, config, env)
         params = jax.tree_util.tree_map(lambda x: x[0], params)
@@ -90,6 +100,7 @@ def measure(run_dir, mixes, num_envs: int, steps: int, radius: float) -> list[di
             {
                 "movers": env.layout.num_movers - env.layout.num_static_movers,
                 "standing": env.layout.num_static_movers,
+                "crossing": env.config.crossing_share,
                 "episodes": episodes,
                 "encounters": encounters,
                 "per_episode": encounters / max(episodes, 1),
@@ -105,13 +116,14 @@ def markdown(run_dir, rows, radius: float) -> str:
     lines = [
         f"# Encounters (a mover within {radius:g} m) under {run_dir}'s greedy policy",
         "",
-        "| bouncing | standing | episodes | encounters / episode | / 100 steps | success "
-        "| collision |",
-        "|---|---|---|---|---|---|---|",
+        "| bouncing | standing | crossing starts | episodes | encounters / episode "
+        "| / 100 steps | success | collision |",
+        "|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
         lines.append(
-            f"| {r['movers']} | {r['standing']} | {r['episodes']} | {r['per_episode']:.2f} | "
+            f"| {r['movers']} | {r['standing']} | {r.get('crossing', 0.0):g} | "
+            f"{r['episodes']} | {r['per_episode']:.2f} | "
             f"{r['per_100_steps']:.2f} | {r['success']:.2f} | {r['collision']:.2f} |"
         )
     return "\n".join(lines) + "\n"

@@ -2,15 +2,17 @@
 
 `add_options(parser)` adds `--range-frames`, `--range-rate`, `--observe-pose`,
 `--action-duration`, `--rays`, `--fan`,
-`--action-set`, `--mover-speed` and `--train-movers` to an experiment's parser
+`--action-set`, `--mover-speed`, `--train-movers`, `--train-clutter`, `--train-crossing`
+and the grid maps' `--train-task` and `--plan-starts` to an experiment's parser
 (`experiments.options`); `env_overrides(args, env_name)` checks them and returns the
 `envs.make` overrides they stand for (fields of the env's `RobotConfig`, and of an E2
 scene's layout for `--mover-speed`). Those overrides apply to the training env and
 every evaluation env, and are recorded in config.json's `env_overrides` (what the
 export and the replay read back); the options themselves are in its `cli` entry (what
-`--resume` reads). `train_overrides(args, env_name)` gives the one option that changes
+`--resume` reads). `train_overrides(args, env_name)` gives the options that change
 the training env only, `--train-movers` (more bouncing movers while training, the
-scene's own in every evaluation), `--train-clutter` and a grid map's `--train-task`,
+scene's own in every evaluation), `--train-clutter`, `--train-crossing` and a grid
+map's `--train-task`,
 recorded as config.json's `train_only_overrides`.
 An option left out keeps the env's own default. docs/robot.md describes the robot.
 """
@@ -25,13 +27,14 @@ from typing import Any
 OPTIONS = (
     "range_frames", "action_duration", "rays", "fan", "action_set", "mover_speed",
     "train_movers", "train_clutter", "range_rate", "train_task", "plan_starts",
-    "observe_pose",
+    "observe_pose", "train_crossing",
 )  # fmt: skip
 # The options that change the training env only (config.json's train_only_overrides),
 # and the scenes each applies to (whose movers are drawn at random places).
 TRAIN_ONLY = {
     "train_movers": ("e2", "e2-static"),
     "train_clutter": ("e1", "e2", "e2-static"),
+    "train_crossing": ("e2", "e2-static"),
     "train_task": ("grid*",),  # every grid env (its name starts with "grid")
     "plan_starts": ("grid10", "grid20", "grid30"),
 }
@@ -130,6 +133,16 @@ def add_options(parser: argparse.ArgumentParser, own: dict[str, Any] | None = No
         help="train with C more cylinders of the movers' size standing still at random "
         "places each episode, clear of the robot and its targets (e1, e2, e2-static); "
         "every evaluation keeps the scene's own obstacles",
+    )
+    parser.add_argument(
+        "--train-crossing",
+        type=float,
+        default=None,
+        metavar="SHARE",
+        help="start this share of the training episodes with one mover on a course that "
+        "crosses the robot's straight line to its first target about when the robot "
+        "gets there (e2, e2-static; default 0; every evaluation keeps the scene's own "
+        "random starts)",
     )
     parser.add_argument(
         "--train-task",
@@ -233,7 +246,7 @@ def train_overrides(args: argparse.Namespace, env_name: str) -> dict[str, Any]:
     Raises ValueError for M < 1, C < 0 or a scene whose movers are not drawn at random."""
     count = getattr(args, "train_movers", None)
     clutter = getattr(args, "train_clutter", None)
-    task = train_task(args, env_name)
+    task = {**train_task(args, env_name), **train_crossing(args, env_name)}
     if count is None and not clutter:
         return task
     from envs.layouts import get_layout
@@ -260,7 +273,24 @@ def train_overrides(args: argparse.Namespace, env_name: str) -> dict[str, Any]:
     out = {"num_movers": total, "mover_starts": tuple(tuple(map(float, p)) for p in picks)}
     if clutter:
         out["num_static_movers"] = clutter
-    return out
+    return {**out, **task}
+
+
+def train_crossing(args: argparse.Namespace, env_name: str) -> dict[str, Any]:
+    """`--train-crossing SHARE` as the training scene's `crossing_share` (empty when left
+    out). Raises ValueError for a share outside [0, 1] or a scene without E2's movers
+    drawn at random."""
+    share = getattr(args, "train_crossing", None)
+    if share is None:
+        return {}
+    if not (math.isfinite(share) and 0 <= share <= 1):
+        raise ValueError(f"--train-crossing must be a share in [0, 1], got {share}")
+    if env_name not in TRAIN_ONLY["train_crossing"]:
+        raise ValueError(
+            f"--train-crossing needs e2 or e2-static (movers drawn at random places), got "
+            f"--env {env_name}"
+        )
+    return {"crossing_share": float(share)}
 
 
 def train_task(args: argparse.Namespace, env_name: str) -> dict[str, Any]:

@@ -21,9 +21,11 @@ def test_encounters_count_entries_not_steps_inside():
 
 
 def test_parse_mix():
-    assert parse_mix("6,4") == (6, 4) and parse_mix("own,0") == (None, 0)
-    with pytest.raises(ValueError, match="--mix"):
-        parse_mix("6")
+    assert parse_mix("6,4") == (6, 4, None) and parse_mix("own,0") == (None, 0, None)
+    assert parse_mix("6,0,0.5") == (6, 0, 0.5)
+    for bad in ("6", "6,0,0.5,1", "6,x"):
+        with pytest.raises(ValueError, match="--mix"):
+            parse_mix(bad)
 
 
 def test_first_end_finds_each_episodes_first_end():

@@ -67,6 +67,11 @@ class SceneConfig:
       goal_clearance: random starts and targets keep this distance from obstacles.
       mover_clearance: E2 capsules start at least this far (centre) from obstacles.
       mover_start_distance: ... and at least this far from the robot's start.
+      crossing_share: the share of episodes (0..1) in which the first bouncing mover
+        starts on a course that crosses the robot's straight line to its first target
+        about when the robot would get there (``SceneMovers._crossing_mover``), instead
+        of at a random place; a training distribution that makes encounters with a
+        mover on a collision course common. 0: every mover at random (the scenes').
       auto_reset: start a fresh episode inside ``step`` when one ends.
     """
 
@@ -85,6 +90,7 @@ class SceneConfig:
     goal_clearance: float = 1.0
     mover_clearance: float = 0.6
     mover_start_distance: float = 2.0
+    crossing_share: float = 0.0
     auto_reset: bool = True
     # The tasks this config accepts (a subclass, e.g. envs.scene_random's, has others).
     tasks: ClassVar[tuple[str, ...]] = TASKS
@@ -148,6 +154,19 @@ class SceneConfig:
         _check(
             self.mover_start_distance >= 0,
             f"mover_start_distance must be >= 0, got {self.mover_start_distance}",
+        )
+        _check(
+            isinstance(self.crossing_share, int | float) and 0 <= self.crossing_share <= 1,
+            f"crossing_share must be a share in [0, 1], got {self.crossing_share!r}",
+        )
+        _check(
+            not self.crossing_share
+            or (
+                self.layout.mover_motion == "bounce"
+                and self.layout.num_movers > self.layout.num_static_movers
+            ),
+            "crossing_share needs a bouncing mover drawn at random (e2's movers; not "
+            "e2-patrol's segments, not a scene whose movers all stand still)",
         )
         _check(
             self.robot.radius < 0.9,

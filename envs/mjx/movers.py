@@ -3,6 +3,8 @@ and how they move over a step (`SceneMovers`, a mixin over `MjxSceneEnv`'s attri
 
 from __future__ import annotations
 
+import math
+
 import jax
 import jax.numpy as jnp
 
@@ -50,7 +52,50 @@ class SceneMovers:
         heading = jax.random.uniform(dir_key, (self.num_movers,), jnp.float32, -jnp.pi, jnp.pi)
         speed = jnp.where(jnp.arange(self.num_movers) < num_moving, self.layout.mover_speed, 0.0)
         vel = speed[:, None] * jnp.stack([jnp.cos(heading), jnp.sin(heading)], axis=-1)
-        return MoverState(pos.astype(jnp.float32), vel.astype(jnp.float32))
+        pos, vel = pos.astype(jnp.float32), vel.astype(jnp.float32)
+        if self.config.crossing_share > 0:
+            cross_key, course_key = jax.random.split(jax.random.fold_in(key, 1))
+            start, heading_to = self._crossing_mover(scene, course_key, robot_xy, target)
+            crossing = jax.random.uniform(cross_key) < self.config.crossing_share
+            crossing &= jnp.linalg.norm(start - robot_xy) >= start_distance
+            pos = pos.at[0].set(jnp.where(crossing, start, pos[0]))
+            vel = vel.at[0].set(jnp.where(crossing, self.layout.mover_speed * heading_to, vel[0]))
+        return MoverState(pos, vel)
+
+    def _crossing_mover(
+        self, scene: SceneArrays, key: jax.Array, robot_xy: jax.Array, target: jax.Array
+    ) -> tuple[jax.Array, jax.Array]:
+        """A start ``[2]`` and unit heading ``[2]`` for a mover that crosses the segment
+        from ``robot_xy`` to ``target`` when the robot, driving straight at its top
+        speed, would get there: a crossing point ``c`` a share ``u ~ U(0.3, 0.7)`` of
+        the way along, and the start ``mover_speed * t`` from ``c`` at right angles to
+        the segment (either side), ``t`` the robot's time to ``c``; then moved to the
+        nearest of the movers' free start points (``mover_table``) and aimed at ``c``
+        from there. ``u`` is raised where the ideal start would be nearer the robot than
+        ``mover_start_distance`` (never past the target); the caller keeps a random
+        start when the chosen one is still that near."""
+        share_key, side_key = jax.random.split(key)
+        side = jnp.where(jax.random.bernoulli(side_key), 1.0, -1.0)
+        line = target - robot_xy
+        length = jnp.maximum(jnp.linalg.norm(line), 1e-6)
+        along = line / length
+        normal = side * jnp.stack([-along[1], along[0]])
+        ratio = self.layout.mover_speed / self.config.robot.speed_scale
+        # The ideal start is u * length * sqrt(1 + ratio^2) from the robot.
+        need = self.config.mover_start_distance / math.sqrt(1 + ratio**2) + 0.05
+        low = jnp.clip(jnp.maximum(0.3, need / length), 0.0, 1.0)
+        u = jax.random.uniform(share_key, (), jnp.float32, low, jnp.maximum(low, 0.7))
+        cross_at = robot_xy + u * line
+        ideal = cross_at + normal * ratio * u * length
+        table = scene.mover_table
+        gap = jnp.linalg.norm(table.points - ideal, axis=-1)
+        gap = jnp.where(jnp.arange(gap.shape[0]) < table.count, gap, jnp.inf)
+        start = table.points[jnp.argmin(gap)]
+        toward = cross_at - start
+        heading = toward / jnp.maximum(jnp.linalg.norm(toward), 1e-6)
+        # A start on the crossing point itself (a mover speed of 0): any heading.
+        heading = jnp.where(jnp.linalg.norm(toward) > 1e-6, heading, normal)
+        return start, heading
 
     def _episode_movers(
         self, scene: SceneArrays, key: jax.Array, pose: jax.Array, target: jax.Array, movers=None
