@@ -322,7 +322,8 @@ def greedy_hook(session: cli.Session, spec: RunSpec, agent, env, eval_env):
 
 def training_env(session: cli.Session, spec: RunSpec):
     """The env `spec`'s agent trains in: the scene with its training task and the
-    training-only options (`--train-movers`, `--train-clutter`, `--train-crossing`, `--train-task`) on top."""
+    training-only options (`--train-movers`, `--train-clutter`, `--train-crossing`,
+    `--train-task`) on top."""
     gamma = {"reward": spec.reward, "shaping_gamma": spec.agent.gamma}
     overrides = {**spec.train_env_overrides, **spec.train_only_overrides}
     return make_env(session, spec.env, **gamma, **spec.env_overrides, **overrides)
@@ -330,8 +331,8 @@ def training_env(session: cli.Session, spec: RunSpec):
 
 def training_task_env(session: cli.Session, spec: RunSpec, env):
     """The training task evaluated with the scene's own movers: the training env `env`
-    itself, or rebuilt without `spec.train_only_overrides` (`--train-movers`, `--train-crossing`,
-    `--train-clutter`) but with a grid map's `--train-task`."""
+    itself, or rebuilt without `spec.train_only_overrides` (`--train-movers`,
+    `--train-clutter`, `--train-crossing`) but with a grid map's `--train-task`."""
     if not spec.train_only_overrides:
         return env
     # A grid map's --train-task and --plan-starts are the training task itself: they stay.

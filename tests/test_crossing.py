@@ -63,7 +63,9 @@ def test_crossing_starts_match_the_numpy_reconstruction():
     env, robot, target, pos, vel = _resets(1.0)
     crossing = [_crosses(env, robot[i], target[i], pos[i, 0], vel[i, 0]) for i in range(N)]
     # Every start keeps its distance from the robot and the movers' speed.
-    assert np.all(np.linalg.norm(pos[:, 0] - robot, axis=1) >= env.config.mover_start_distance - 1e-5)
+    assert np.all(
+        np.linalg.norm(pos[:, 0] - robot, axis=1) >= env.config.mover_start_distance - 1e-5
+    )
     np.testing.assert_allclose(np.linalg.norm(vel, axis=-1), env.layout.mover_speed, rtol=1e-5)
     # A random start where the crossing one would be too near the robot (short legs).
     assert np.mean(crossing) > 0.9
