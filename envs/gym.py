@@ -39,6 +39,9 @@ last seeded reset, as gymnasium requires). The vector env gives env ``i`` the se
 ``s + i`` (as ``SyncVectorEnv`` does), so its first observations equal ``make``'s for
 those seeds; its auto-resets draw keys from a per-env JAX key stream.
 
+A fleet (``e1-fleet``: an observation row per robot) is refused with a pointer to
+``envs.gym_fleet``, its own adapter.
+
 ``render()`` (``render_mode="rgb_array"``) returns an ``[H, W, 3]`` uint8 top-down
 view: the scene of ``env.scene_drawing()``, the episode's path, the robot disc and
 its heading, E2's moving cylinders. Host-side matplotlib (Agg), tens of ms a frame.
@@ -157,6 +160,11 @@ def _jax_env(name: str, overrides: dict[str, Any]):
 
 
 def _check_jax_env(env) -> None:
+    if getattr(env, "num_robots", None) is not None:
+        raise ValueError(
+            f"a fleet of {env.num_robots} robots has one observation row per robot; use "
+            "envs.gym_fleet.make"
+        )
     if getattr(env.config, "auto_reset", False):
         raise ValueError("the JAX env must be built with auto_reset=False for the adapter")
 

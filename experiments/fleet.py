@@ -23,8 +23,12 @@ episodes, one more row each; `--shield-speed V` caps the hits' estimated speeds 
 0.4 m/s, E2's movers; a teammate robot drives at 0.8).
 
 Writes `config.json`, the training logs and checkpoints (`nddqn_jax.train.run`),
-`eval.json` and `summary.md` under `--out`. `--resume --out DIR` continues a stopped
-run from its newest checkpoint with the options config.json recorded.
+`eval.json` and `summary.md` under `--out`, and the paths of the first fleet episodes
+of one policy (the fleet-trained one, else the baseline; not the shielded rows):
+`fleet_paths.npz` (`experiments.fleet_paths`) and their figure `fleet_paths.png`
+(`experiments.fleet_figures`), which `python -m experiments.replay DIR` animates.
+`--resume --out DIR` continues a stopped run from its newest checkpoint with the
+options config.json recorded.
 """
 
 from __future__ import annotations
@@ -36,7 +40,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from experiments import cli
+from experiments import cli, fleet_paths
 
 ENV = "e1-fleet"
 ROBOTS = 4
@@ -217,13 +221,19 @@ def run(session: cli.Session, args) -> int:
     title = f"# {args.robots} robots on {ENV}: each policy drives every robot"
     lines = [title, "", *fleet_eval.TABLE_HEADER]
     rows = []  # (name, policy_fn, params, env, seeds, shield)
+    recorded = None  # the first plain row's recorded episodes (fleet_paths.npz)
     for name, agent, params, env, seeds in policies:
         rows.append((name, agent.greedy_action, params, env, seeds, None))
         if shield is not None:
             layer = fleet_eval.tracking_policy(agent.action_values, env, shield)
             rows.append((f"shielded {name}", layer, params, env, seeds, shield))
     for name, policy_fn, params, env, seeds, layer in rows:
-        record = _evaluate(policy_fn, params, env, seeds, sizes["eval_episodes"], args, key)
+        keep = 0 if recorded is not None or layer is not None else fleet_paths.RECORDED
+        record, paths = _evaluate(
+            policy_fn, params, env, seeds, sizes["eval_episodes"], args, key, keep
+        )
+        if paths is not None:
+            recorded = (name, env, seeds, paths)
         if layer is not None:
             record = {"shield": layer.to_dict(), **record}
         evaluation.setdefault("policies", {})[name] = record
@@ -238,6 +248,8 @@ def run(session: cli.Session, args) -> int:
         lines += ["", _training_text(evaluation["training"])]
     lines.append("")
     (out / "eval.json").write_text(json.dumps(_nan_to_none(evaluation), indent=2))
+    if recorded is not None:
+        _write_paths(session, out, *recorded)
     text = "\n".join(lines)
     (out / "summary.md").write_text(text)
     print(text)
@@ -395,9 +407,10 @@ def _row_name(name: str, which: str, summary: dict[str, Any]) -> str:
     return f"{name}, {which} ({100 * share['share']:.1f} % of steps overridden)"
 
 
-def _evaluate(policy_fn, params, env, seeds, episodes: int, args, key) -> dict[str, Any]:
-    """Every seed's policy on the same fleet episodes: per seed and pooled summaries.
-    `policy_fn`: the greedy action, or a safety layer's `MemoryPolicy`."""
+def _evaluate(policy_fn, params, env, seeds, episodes: int, args, key, record: int = 0):
+    """Every seed's policy on the same fleet episodes: (per seed and pooled summaries,
+    each seed's episodes with the poses of the first `record` of them, or None when
+    `record` is 0). `policy_fn`: the greedy action, or a safety layer's `MemoryPolicy`."""
     import jax
     import numpy as np
 
@@ -407,7 +420,13 @@ def _evaluate(policy_fn, params, env, seeds, episodes: int, args, key) -> dict[s
     reset = None if args.no_jitter else fleet_eval.jittered_fleet_reset(env, *JITTER)
     evaluate = jax.jit(
         fleet_eval.make_fleet_evaluate(
-            env, policy_fn, episodes, episode_limit(env) + 1, args.deadlock_steps, reset
+            env,
+            policy_fn,
+            episodes,
+            episode_limit(env) + 1,
+            args.deadlock_steps,
+            reset,
+            record=min(record, episodes),
         )
     )
     num_seeds = jax.tree.leaves(params)[0].shape[0]
@@ -417,11 +436,23 @@ def _evaluate(policy_fn, params, env, seeds, episodes: int, args, key) -> dict[s
         episodes_of = evaluate(one, key)._asdict().items()
         per_seed.append({k: np.asarray(v) for k, v in episodes_of if v is not None})
     duration = env.config.robot.action_duration
-    return {
+    summaries = {
         "seeds": list(seeds),
         "per_seed": [fleet_eval.summarize(ep, duration) for ep in per_seed],
         "pooled": fleet_eval.summarize(fleet_eval.pooled(per_seed), duration),
     }
+    return summaries, (per_seed if record else None)
+
+
+def _write_paths(session: cli.Session, out: Path, name: str, env, seeds, episodes) -> None:
+    """fleet_paths.npz and fleet_paths.png of one policy's recorded fleet episodes."""
+    from experiments import fleet_figures
+
+    overrides = next(
+        (json.loads(k) for k, made in session.envs.items() if made is env), {"task": "tour"}
+    )
+    fleet_paths.write(out, episodes, list(seeds), name, ENV, overrides)
+    fleet_figures.write_paths_figure(out / fleet_paths.FIGURE, env, fleet_paths.read(out))
 
 
 def _protocol_text(protocol: dict[str, Any]) -> str:

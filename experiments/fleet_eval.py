@@ -27,6 +27,11 @@ share of fleet episodes with any robot–robot collision, time-outs, deadlocks (
 and per fleet episode), and the time until every robot had completed its tour (mean
 over the fleet episodes in which all did; steps x the action's duration).
 
+`make_fleet_evaluate(..., record=R)` also records the poses of the first `R` fleet
+episodes (`FleetEpisodes.poses [T+1, R, K, 3]`: the starts, then each robot's pose
+after every step of its first episode, NaN after that episode's end), what
+`experiments.fleet` writes as `fleet_paths.npz` (`experiments.fleet_paths`).
+
 A `nddqn_jax.evaluate.MemoryPolicy` (the tracking safety layer,
 `nddqn_jax.shield.make_tracking_policy`) can drive the fleet in place of a plain
 policy: it sees the robots as rows `[N K, O]` (row `n K + k` is robot `k` of fleet
@@ -68,6 +73,10 @@ class FleetEpisodes(NamedTuple):
     # None for a plain policy.
     overrides: Any = None
     steps: Any = None
+    # f32 [T+1, R, K, 3] poses of the first R fleet episodes with `record=R`: row 0 the
+    # starts, row t the pose after step t (before an auto-reset moved the robot) while
+    # the robot's first episode runs, NaN after its end; None without `record`.
+    poses: Any = None
 
 
 def jittered_fleet_reset(env, radius: float, max_angle: float):
@@ -100,18 +109,23 @@ def make_fleet_evaluate(
     max_steps: int,
     deadlock_steps: int = DEADLOCK_STEPS,
     reset_fn: Callable[[jax.Array], Any] | None = None,
+    record: int = 0,
 ) -> Callable[[Any, jax.Array], FleetEpisodes]:
     """`evaluate(params, key) -> FleetEpisodes` of `num_episodes` fleet episodes on the
     fleet `env` (a `FleetEnv`); `policy_fn(params, obs [..., O]) -> [...]` i32 acts for
     every robot with the same parameters. `reset_fn(key) -> State` replaces `env.reset`
     for the fleet episodes' starts (e.g. `jittered_fleet_reset`). A `MemoryPolicy` as
     `policy_fn` acts on rows `[N K, O]` with a memory per robot, reset to its `init`
-    where the robot's episode ended, and its overrides are counted (module docstring)."""
+    where the robot's episode ended, and its overrides are counted (module docstring).
+    `record=R` (0 to `num_episodes`) records the poses of the first R fleet episodes
+    (`FleetEpisodes.poses`)."""
     if num_episodes < 1 or max_steps < 1 or deadlock_steps < 1:
         raise ValueError(
             f"num_episodes, max_steps and deadlock_steps must be >= 1, got "
             f"{num_episodes}, {max_steps}, {deadlock_steps}"
         )
+    if not 0 <= record <= num_episodes:
+        raise ValueError(f"record must be from 0 to num_episodes ({num_episodes}), got {record}")
     reset = jax.vmap(env.reset if reset_fn is None else reset_fn)
     step = jax.vmap(env.step)
     contacts = jax.vmap(env.robot_contacts)
@@ -159,6 +173,10 @@ def make_fleet_evaluate(
             zero_i if with_memory else None,
         )
         memory0 = policy_fn.init(rows) if with_memory else ()
+        if record:
+            start = state.info["robot"].pose[:record].astype(jnp.float32)
+            poses0 = jnp.full((max_steps + 1, *start.shape), jnp.nan, jnp.float32)
+            episodes = episodes._replace(poses=poses0.at[0].set(start))
         # (state, finished, best distance on the leg, steps since progress, episodes,
         # the policy's memory)
         carry0 = (state, false, distance(state), zero_i, episodes, memory0)
@@ -193,6 +211,7 @@ def make_fleet_evaluate(
                 if overridden is None
                 else ep.overrides + (overridden & running).astype(jnp.int32),
                 None if overridden is None else ep.steps + running.astype(jnp.int32),
+                None if ep.poses is None else _record_poses(ep.poses, t, state, running),
             )
             return t + 1, (state, finished | ends, best, since, ep, memory)
 
@@ -205,6 +224,16 @@ def make_fleet_evaluate(
         return episodes
 
     return evaluate
+
+
+def _record_poses(poses: jax.Array, t: jax.Array, state, running: jax.Array) -> jax.Array:
+    """`poses [T+1, R, K, 3]` with row `t + 1` set to the pose each of the first R fleet
+    episodes' robots ended step `t` in (`last_pose`: before an auto-reset), NaN for a
+    robot whose first episode had already ended (`running [N, K]` False)."""
+    count = poses.shape[1]
+    pose = state.info.get("last_pose", state.info["robot"].pose)[:count].astype(jnp.float32)
+    pose = jnp.where(running[:count, :, None], pose, jnp.nan)
+    return jax.lax.dynamic_update_index_in_dim(poses, pose, t + 1, 0)
 
 
 # The tracking safety layer's setting for `experiments.fleet --shield`: E2's, chosen on
@@ -288,11 +317,12 @@ def _override_share(ep: dict[str, np.ndarray]) -> dict[str, Any]:
 
 def pooled(per_seed: Sequence[dict[str, np.ndarray]]) -> dict[str, np.ndarray]:
     """The fleet episodes of several seeds as one `[S N, K]` set (each array joined;
-    fields that are None, as a plain policy's overrides, are left out)."""
+    fields that are None, as a plain policy's overrides, are left out, and so are the
+    recorded poses, whose first axis is time)."""
     return {
         k: np.concatenate([np.asarray(s[k]) for s in per_seed])
         for k, v in per_seed[0].items()
-        if v is not None
+        if v is not None and k != "poses"
     }
 
 

@@ -16,6 +16,12 @@ One file per episode, `<out>/replay_seed<K>_ep<E>.<format>` (`--out` default
 evaluated before it recorded them show none). What it does not record is not drawn:
 for a random-map pool (`grid*-random`), which map an episode had (its first map is
 drawn).
+
+A fleet run (`python -m experiments.fleet`: config.json's env `e1-fleet`, or a
+directory holding `fleet_paths.npz` without config.json, as a baseline-only run
+writes) replays its recorded fleet episodes instead (`experiments.fleet_figures`):
+every robot a disc with its heading in its own colour and its path so far, one file
+per fleet episode (`--episodes`, from the first of the recorded ones), gif or mp4.
 Errors are one line `error: ...` and exit code 2.
 """
 
@@ -219,9 +225,16 @@ def replay(args) -> list[Path]:
         raise ValueError(f"--stride must be >= 1, got {args.stride}")
     if not args.fps > 0:
         raise ValueError(f"--fps must be > 0, got {args.fps}")
+    from experiments import fleet_figures, fleet_paths
+
+    given = Path(args.run_dir)
+    if (given / fleet_paths.FILE).is_file() and not (given / "config.json").is_file():
+        return fleet_figures.replay_fleet(args, given)
     run_dir, config = read_run(args.run_dir)
     if run_dir != Path(args.run_dir):
         print(f"the newest run in {args.run_dir}: {run_dir}")
+    if config.get("experiment") == "fleet" or str(config.get("env", "")).endswith("-fleet"):
+        return fleet_figures.replay_fleet(args, run_dir)
     paths_file = run_dir / "eval_paths.npz"
     if not paths_file.is_file():
         raise FileNotFoundError(

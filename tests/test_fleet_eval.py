@@ -21,7 +21,7 @@ import pytest
 from brax.envs.base import State
 
 from envs.outcomes import Outcome
-from experiments import fleet, fleet_eval
+from experiments import fleet, fleet_eval, fleet_paths, replay
 
 
 class _Robot(NamedTuple):
@@ -165,6 +165,14 @@ def test_quick_run_and_a_baseline_with_other_robots(tmp_path, capsys):
     assert sum(summary[name]["count"] for name in ends) == n
     assert len(summary["success_per_robot"]) == 2
     assert "| policy |" in (out / "summary.md").read_text()
+    # The trained policy's first fleet episodes, recorded, drawn and replayable.
+    paths = fleet_paths.read(out)
+    assert paths["poses"].shape[2:] == (min(fleet_paths.RECORDED, summary["fleet_episodes"]), 2, 3)
+    assert paths["env_overrides"]["num_robots"] == 2
+    assert (out / fleet_paths.FIGURE).read_bytes()[:4] == b"\x89PNG"
+    argv = [str(out), "--episodes", "1", "--stride", "20", "--out", str(tmp_path / "replays")]
+    assert replay.main(argv) == 0
+    assert (tmp_path / "replays" / f"replay_seed{int(paths['seeds'][0])}_ep1.gif").is_file()
     config = json.loads((out / "config.json").read_text())
     assert config["env_overrides"]["num_robots"] == 2 and config["agent"]["num_envs"] == 4
     # --resume takes the run's own options; its budget is spent, so it only evaluates.
