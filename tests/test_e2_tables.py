@@ -19,7 +19,8 @@ from experiments.paper import command, e2_tables, files
 
 REPO = Path(__file__).resolve().parents[1]
 OUT = REPO / "results" / "e2"
-DEFAULT = ("levers/default_12m8_lrend", "levers/default_12m8_lrend_seed2")
+DEFAULT = ("levers/default_12m8_stop", "levers/default_12m8_stop_seed3")  # today's default
+SHIELDED = ("levers/default_12m8_lrend", "levers/default_12m8_lrend_seed2")  # e2-safety's runs
 
 
 def _load(key: str, name: str = "eval.json") -> dict:
@@ -45,9 +46,9 @@ def test_the_default_pools_its_two_folders():
     tried = a["pooled"]["legs_attempted"] + b["pooled"]["legs_attempted"]
     goals = [e["random_goals"]["pooled"] for e in (a, b)]
     classes = [sum(e["collision_classes"][k] for e in (a, b)) for k in e2_tables.COLLISION_KINDS]
-    assert (wins, tours) == (242, 300)  # the 3 seeds' 100 tours each
+    assert (wins, tours) == (332, 400)  # the 4 seeds' 100 tours each
     assert cells[2:8] == [
-        "3",
+        "4",
         _wilson_cell(wins, tours),
         _wilson_cell(legs, tried),
         _wilson_cell(sum(g["successes"] for g in goals), sum(g["episodes"] for g in goals)),
@@ -55,8 +56,8 @@ def test_the_default_pools_its_two_folders():
         " / ".join(map(str, classes)),
     ]
     assert cells[8] == (
-        f"{a['train_wall_s']:,.0f} s (seeds 0–1 together); ".replace(",", " ")
-        + f"{b['train_wall_s']:,.0f} s (seed 2; both runs shared the box)".replace(",", " ")
+        f"{a['train_wall_s']:,.0f} s (seeds 0–2 together; a CI check beside it); ".replace(",", " ")
+        + f"{b['train_wall_s']:,.0f} s (seed 3 alone)".replace(",", " ")
     )
 
 
@@ -79,7 +80,7 @@ def test_rows_of_other_tables_runs():
 
 def test_a_safety_row_pools_both_runs():
     lines = e2_tables.safety_table(OUT, None)
-    rows = [_load(k, "shield.json")["main"] for k in DEFAULT]
+    rows = [_load(k, "shield.json")["main"] for k in SHIELDED]
     tracked = [e2_tables.shield_row(r, (True, 0.4)) for r in rows]
     k, n = sum(r["successes"] for r in tracked), sum(r["episodes"] for r in tracked)
     assert (k, n) == (251, 300)
@@ -92,7 +93,7 @@ def test_a_safety_row_pools_both_runs():
 
 
 def test_a_setting_not_evaluated_is_an_error():
-    rows = _load(DEFAULT[0], "shield.json")["main"]
+    rows = _load(SHIELDED[0], "shield.json")["main"]
     with pytest.raises(ValueError, match="0 rows"):
         e2_tables.shield_row(rows, (True, 0.2))
 

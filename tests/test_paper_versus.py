@@ -46,7 +46,7 @@ def test_the_e2_default_pools_its_two_runs_with_the_wilson_interval():
     n = sum(e["pooled"]["episodes"] for e in evals)
     low, high = _wilson(k, n)
     cells = _row(rows, "Table 4, E2: tour success", "NDDQN, E2's default (12.8M steps)")
-    assert cells[3] == f"{100 * k / n:.1f} % [{100 * low:.1f}, {100 * high:.1f}] (3 seeds)"
+    assert cells[3] == f"{100 * k / n:.1f} % [{100 * low:.1f}, {100 * high:.1f}] (4 seeds)"
 
 
 def test_a_missing_run_shows_as_a_dash(tmp_path):

@@ -93,8 +93,9 @@ LEVERS: tuple[tuple[str, str, Mapping[str, str]], ...] = (
         },
     ),
     (
-        "**`default_12m8_lrend`: `python -m experiments.e2 --seeds 2` and `--seed 2`** (at "
-        "e136034 as `--learning-rate-end 5e-5`, today's default)",
+        "`default_12m8_lrend`: `python -m experiments.e2 --seeds 2` and `--seed 2` (at "
+        "e136034 as `--learning-rate-end 5e-5`; `--action-set paper` today, the default "
+        "before the stop action)",
         "as `default_12m8`, with Adam's rate annealed linearly from 5e-4 to 5e-5 over the "
         "12.8M steps",
         {
@@ -103,14 +104,19 @@ LEVERS: tuple[tuple[str, str, Mapping[str, str]], ...] = (
         },
     ),
     (
-        "`default_12m8_stop` (at 7c27c7a): `python -m experiments.e2 --seeds 3 --action-set "
-        "paper-stop`",
-        "today's default with a sixth action that stands still for the 1 s",
-        {"levers/default_12m8_stop": "{s} s (seeds {seeds} together; a CI check beside it)"},
+        "**`default_12m8_stop`: `python -m experiments.e2 --seeds 3 --action-set paper-stop` "
+        "(at 7c27c7a) and `python -m experiments.e2 --seed 3` (at 1718db7), today's "
+        "default**",
+        "as `default_12m8_lrend`, with a sixth action that stands still for the 1 s",
+        {
+            "levers/default_12m8_stop": "{s} s (seeds {seeds} together; a CI check beside it)",
+            "levers/default_12m8_stop_seed3": "{s} s (seed {seeds} alone)",
+        },
     ),
     (
-        "`default_12m8_rays33` (at a40bd08): `python -m experiments.e2 --seeds 2 --rays 33`",
-        "today's default with 33 front rays",
+        "`default_12m8_rays33` (at a40bd08): `python -m experiments.e2 --seeds 2 --rays 33` "
+        "(`--action-set paper` today)",
+        "as `default_12m8_lrend`, with 33 front rays",
         {"levers/default_12m8_rays33": "{s} s (seeds {seeds} together)"},
     ),
     (
@@ -127,7 +133,7 @@ LEVERS: tuple[tuple[str, str, Mapping[str, str]], ...] = (
     ),
 )
 # Rows whose rates are set in bold: today's default.
-LEVERS_BOLD = ("levers/default_12m8_lrend",)
+LEVERS_BOLD = ("levers/default_12m8_stop",)
 LEVERS_HEAD = (
     "| arm | training | seeds | tour [95 %] | tour per leg | 7 random goals | per leg "
     "| collisions static / mover seen / unseen | training wall-clock |"

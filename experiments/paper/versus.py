@@ -47,7 +47,7 @@ PAPER_MINUTES = {
 TABLE3 = "table3_shaped/grid{size}/{algo}"
 E1 = "table4_shaped/e1/{algo}"
 E2 = "table4_shaped/e2_17rays/{algo}"
-E2_DEFAULT = ("e2/levers/default_12m8_lrend", "e2/levers/default_12m8_lrend_seed2")
+E2_DEFAULT = ("e2/levers/default_12m8_stop", "e2/levers/default_12m8_stop_seed3")
 HEAD = "| the paper's claim | algorithm | paper | ours | ours, from |"
 
 
