@@ -283,14 +283,17 @@ def train_crossing(args: argparse.Namespace, env_name: str) -> dict[str, Any]:
     share = getattr(args, "train_crossing", None)
     if share is None:
         return {}
-    if not (math.isfinite(share) and 0 <= share <= 1):
-        raise ValueError(f"--train-crossing must be a share in [0, 1], got {share}")
-    if env_name not in TRAIN_ONLY["train_crossing"]:
-        raise ValueError(
-            f"--train-crossing needs e2 or e2-static (movers drawn at random places), got "
-            f"--env {env_name}"
-        )
+    needs = "e2 or e2-static (movers drawn at random places)"
+    _check_share("--train-crossing", share, env_name, "train_crossing", needs)
     return {"crossing_share": float(share)}
+
+
+def _check_share(flag: str, share: float, env_name: str, key: str, needs: str) -> None:
+    """ValueError for a `flag` share outside [0, 1] or on an env not in TRAIN_ONLY[key]."""
+    if not (math.isfinite(share) and 0 <= share <= 1):
+        raise ValueError(f"{flag} must be a share in [0, 1], got {share}")
+    if env_name not in TRAIN_ONLY[key]:
+        raise ValueError(f"{flag} needs {needs}, got --env {env_name}")
 
 
 def train_task(args: argparse.Namespace, env_name: str) -> dict[str, Any]:
@@ -303,13 +306,8 @@ def train_task(args: argparse.Namespace, env_name: str) -> dict[str, Any]:
     share = getattr(args, "plan_starts", None)
     out: dict[str, Any] = {}
     if share is not None:
-        if not (math.isfinite(share) and 0 <= share <= 1):
-            raise ValueError(f"--plan-starts must be a share in [0, 1], got {share}")
-        if env_name not in TRAIN_ONLY["plan_starts"]:
-            raise ValueError(
-                f"--plan-starts needs grid10, grid20 or grid30 (a committed map with a "
-                f"certified plan), got --env {env_name}"
-            )
+        needs = "grid10, grid20 or grid30 (a committed map with a certified plan)"
+        _check_share("--plan-starts", share, env_name, "plan_starts", needs)
         if task == "random-pairs":
             raise ValueError(
                 "--plan-starts replaces random starts; --train-task random-pairs has none"

@@ -37,14 +37,12 @@ def seed_curves(
     return align(xs, ys)
 
 
-def greedy_curves(
-    runs: Run | Sequence[Run], y: str = "success_rate", x: str = "env_steps"
-) -> tuple[np.ndarray, np.ndarray] | None:
-    """Per-seed curves of the greedy evaluations during training (greedy.csv), aligned
-    by evaluation: `x [K]` and `values [S, K]` as `seed_curves`; None when none of
-    `runs` has a greedy.csv (runs without one add no rows)."""
+def greedy_columns(runs: Run | Sequence[Run], columns: Sequence[str]) -> list[list[np.ndarray]]:
+    """Each of greedy.csv's `columns` per seed of `runs`, every seed's rows in chunk
+    order: one list per column, one array per seed (empty lists when none of `runs` has
+    a greedy.csv)."""
     runs = [runs] if isinstance(runs, Run) else list(runs)
-    xs, ys = [], []
+    out: list[list[np.ndarray]] = [[] for _ in columns]
     for run in runs:
         greedy = run.greedy
         if greedy is None:
@@ -52,8 +50,18 @@ def greedy_curves(
         for seed in sorted({int(s) for s in greedy["seed"]}):
             rows = greedy["seed"] == seed
             order = np.argsort(greedy["chunk"][rows], kind="stable")
-            xs.append(greedy[x][rows][order].astype(float))
-            ys.append(greedy[y][rows][order].astype(float))
+            for values, column in zip(out, columns, strict=True):
+                values.append(greedy[column][rows][order].astype(float))
+    return out
+
+
+def greedy_curves(
+    runs: Run | Sequence[Run], y: str = "success_rate", x: str = "env_steps"
+) -> tuple[np.ndarray, np.ndarray] | None:
+    """Per-seed curves of the greedy evaluations during training (greedy.csv), aligned
+    by evaluation: `x [K]` and `values [S, K]` as `seed_curves`; None when none of
+    `runs` has a greedy.csv (runs without one add no rows)."""
+    xs, ys = greedy_columns(runs, (x, y))
     return align(xs, ys) if ys else None
 
 

@@ -69,23 +69,14 @@ def load_arm(label: str, paths: Sequence[Path]) -> Arm:
     """The arm of the runs at `paths` (each a run directory with eval.json)."""
     from experiments.curves import align
     from experiments.run_dirs import Run
+    from experiments.run_tables import greedy_columns
     from experiments.stats import wilson_interval
 
     runs = [Run(p) for p in paths]
     steps = {int(r.evaluation["train_env_steps"]) for r in runs}
     if len(steps) != 1:
         raise ValueError(f"--arm {label}: its runs trained different budgets {sorted(steps)}")
-    xs, walls, ys = [], [], []
-    for run in runs:
-        greedy = run.greedy
-        if greedy is None:
-            continue
-        for seed in sorted({int(s) for s in greedy["seed"]}):
-            rows = greedy["seed"] == seed
-            order = np.argsort(greedy["chunk"][rows], kind="stable")
-            xs.append(greedy["env_steps"][rows][order].astype(float))
-            walls.append(greedy["wall_s"][rows][order].astype(float))
-            ys.append(greedy["per_leg_success"][rows][order].astype(float))
+    xs, walls, ys = greedy_columns(runs, ("env_steps", "wall_s", "per_leg_success"))
     curve_steps = curve_wall = curve_per_leg = None
     if ys:
         curve_steps, curve_per_leg = align(xs, ys)
