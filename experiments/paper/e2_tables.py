@@ -78,6 +78,12 @@ LEVERS: tuple[tuple[str, str, Mapping[str, str]], ...] = (
         {"levers/scale_3m2_stop": "{s} s ({n} seeds together)"},
     ),
     (
+        "`scale_3m2_cross50` (at c800c01): `scale_3m2_stop` plus `--train-crossing 0.5`",
+        "as `scale_3m2_stop`, with half the training episodes starting one mover on a course "
+        "across the robot's way to its first target",
+        {"levers/scale_3m2_cross50": "{s} s ({n} seeds together)"},
+    ),
+    (
         "`scale_3m2_dueling` (at 10ea173): `scale_3m2` plus `--dueling`",
         "as `scale_3m2`, with dueling heads (a state value and one advantage per action)",
         {"levers/scale_3m2_dueling": "{s} s ({n} seeds together, box shared)"},
