@@ -84,6 +84,11 @@ LEVERS: tuple[tuple[str, str, Mapping[str, str]], ...] = (
         {"levers/scale_3m2_cross50": "{s} s ({n} seeds together)"},
     ),
     (
+        "`scale_3m2_nstep5` (at 376e19f): `scale_3m2_stop` with `--n-step 5`",
+        "as `scale_3m2_stop`, with 5-step returns instead of 3",
+        {"levers/scale_3m2_nstep5": "{s} s ({n} seeds together)"},
+    ),
+    (
         "`scale_3m2_dueling` (at 10ea173): `scale_3m2` plus `--dueling`",
         "as `scale_3m2`, with dueling heads (a state value and one advantage per action)",
         {"levers/scale_3m2_dueling": "{s} s ({n} seeds together, box shared)"},
