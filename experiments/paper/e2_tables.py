@@ -89,6 +89,12 @@ LEVERS: tuple[tuple[str, str, Mapping[str, str]], ...] = (
         {"levers/scale_3m2_nstep5": "{s} s ({n} seeds together)"},
     ),
     (
+        "`scale_3m2_upi2` (at 3a76f30): `scale_3m2_stop` with `--updates-per-iteration 2`",
+        "as `scale_3m2_stop`, with 2 gradient updates per iteration of 64 env steps instead "
+        "of 4 (4 samples per env step instead of 8)",
+        {"levers/scale_3m2_upi2": "{s} s ({n} seeds together)"},
+    ),
+    (
         "`scale_3m2_dueling` (at 10ea173): `scale_3m2` plus `--dueling`",
         "as `scale_3m2`, with dueling heads (a state value and one advantage per action)",
         {"levers/scale_3m2_dueling": "{s} s ({n} seeds together, box shared)"},
