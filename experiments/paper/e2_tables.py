@@ -131,6 +131,12 @@ LEVERS: tuple[tuple[str, str, Mapping[str, str]], ...] = (
         },
     ),
     (
+        "`default_12m8_upi2_seed3` (at bbcb93a): `python -m experiments.e2 --seed 3 "
+        "--updates-per-iteration 2`",
+        "today's default with 2 gradient updates per iteration instead of 4",
+        {"levers/default_12m8_upi2_seed3": "{s} s (seed {seeds} alone)"},
+    ),
+    (
         "`default_12m8_rays33` (at a40bd08): `python -m experiments.e2 --seeds 2 --rays 33` "
         "(`--action-set paper` today)",
         "as `default_12m8_lrend`, with 33 front rays",
