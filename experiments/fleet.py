@@ -448,9 +448,8 @@ def _write_paths(session: cli.Session, out: Path, name: str, env, seeds, episode
     """fleet_paths.npz and fleet_paths.png of one policy's recorded fleet episodes."""
     from experiments import fleet_figures
 
-    overrides = next(
-        (json.loads(k) for k, made in session.envs.items() if made is env), {"task": "tour"}
-    )
+    # `_make` built every evaluated fleet and keyed it by its overrides.
+    (overrides,) = [json.loads(k) for k, made in session.envs.items() if made is env]
     fleet_paths.write(out, episodes, list(seeds), name, ENV, overrides)
     fleet_figures.write_paths_figure(out / fleet_paths.FIGURE, env, fleet_paths.read(out))
 
