@@ -23,6 +23,7 @@ from experiments.defaults import PPO_GAMMA, QUICK, ExperimentDefaults
 LEARNER_OPTIONS = (
     "learning_rate", "learning_rate_end", "gamma", "batch_size", "updates_per_iteration",
     "capacity", "n_step", "dueling", "teacher_weight", "teacher_envs", "teacher_horizon",
+    "shield_act", "shield_penalty", "shield_weight", "shield_speed", "shield_envs",
 )  # fmt: skip
 # The experiments' gradient updates per iteration (`agent_config`), unless the
 # experiment's own learner (`ExperimentDefaults.learner`) says otherwise.
@@ -40,6 +41,11 @@ LEARNER_DEFAULTS = {
     "teacher_weight": "0, no teacher",
     "teacher_envs": 4,
     "teacher_horizon": 2,
+    "shield_act": "off",
+    "shield_penalty": "0",
+    "shield_weight": "0, no labels",
+    "shield_speed": "0.4 m/s, E2's movers'",
+    "shield_envs": 16,
 }
 
 
@@ -115,7 +121,7 @@ def learner_options(args) -> dict[str, Any]:
     given = {name: value for name, value in given.items() if value is not None}
     lows = (
         ("batch_size", 1), ("updates_per_iteration", 0), ("capacity", 1), ("n_step", 1),
-        ("teacher_envs", 1), ("teacher_horizon", 1),
+        ("teacher_envs", 1), ("teacher_horizon", 1), ("shield_envs", 1),
     )  # fmt: skip
     for name, low in lows:
         if name in given and given[name] < low:
@@ -123,6 +129,15 @@ def learner_options(args) -> dict[str, Any]:
     weight = given.get("teacher_weight")
     if weight is not None and not (math.isfinite(weight) and weight >= 0):
         raise ValueError(f"--teacher-weight must be a finite number >= 0, got {weight}")
+    checks = (
+        ("shield_weight", lambda x: x >= 0, ">= 0"),
+        ("shield_speed", lambda x: x >= 0, ">= 0 m/s"),
+        ("shield_penalty", lambda x: x <= 0, "<= 0"),
+    )
+    for name, ok, want in checks:
+        value = given.get(name)
+        if value is not None and not (math.isfinite(value) and ok(value)):
+            raise ValueError(f"{cli.option_name(name)} must be a finite number {want}, got {value}")
     gamma = given.get("gamma")
     if gamma is not None and not (0 < gamma < 1):
         raise ValueError(f"--gamma must be in (0, 1), got {gamma}")

@@ -121,7 +121,16 @@ def given_options(parser: argparse.ArgumentParser, argv: list[str]) -> set[str]:
 
 
 # Options whose flag is not their dest spelled with dashes.
-FLAGS = {"capacity": "--replay-capacity"}
+FLAGS = {
+    "capacity": "--replay-capacity",
+    # The training safety layer's options (`DQNConfig.shield_*`), apart from the
+    # evaluation layer's --shield / --shield-speed of experiments.fleet.
+    "shield_act": "--train-shield",
+    "shield_penalty": "--train-shield-penalty",
+    "shield_weight": "--train-shield-weight",
+    "shield_speed": "--train-shield-speed",
+    "shield_envs": "--train-shield-envs",
+}
 
 
 def option_name(dest: str) -> str:

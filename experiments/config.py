@@ -182,6 +182,30 @@ class ExperimentConfig:
     teacher_horizon: int | None = _option(
         "actions the teacher looks ahead ({teacher_horizon})", default=None
     )
+    shield_act: bool | None = _option(
+        "act through the sensor-only tracking safety layer while training: where it blocks "
+        "the proposed action its choice is executed and stored, DQN family "
+        "({shield_act}; docs/safety.md)",
+        default=None,
+    )
+    shield_penalty: float | None = _option(
+        "reward added to a training step whose action the layer replaced, <= 0, with "
+        "--train-shield ({shield_penalty})",
+        default=None,
+    )
+    shield_weight: float | None = _option(
+        "weight of DQfD's margin loss on the training layer's choices where they differ "
+        "from the greedy action ({shield_weight}; not with --teacher-weight)",
+        default=None,
+    )
+    shield_speed: float | None = _option(
+        "m/s cap on the training layer's estimated hit speeds ({shield_speed})", default=None
+    )
+    shield_envs: int | None = _option(
+        "envs the training layer runs on per iteration, those with the nearest obstacle "
+        "({shield_envs})",
+        default=None,
+    )
     # -- a sweep instead of one run (experiments.sweeps) --------------------------------
     sweep: list[str] | None = _option(
         "train every combination of these values x every seed in one compiled call "

@@ -18,7 +18,7 @@ alone; with a fleet run's directory as `RUN_DIR` it evaluates that run's policy 
 training it again.
 
 `--shield`: also evaluate every policy under the sensor-only tracking safety layer
-(`nddqn_jax.shield`, E2's setting: `experiments.fleet_eval.SHIELD`) on the same fleet
+(`nddqn_jax.shield`, E2's setting: `nddqn_jax.shield.TRACKING`) on the same fleet
 episodes, one more row each; `--shield-speed V` caps the hits' estimated speeds (default
 0.4 m/s, E2's movers; a teammate robot drives at 0.8).
 
@@ -138,7 +138,7 @@ def _shield_config(args):
 
     if not args.shield:
         return None
-    speed = fleet_eval.SHIELD_SPEED if args.shield_speed is None else args.shield_speed
+    speed = args.shield_speed
     try:
         return fleet_eval.shield_config(speed)
     except ValueError as err:

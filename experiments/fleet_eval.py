@@ -236,18 +236,15 @@ def _record_poses(poses: jax.Array, t: jax.Array, state, running: jax.Array) -> 
     return jax.lax.dynamic_update_index_in_dim(poses, pose, t + 1, 0)
 
 
-# The tracking safety layer's setting for `experiments.fleet --shield`: E2's, chosen on
-# its validation bank (RESULTS.md, "The sensor-only safety layer"; docs/safety.md).
-SHIELD = {"depth": 3, "horizon": 1.0, "margin": 0.05, "track": True, "track_spread": 0.1}
-SHIELD_SPEED = 0.4  # m/s, the cap on a hit's estimated speed (E2's movers' speed)
+def shield_config(obstacle_speed: float | None = None):
+    """The tracking layer of `experiments.fleet --shield`: E2's setting
+    (`nddqn_jax.shield.TRACKING`) with the speed cap ``obstacle_speed`` (its default
+    when None; ValueError when negative)."""
+    from nddqn_jax import shield
 
-
-def shield_config(obstacle_speed: float = SHIELD_SPEED):
-    """`SHIELD` as a `nddqn_jax.shield.ShieldConfig` (default `num_points`), with its
-    speed cap `obstacle_speed` (ValueError when negative)."""
-    from nddqn_jax.shield import ShieldConfig
-
-    return ShieldConfig(**SHIELD, obstacle_speed=float(obstacle_speed))
+    return shield.tracking_config(
+        shield.TRACKING_SPEED if obstacle_speed is None else obstacle_speed
+    )
 
 
 def tracking_policy(values_fn, env, config) -> MemoryPolicy:

@@ -87,8 +87,10 @@ def add_greedy_options(p: argparse.ArgumentParser, shown: dict[str, str] | None 
 
 def add_learner_options(p: argparse.ArgumentParser, shown: dict[str, str] | None = None) -> None:
     """--learning-rate, --learning-rate-end, --gamma, --batch-size, --updates-per-iteration,
-    --n-step, --dueling, --replay-capacity and the teacher's --teacher-weight, --teacher-envs,
-    --teacher-horizon (DQN family); `shown` as in `add_greedy_options`."""
+    --n-step, --dueling, --replay-capacity, the teacher's --teacher-weight, --teacher-envs,
+    --teacher-horizon and the training safety layer's --train-shield, --train-shield-penalty,
+    --train-shield-weight, --train-shield-speed, --train-shield-envs (DQN family); `shown`
+    as in `add_greedy_options`."""
     shown = {name: f"default {value}" for name, value in LEARNER_DEFAULTS.items()} | (shown or {})
     for name, kind in (
         ("learning_rate", float),
@@ -100,8 +102,21 @@ def add_learner_options(p: argparse.ArgumentParser, shown: dict[str, str] | None
         ("teacher_weight", float),
         ("teacher_envs", int),
         ("teacher_horizon", int),
+        ("shield_penalty", float),
+        ("shield_weight", float),
+        ("shield_speed", float),
+        ("shield_envs", int),
     ):
-        p.add_argument(cli.option_name(name), type=kind, default=None, help=help_text(name, shown))
+        p.add_argument(
+            cli.option_name(name), dest=name, type=kind, default=None, help=help_text(name, shown)
+        )
+    p.add_argument(
+        cli.option_name("shield_act"),
+        dest="shield_act",
+        action="store_true",
+        default=None,
+        help=help_text("shield_act", shown),
+    )
     p.add_argument(
         cli.option_name("dueling"),
         action="store_true",

@@ -128,6 +128,19 @@ class ShieldConfig:
         return dataclasses.asdict(self)
 
 
+# The tracking layer's setting that E2's evaluation chose on its validation bank
+# (docs/safety.md): depth-3 sequences of 1 s actions, a 5 cm margin, hits tracked between
+# scans with a 0.1 m/s allowance, and the hits' speed capped at E2's movers' 0.4 m/s.
+TRACKING = {"depth": 3, "horizon": 1.0, "margin": 0.05, "track": True, "track_spread": 0.1}
+TRACKING_SPEED = 0.4
+
+
+def tracking_config(obstacle_speed: float = TRACKING_SPEED) -> ShieldConfig:
+    """`TRACKING` as a `ShieldConfig` (default ``num_points``) with the speed cap
+    ``obstacle_speed`` (ValueError when negative)."""
+    return ShieldConfig(**TRACKING, obstacle_speed=float(obstacle_speed))
+
+
 class ShieldTables(NamedTuple):
     """What the layer precomputes for one robot (float32 numpy arrays).
 

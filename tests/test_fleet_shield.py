@@ -240,7 +240,8 @@ def test_quick_cli_writes_a_shielded_row_of_the_same_fleet_episodes(tmp_path):
     learned, shielded = data["policies"]  # in this order
     assert learned.startswith("baseline ") and shielded == f"shielded {learned}"
     record = data["policies"][shielded]
-    want = {**fleet_eval.SHIELD, "obstacle_speed": 0.8, "num_points": 8}
+    want = {"depth": 3, "horizon": 1.0, "margin": 0.05, "track": True, "track_spread": 0.1}
+    want |= {"obstacle_speed": 0.8, "num_points": 8}  # E2's setting, the CLI's speed cap
     assert {k: record["shield"][k] for k in want} == want
     assert data["protocol"]["shield"] == record["shield"]
     plain = data["policies"][learned]["per_seed"][0]

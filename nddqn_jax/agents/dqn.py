@@ -45,7 +45,16 @@ import jax
 import jax.numpy as jnp
 import optax
 
-from nddqn_jax import fleet_rows, losses, networks, replay, returns, teacher
+from nddqn_jax import (
+    fleet_rows,
+    losses,
+    networks,
+    replay,
+    returns,
+    shield,
+    shield_training,
+    teacher,
+)
 from nddqn_jax.agents.agent import Agent, ChunkMetrics
 from nddqn_jax.agents.dqn_config import TRACEABLE_FIELDS, DQNConfig, preset, traced_values
 from nddqn_jax.episodes import EpisodeRecords, episode_totals, outcome_code, task_reward
@@ -85,9 +94,12 @@ class TrainState(NamedTuple):
     # The traced hyper-parameters of a sweep ({name: [] f32}, `traced_values`); empty
     # (no leaves, so no change to the program or the checkpoints) otherwise.
     hparams: Any = ()
-    # The teacher's label ring (`nddqn_jax.teacher`) with `teacher_weight > 0`; empty
-    # (no leaves) otherwise.
+    # The label ring (`nddqn_jax.teacher`) of the teacher (`teacher_weight > 0`) or of
+    # the safety layer (`shield_weight > 0`); empty (no leaves) otherwise.
     labels: Any = ()
+    # The training safety layer's previous scan and action per env
+    # (`nddqn_jax.shield_training`, with `config.shielded`); empty otherwise.
+    shield_memory: Any = ()
 
 
 def epsilon_schedule(config: DQNConfig) -> optax.Schedule:
@@ -212,6 +224,19 @@ def make_train(config: DQNConfig, env, traced=()) -> Agent:
         if teaching
         else None
     )
+    shielding = config.shielded
+    if shielding and fleet_rows.is_fleet(env):
+        raise ValueError("the training safety layer (shield_*) is built for one robot, not a fleet")
+    if shielding and not hasattr(getattr(env, "config", None), "robot"):
+        raise ValueError("the training safety layer (shield_*) needs an env with range sensors")
+    shield_tables = (
+        shield.make_tables(env.config.robot, shield.tracking_config(config.shield_speed))
+        if shielding
+        else None
+    )
+    # The margin loss over a label ring: the teacher's or the safety layer's labels.
+    label_weight = config.teacher_weight if teaching else config.shield_weight
+    with_labels = label_weight > 0
 
     def example_transition() -> returns.Transition:
         obs = jnp.zeros((obs_size,), jnp.float32)
@@ -267,7 +292,12 @@ def make_train(config: DQNConfig, env, traced=()) -> Agent:
             hparams=hparams if traced else (),
             labels=(
                 teacher.init_buffer(config.teacher_capacity, config.teacher_batch, obs_size)
-                if teaching
+                if with_labels
+                else ()
+            ),
+            shield_memory=(
+                shield_training.empty_memory(num_envs, shield_tables.num_sensors)
+                if shielding
                 else ()
             ),
         )
@@ -293,7 +323,7 @@ def make_train(config: DQNConfig, env, traced=()) -> Agent:
             margin = teacher.margin_loss(
                 q_labels, labels.action, labels.mask, config.teacher_margin
             )
-            loss = loss + config.teacher_weight * margin
+            loss = loss + label_weight * margin
         return loss, (abs_td, jnp.all(jnp.isfinite(q_tm1)))
 
     def bootstrap_targets(params, target_params, batch: returns.Transition):
@@ -308,7 +338,7 @@ def make_train(config: DQNConfig, env, traced=()) -> Agent:
         `label_buffer`, when teaching), Adam step, new priorities, soft target update."""
         params, target_params, opt_state, buffer = carry
         labels = None
-        if teaching:
+        if with_labels:
             key, label_key = jax.random.split(key)
             labels = teacher.sample(label_buffer, label_key, config.teacher_batch)
         batch, indices, weights = replay.sample(buffer, key, batch_size, beta)
@@ -368,22 +398,37 @@ def make_train(config: DQNConfig, env, traced=()) -> Agent:
     # One iteration in four named steps: act, store, learn, record.
 
     def act(state: TrainState, explore_key: jax.Array, action_key: jax.Array):
-        """Epsilon-greedy actions in all envs and one env step -> (env_state, action, eps)."""
+        """Epsilon-greedy actions in all envs (through the safety layer when it acts)
+        and one env step -> (env_state, action, eps, layer), where layer is the
+        safety layer's `shield_training.Step` (None without it)."""
         obs = state.env_state.obs  # [E, O]
         epsilon = epsilon_at(state.hparams, state.env_steps)
-        greedy = greedy_action(state.params, obs)
+        q = q_net.apply_fn(state.params, obs)
+        greedy = jnp.argmax(q, axis=-1).astype(jnp.int32)
         random_action = jax.random.randint(action_key, (num_envs,), 0, num_actions, jnp.int32)
         explore = jax.random.uniform(explore_key, (num_envs,)) < epsilon
         action = jnp.where(explore, random_action, greedy)
-        return env_step(state.env_state, action), action, epsilon
+        layer = None
+        if shielding:
+            layer = shield_training.step(
+                q, obs, action, state.shield_memory, shield_tables, config.shield_envs
+            )
+            if config.shield_act:
+                action = layer.action
+            else:  # labels only: nothing was replaced
+                layer = layer._replace(action=action, fired=jnp.zeros_like(layer.fired))
+        return env_step(state.env_state, action), action, epsilon, layer
 
-    def store(state: TrainState, env_state, action):
+    def store(state: TrainState, env_state, action, layer=None):
         """The step into the n-step accumulator, and its emitted transitions into replay.
 
-        A time-out bootstraps from `info["last_obs"]`; a termination does not."""
+        A time-out bootstraps from `info["last_obs"]`; a termination does not. A step
+        whose proposal the safety layer replaced stores `shield_penalty` more reward."""
         done = env_state.done > 0
         truncated = env_state.info["truncation"] > 0
         reward = env_state.reward.astype(jnp.float32)
+        if layer is not None and config.shield_penalty != 0:
+            reward = reward + config.shield_penalty * layer.fired.astype(jnp.float32)
         nstep, transition, valid = returns.nstep_push(
             state.nstep,
             state.env_state.obs,
@@ -446,8 +491,15 @@ def make_train(config: DQNConfig, env, traced=()) -> Agent:
     def iteration(state: TrainState, _):
         key, explore_key, action_key, learn_key = jax.random.split(state.key, 4)
         label_buffer = label(state)
-        env_state, action, epsilon = act(state, explore_key, action_key)
-        nstep, buffer = store(state, env_state, action)
+        env_state, action, epsilon, layer = act(state, explore_key, action_key)
+        nstep, buffer = store(state, env_state, action, layer)
+        shield_memory = state.shield_memory
+        if layer is not None:
+            shield_memory = shield_training.next_memory(
+                state.env_state.obs, action, env_state.done > 0, shield_tables.num_sensors
+            )
+            if with_labels:
+                label_buffer = replay.add(label_buffer, layer.labels)
         env_steps = state.env_steps + num_envs
         beta = beta_at(state.hparams, env_steps)
         (params, target_params, opt_state, buffer), loss_sum, abs_td_sum, finite, count = learn(
@@ -468,6 +520,7 @@ def make_train(config: DQNConfig, env, traced=()) -> Agent:
             episode_length=episode_length,
             hparams=state.hparams,
             labels=label_buffer,
+            shield_memory=shield_memory,
         )
         return new_state, (records, (loss_sum, abs_td_sum, count, finite, epsilon, beta))
 

@@ -42,6 +42,15 @@ class DQNConfig:
     ring of `teacher_capacity`, and every gradient update adds `teacher_weight` times
     DQfD's margin loss (margin `teacher_margin`) over `teacher_batch` of them. 0 (the
     default) leaves the learner's program exactly as without these fields.
+
+    The `shield_*` fields put the sensor-only tracking safety layer into training
+    (`nddqn_jax.shield_training`, speed cap `shield_speed`, computed for the
+    `shield_envs` most threatened envs per iteration): `shield_act` executes its
+    choice where it blocks the proposed action, `shield_penalty` (<= 0, with
+    `shield_act`) is added to the reward of such a step, and `shield_weight > 0` adds
+    DQfD's margin loss on its choices where they differ from the greedy action (in the
+    teacher's ring: `teacher_margin`, `teacher_batch`, `teacher_capacity`; not with the
+    teacher). All off (the default) leaves the program exactly as without them.
     """
 
     double: bool = True
@@ -77,6 +86,11 @@ class DQNConfig:
     teacher_margin: float = 5.0
     teacher_batch: int = 32
     teacher_capacity: int = 100_000
+    shield_act: bool = False
+    shield_penalty: float = 0.0
+    shield_weight: float = 0.0
+    shield_speed: float = 0.4
+    shield_envs: int = 16
 
     def __post_init__(self):
         v.hidden_sizes_tuple(self)
@@ -109,6 +123,7 @@ class DQNConfig:
             f"num_envs ({self.num_envs}) must be <= capacity ({self.capacity})",
         )
         self._check_teacher()
+        self._check_shield()
 
     def _check_teacher(self) -> None:
         v.check(
@@ -130,6 +145,33 @@ class DQNConfig:
             f"teacher_batch ({self.teacher_batch}) must be <= teacher_capacity "
             f"({self.teacher_capacity})",
         )
+
+    def _check_shield(self) -> None:
+        v.boolean(self, "shield_act")
+        v.non_negative(self, "shield_weight")
+        v.non_negative(self, "shield_speed")
+        v.int_at_least(self, "shield_envs", 1)
+        v.check(
+            v.is_number(self.shield_penalty) and self.shield_penalty <= 0,
+            f"shield_penalty must be a number <= 0, got {self.shield_penalty!r}",
+        )
+        v.check(
+            self.shield_penalty == 0 or self.shield_act,
+            "shield_penalty punishes the layer's replacements: it needs shield_act",
+        )
+        v.check(
+            self.shield_weight == 0 or self.teacher_weight == 0,
+            "shield_weight and teacher_weight share one label ring: use one of them",
+        )
+        v.check(
+            not self.shielded or self.shield_envs <= self.num_envs,
+            f"shield_envs ({self.shield_envs}) must be <= num_envs ({self.num_envs})",
+        )
+
+    @property
+    def shielded(self) -> bool:
+        """Whether the safety layer runs inside training (`shield_act` or labels)."""
+        return self.shield_act or self.shield_weight > 0
 
     @property
     def learning_rate_decay_updates(self) -> int:
