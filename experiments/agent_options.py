@@ -98,6 +98,8 @@ def agent_config(
         "learning_rate_decay_steps": max(1, total_steps),
         "updates_per_iteration": UPDATES_PER_ITERATION,
         "learning_starts": 500,
+        # The training safety layer's envs per iteration, at most the envs there are.
+        "shield_envs": min(dqn.DQNConfig.shield_envs, num_envs),
         **dict(defaults.agent_overrides),
     }
     if quick:

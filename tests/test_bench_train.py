@@ -64,3 +64,19 @@ def test_learning_rate_end_rows_and_their_option():
     for bad in ("fast", ""):
         with pytest.raises(ValueError, match="learning-rate-ends"):
             bench_train.learning_rate_ends(bad)
+
+
+def test_train_shield_rows_and_their_option():
+    """`--train-shields off,act` gives a row without the training safety layer and one
+    acting through it from one worker, and reaches the worker; a bad mode is refused."""
+    args = _args(
+        ["--env", "e1", "--seeds", "1", "--num-envs", "4", "--iterations", "2",
+         "--chunks", "1", "--train-shields", "off,act"]
+    )  # fmt: skip
+    rows = bench_train._worker(args)["rows"]
+    assert [r["train_shield"] for r in rows] == ["off", "act"]
+    passed = bench_train._passed_on(args)
+    assert passed[passed.index("--train-shields") + 1] == "off,act"
+    for bad in ("on", ""):
+        with pytest.raises(ValueError, match="train-shields"):
+            bench_train.train_shields(bad)

@@ -11,6 +11,10 @@ that already trains (the replay buffer is past `learning_starts`).
 train with 2), `--batch-size B` its batch. `--teacher-weights 0,1` times the learner
 without and with the privileged teacher (`nddqn_jax.teacher`; `--teacher-envs`,
 `--teacher-horizon`) side by side in one worker: the teacher's label cost.
+`--train-shields off,labels,act` times the learner without the training safety layer,
+with its labels only (`--train-shield-weight 1`) and acting through it with the penalty
+and labels (`--train-shield --train-shield-penalty -10 --train-shield-weight 1`;
+`nddqn_jax.shield_training`) the same way: the layer's cost in training.
 `--learning-rate-ends none,5e-5` times a constant Adam rate against one annealed to
 5e-5 (`DQNConfig.learning_rate_end`) the same way: the anneal's cost. The
 experiments' robot and mover options (`--rays 17 --train-movers 6`: E2's training env)
@@ -103,6 +107,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="comma-separated end rates of Adam's linear anneal, each its own rows "
         "(none: a constant rate)",
     )
+    parser.add_argument(
+        "--train-shields",
+        default="off",
+        help="comma-separated training safety layer modes, each its own rows: off, labels "
+        "(its margin-loss labels), act (acting through it, penalty -10 and labels)",
+    )
     parser.add_argument("--teacher-envs", type=int, default=4, help="envs labelled per iteration")
     parser.add_argument("--teacher-horizon", type=int, default=2, help="teacher's look-ahead")
     from experiments import robot_options
@@ -134,13 +144,36 @@ def _worker(args) -> dict:
         fields["batch_size"] = args.batch_size
     teacher = dict(teacher_envs=args.teacher_envs, teacher_horizon=args.teacher_horizon)
     results = []
+    shields = train_shields(args.train_shields)
     for weight in [float(w) for w in str(args.teacher_weights).split(",") if w.strip()]:
         for end in learning_rate_ends(args.learning_rate_ends):
-            config = dataclasses.replace(
-                base, **fields, **teacher, teacher_weight=weight, learning_rate_end=end
-            )
-            results += _time_agent(args, config, dqn.make_train(config, env))
+            for mode in shields:
+                config = dataclasses.replace(
+                    base, **fields, **teacher, teacher_weight=weight, learning_rate_end=end,
+                    **SHIELD_MODES[mode],
+                )  # fmt: skip
+                rows = _time_agent(args, config, dqn.make_train(config, env))
+                results += [{**row, "train_shield": mode} for row in rows]
     return {"rows": results}
+
+
+# `--train-shields`: each mode's `DQNConfig.shield_*` fields.
+SHIELD_MODES = {
+    "off": {},
+    "labels": {"shield_weight": 1.0},
+    "act": {"shield_act": True, "shield_penalty": -10.0, "shield_weight": 1.0},
+}
+
+
+def train_shields(text: str) -> list[str]:
+    """`--train-shields`: the modes named (ValueError in one line for another)."""
+    modes = [part.strip() for part in str(text).split(",") if part.strip()]
+    bad = [m for m in modes if m not in SHIELD_MODES]
+    if bad or not modes:
+        raise ValueError(
+            f"--train-shields: {bad or text!r}; give some of {', '.join(SHIELD_MODES)}"
+        )
+    return modes
 
 
 def learning_rate_ends(text: str) -> list[float | None]:
@@ -254,10 +287,11 @@ def run(args) -> dict:
     )
     print_table(
         ["devices", "seeds", "seed map", "envs/seed", "updates/iter", "teacher", "lr end",
-         "first call s", "chunk s", "env-steps/s", "updates/s"],
+         "train shield", "first call s", "chunk s", "env-steps/s", "updates/s"],
         [
             [r["devices"], r["seeds"], r["seed_map"], r["num_envs"], r["updates_per_iteration"],
-             r["teacher_weight"], r.get("learning_rate_end") or "constant", r["first_call_s"],
+             r["teacher_weight"], r.get("learning_rate_end") or "constant",
+             r.get("train_shield", "off"), r["first_call_s"],
              r["median_chunk_s"], r["env_steps_per_s"], r["updates_per_s"]]
             for r in rows
         ],
@@ -271,7 +305,8 @@ def _passed_on(args) -> list[str]:
 
     out = ["--teacher-weights", str(args.teacher_weights), "--teacher-envs",
            str(args.teacher_envs), "--teacher-horizon", str(args.teacher_horizon),
-           "--learning-rate-ends", str(args.learning_rate_ends)]  # fmt: skip
+           "--learning-rate-ends", str(args.learning_rate_ends),
+           "--train-shields", str(args.train_shields)]  # fmt: skip
     if args.batch_size is not None:
         out += ["--batch-size", str(args.batch_size)]
     for name in robot_options.OPTIONS:
