@@ -134,13 +134,16 @@ E1 = ExperimentDefaults(
 # and trains its whole budget at scale: 12.8M env steps over
 # 64 envs, among 6 bouncing movers instead of the scene's 2 (encounters are rare with
 # two), with a replay of 2M transitions so that rare encounters stay long enough to be
-# learned from, and a larger batch. A greedy evaluation every 50 chunks (800 000 env
+# learned from, and a larger batch. 2 gradient updates per iteration of 64 env steps
+# (4 samples per env step) tour and reach random goals as well as 4 over the same 4
+# seeds and train in about 0.6 of the time, which is what brings one seed within 20
+# minutes end to end. A greedy evaluation every 50 chunks (800 000 env
 # steps) records the learning curve (greedy.csv); there is no stop rule. Adam's rate
 # anneals linearly from 5e-4 to 5e-5 over the budget, so the late updates refine the
 # policy instead of moving it at the early rate. Why these and what they reach:
 # RESULTS.md, "E2".
 E2_LEARNER = (
-    ("updates_per_iteration", 4),
+    ("updates_per_iteration", 2),
     ("batch_size", 128),
     ("capacity", 2_000_000),
     ("learning_rate_end", 5e-5),

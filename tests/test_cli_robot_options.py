@@ -312,11 +312,14 @@ def test_e1_learns_with_2_updates_per_iteration_unless_told():
     assert (spec.agent.batch_size, spec.agent.learning_rate) == (64, 5e-4)  # the paper's
     assert _spec(E1, ["--algo", "dqn"])[1].agent.updates_per_iteration == 2
     assert _spec(E1, ["--updates-per-iteration", "4"])[1].agent.updates_per_iteration == 4
-    # PPO keeps its own learner; every other experiment, env and a resumed run keep 4
-    # (a resumed run's value comes from its config.json).
+    # PPO keeps its own learner; E2 learns with 2 too (E2_LEARNER); every other
+    # experiment, env and a resumed run keep 4 (a resumed run's value comes from its
+    # config.json).
     args, _ = _spec(E1, ["--algo", "ppo"])
     assert args.updates_per_iteration is None
-    others = [(E2, []), (generalise_defaults("scene-random"), []), (E1, ["--env", "grid10"])]
+    assert _spec(E2, [])[1].agent.updates_per_iteration == 2
+    assert _spec(E2, ["--updates-per-iteration", "4"])[1].agent.updates_per_iteration == 4
+    others = [(generalise_defaults("scene-random"), []), (E1, ["--env", "grid10"])]
     for defaults, argv in others:
         assert _spec(defaults, argv)[1].agent.updates_per_iteration == 4, defaults.name
     args, _ = _spec(E1, ["--resume", "--out", "x"])

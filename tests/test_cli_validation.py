@@ -307,7 +307,7 @@ def test_help_shows_the_learner_and_greedy_defaults_the_experiment_runs_with():
         for a in common.build_parser(e2.DEFAULTS, "e2")._actions
         if a.help
     }
-    assert "(default 4)" in e2_helps["updates_per_iteration"]  # E2 keeps the generic 4
+    assert "default 2 on e2, else 4" in e2_helps["updates_per_iteration"]  # E2_LEARNER's 2
     assert "default 2000000 on e2, else 50000" in e2_helps["capacity"]  # and its own replay
     assert "default 128 on e2, else 64" in e2_helps["batch_size"]
 

@@ -19,7 +19,7 @@ from experiments.paper import command, e2_tables, files
 
 REPO = Path(__file__).resolve().parents[1]
 OUT = REPO / "results" / "e2"
-DEFAULT = ("levers/default_12m8_stop", "levers/default_12m8_stop_seed3")  # today's default
+DEFAULT = ("levers/default_12m8_upi2", "levers/default_12m8_upi2_seed3")  # today's default
 SHIELDED = ("levers/default_12m8_lrend", "levers/default_12m8_lrend_seed2")  # e2-safety's runs
 
 
@@ -46,7 +46,7 @@ def test_the_default_pools_its_two_folders():
     tried = a["pooled"]["legs_attempted"] + b["pooled"]["legs_attempted"]
     goals = [e["random_goals"]["pooled"] for e in (a, b)]
     classes = [sum(e["collision_classes"][k] for e in (a, b)) for k in e2_tables.COLLISION_KINDS]
-    assert (wins, tours) == (332, 400)  # the 4 seeds' 100 tours each
+    assert (wins, tours) == (331, 400)  # the 4 seeds' 100 tours each
     assert cells[2:8] == [
         "4",
         _wilson_cell(wins, tours),
@@ -55,8 +55,9 @@ def test_the_default_pools_its_two_folders():
         f"{sum(g['legs_reached'] for g in goals) / sum(g['legs_attempted'] for g in goals):.3f}",
         " / ".join(map(str, classes)),
     ]
+    together = "seeds 0–2 together; tests beside it for its first 10 min"
     assert cells[8] == (
-        f"{a['train_wall_s']:,.0f} s (seeds 0–2 together; a CI check beside it); ".replace(",", " ")
+        f"{a['train_wall_s']:,.0f} s ({together}); ".replace(",", " ")
         + f"{b['train_wall_s']:,.0f} s (seed 3 alone)".replace(",", " ")
     )
 

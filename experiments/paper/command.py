@@ -45,6 +45,7 @@ TARGETS: dict[str, Target] = {
         e2_tables.E2_LEVERS,
         e2_tables.E2_FAILURES,
         e2_tables.E2_SAFETY,
+        e2_tables.E2_SAFETY_DEFAULT,
         versus.VERSUS,
         fleet_tables.FLEET_TABLE,
     )

@@ -121,9 +121,9 @@ LEVERS: tuple[tuple[str, str, Mapping[str, str]], ...] = (
         },
     ),
     (
-        "**`default_12m8_stop`: `python -m experiments.e2 --seeds 3 --action-set paper-stop` "
-        "(at 7c27c7a) and `python -m experiments.e2 --seed 3` (at 1718db7), today's "
-        "default**",
+        "`default_12m8_stop`: `python -m experiments.e2 --seeds 3 --action-set paper-stop` "
+        "(at 7c27c7a) and `python -m experiments.e2 --seed 3` (at 1718db7), the default "
+        "before 2 updates per iteration",
         "as `default_12m8_lrend`, with a sixth action that stands still for the 1 s",
         {
             "levers/default_12m8_stop": "{s} s (seeds {seeds} together; a CI check beside it)",
@@ -131,10 +131,15 @@ LEVERS: tuple[tuple[str, str, Mapping[str, str]], ...] = (
         },
     ),
     (
-        "`default_12m8_upi2_seed3` (at bbcb93a): `python -m experiments.e2 --seed 3 "
-        "--updates-per-iteration 2`",
-        "today's default with 2 gradient updates per iteration instead of 4",
-        {"levers/default_12m8_upi2_seed3": "{s} s (seed {seeds} alone)"},
+        "**`default_12m8_upi2`: `python -m experiments.e2 --seeds 3 --updates-per-iteration 2` "
+        "(at dee37b3) and `python -m experiments.e2 --seed 3 --updates-per-iteration 2` (at "
+        "bbcb93a), today's default**",
+        "as `default_12m8_stop`, with 2 gradient updates per iteration instead of 4",
+        {
+            "levers/default_12m8_upi2": "{s} s (seeds {seeds} together; tests beside it for its "
+            "first 10 min)",
+            "levers/default_12m8_upi2_seed3": "{s} s (seed {seeds} alone)",
+        },
     ),
     (
         "`default_12m8_rays33` (at a40bd08): `python -m experiments.e2 --seeds 2 --rays 33` "
@@ -156,7 +161,7 @@ LEVERS: tuple[tuple[str, str, Mapping[str, str]], ...] = (
     ),
 )
 # Rows whose rates are set in bold: today's default.
-LEVERS_BOLD = ("levers/default_12m8_stop",)
+LEVERS_BOLD = ("levers/default_12m8_upi2",)
 LEVERS_HEAD = (
     "| arm | training | seeds | tour [95 %] | tour per leg | 7 random goals | per leg "
     "| collisions static / mover seen / unseen | training wall-clock |"
@@ -344,16 +349,31 @@ def _percent(share: float) -> str:
     return f"{100 * share:.1f} %" if share < 0.1 else f"{100 * share:.0f} %"
 
 
+# The same table over today's default (the stop action, 2 updates per iteration): the
+# tracking layer alone, the setting the table above chose.
+SAFETY_DEFAULT_RUNS = ("levers/default_12m8_upi2", "levers/default_12m8_upi2_seed3")
+SAFETY_DEFAULT_ROWS = (SAFETY_ROWS[0], SAFETY_ROWS[-1])
+
+
 def safety_table(out: Path, opts: Options) -> list[str]:
-    shields = [json.loads(files.find(out, key, "shield.json").read_text()) for key in SAFETY_RUNS]
-    seeds = [len(files.read_json(out, key)["seeds"]) for key in SAFETY_RUNS]
+    return safety_lines(out, SAFETY_RUNS, SAFETY_ROWS)
+
+
+def safety_default_table(out: Path, opts: Options) -> list[str]:
+    return safety_lines(out, SAFETY_DEFAULT_RUNS, SAFETY_DEFAULT_ROWS)
+
+
+def safety_lines(out: Path, runs: Sequence[str], rows) -> list[str]:
+    """The safety layer's rows (`rows`: text, setting) over the pooled `runs`."""
+    shields = [json.loads(files.find(out, key, "shield.json").read_text()) for key in runs]
+    seeds = [len(files.read_json(out, key)["seeds"]) for key in runs]
     lines = [
-        f"| `{Path(SAFETY_RUNS[0]).name}`, {sum(seeds)} seeds | tour [95 %] | per leg "
+        f"| `{Path(runs[0]).name}`, {sum(seeds)} seeds | tour [95 %] | per leg "
         "| 7 random goals [95 %] | per leg | tour collisions static / mover seen "
         "| steps overridden (mean over seeds) |",
         "|---|---|---|---|---|---|---|",
     ]
-    for text, setting in SAFETY_ROWS:
+    for text, setting in rows:
         tours = [shield_row(s["main"], setting) for s in shields]
         goals = [shield_row(s["random_goals"], setting) for s in shields]
         spec = ((False, True), (True, False))
@@ -387,5 +407,12 @@ E2_FAILURES = _tabulated(
     "e2-failures", "what E2's failures have in common (committed replays)", failures_table
 )
 E2_SAFETY = _tabulated(
-    "e2-safety", "E2's default under the sensor-only safety layer (committed runs)", safety_table
+    "e2-safety",
+    "E2's five-action default under the sensor-only safety layer (committed runs)",
+    safety_table,
+)
+E2_SAFETY_DEFAULT = _tabulated(
+    "e2-safety-default",
+    "E2's default under the tracking safety layer (committed runs)",
+    safety_default_table,
 )

@@ -43,11 +43,11 @@ PAPER_MINUTES = {
 }
 # Where ours come from, relative to `--out` (results/): Table 3 under the shaped reward,
 # Table 4 E1 under it, E2's 17-ray Table 4 (all three algorithms at 400 000 steps) and
-# E2's default NDDQN (12.8M steps; its seeds 0-1 and 2 are two runs).
+# E2's default NDDQN (12.8M steps; its seeds 0-2 and 3 are two runs).
 TABLE3 = "table3_shaped/grid{size}/{algo}"
 E1 = "table4_shaped/e1/{algo}"
 E2 = "table4_shaped/e2_17rays/{algo}"
-E2_DEFAULT = ("e2/levers/default_12m8_stop", "e2/levers/default_12m8_stop_seed3")
+E2_DEFAULT = ("e2/levers/default_12m8_upi2", "e2/levers/default_12m8_upi2_seed3")
 HEAD = "| the paper's claim | algorithm | paper | ours | ours, from |"
 
 
