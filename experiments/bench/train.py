@@ -113,6 +113,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="comma-separated training safety layer modes, each its own rows: off, labels "
         "(its margin-loss labels), act (acting through it, penalty -10 and labels)",
     )
+    parser.add_argument(
+        "--train-shield-envs",
+        type=int,
+        default=16,
+        help="envs the training safety layer runs on per iteration (at most --num-envs)",
+    )
     parser.add_argument("--teacher-envs", type=int, default=4, help="envs labelled per iteration")
     parser.add_argument("--teacher-horizon", type=int, default=2, help="teacher's look-ahead")
     from experiments import robot_options
@@ -151,9 +157,11 @@ def _worker(args) -> dict:
                 config = dataclasses.replace(
                     base, **fields, **teacher, teacher_weight=weight, learning_rate_end=end,
                     **SHIELD_MODES[mode],
+                    shield_envs=min(args.train_shield_envs, args.num_envs),
                 )  # fmt: skip
                 rows = _time_agent(args, config, dqn.make_train(config, env))
-                results += [{**row, "train_shield": mode} for row in rows]
+                envs = config.shield_envs if mode != "off" else 0
+                results += [{**row, "train_shield": mode, "shield_envs": envs} for row in rows]
     return {"rows": results}
 
 
@@ -291,7 +299,8 @@ def run(args) -> dict:
         [
             [r["devices"], r["seeds"], r["seed_map"], r["num_envs"], r["updates_per_iteration"],
              r["teacher_weight"], r.get("learning_rate_end") or "constant",
-             r.get("train_shield", "off"), r["first_call_s"],
+             f"{r.get('train_shield', 'off')} ({r.get('shield_envs', 0)} envs)",
+             r["first_call_s"],
              r["median_chunk_s"], r["env_steps_per_s"], r["updates_per_s"]]
             for r in rows
         ],
@@ -306,7 +315,8 @@ def _passed_on(args) -> list[str]:
     out = ["--teacher-weights", str(args.teacher_weights), "--teacher-envs",
            str(args.teacher_envs), "--teacher-horizon", str(args.teacher_horizon),
            "--learning-rate-ends", str(args.learning_rate_ends),
-           "--train-shields", str(args.train_shields)]  # fmt: skip
+           "--train-shields", str(args.train_shields),
+           "--train-shield-envs", str(args.train_shield_envs)]  # fmt: skip
     if args.batch_size is not None:
         out += ["--batch-size", str(args.batch_size)]
     for name in robot_options.OPTIONS:
