@@ -95,6 +95,14 @@ LEVERS: tuple[tuple[str, str, Mapping[str, str]], ...] = (
         {"levers/scale_3m2_upi2": "{s} s ({n} seeds together)"},
     ),
     (
+        "`scale_3m2_upi2_shield` (at a0c2f23): `scale_3m2_upi2` plus `--train-shield "
+        "--train-shield-penalty -10 --train-shield-weight 1 --train-shield-envs 4`",
+        "as `scale_3m2_upi2`, acting through the tracking safety layer in training (the 4 "
+        "most threatened envs per iteration), 10 less reward where it replaced the "
+        "proposed action, and its choices as margin-loss labels (weight 1, margin 5)",
+        {"levers/scale_3m2_upi2_shield": "{s} s ({n} seeds together; a CI check beside it)"},
+    ),
+    (
         "`scale_3m2_dueling` (at 10ea173): `scale_3m2` plus `--dueling`",
         "as `scale_3m2`, with dueling heads (a state value and one advantage per action)",
         {"levers/scale_3m2_dueling": "{s} s ({n} seeds together, box shared)"},
