@@ -93,6 +93,19 @@ def test_a_safety_row_pools_both_runs():
     assert lines[0].startswith("| `default_12m8_lrend`, 3 seeds |")
 
 
+@pytest.mark.parametrize(
+    "runs, name",
+    [
+        (("levers/a_b", "levers/a_b_seed3"), "a_b"),
+        (("levers/a_seed0", "levers/a_seed1", "levers/a_seed12"), "a"),
+        (("levers/a_seed0", "levers/b_seed1"), "a_seed0"),  # two arms: the first folder
+        (("levers/a_seedx",), "a_seedx"),
+    ],
+)
+def test_an_arm_is_named_by_its_folders_without_their_seed(runs, name):
+    assert e2_tables.arm_name(runs) == name
+
+
 def test_a_setting_not_evaluated_is_an_error():
     rows = _load(SHIELDED[0], "shield.json")["main"]
     with pytest.raises(ValueError, match="0 rows"):
@@ -117,7 +130,9 @@ def test_the_failures_step_tables_give_their_summary_lines(md, run):
     assert shares["turned_toward_mover_last_3"] == recomputed["turned_toward_mover_last_3"]
 
 
-@pytest.mark.parametrize("table", ["e2-levers", "e2-failures", "e2-safety"])
+@pytest.mark.parametrize(
+    "table", ["e2-levers", "e2-failures", "e2-safety"]
+)
 def test_each_table_regenerates_from_results(table, capsys, monkeypatch):
     monkeypatch.chdir(REPO)
     assert command.main([table, "--out", "results/e2", "--tables-only"]) == 0

@@ -45,7 +45,7 @@ TARGETS: dict[str, Target] = {
         e2_tables.E2_LEVERS,
         e2_tables.E2_FAILURES,
         e2_tables.E2_SAFETY,
-        e2_tables.E2_SAFETY_DEFAULT,
+        e2_tables.E2_SAFETY_SCALE,
         versus.VERSUS,
         fleet_tables.FLEET_TABLE,
     )

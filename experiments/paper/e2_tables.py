@@ -23,6 +23,7 @@ existed; the targets tabulate them and make none.
 from __future__ import annotations
 
 import json
+import re
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -147,6 +148,18 @@ LEVERS: tuple[tuple[str, str, Mapping[str, str]], ...] = (
             "levers/default_12m8_upi2": "{s} s (seeds {seeds} together; tests beside it for its "
             "first 10 min)",
             "levers/default_12m8_upi2_seed3": "{s} s (seed {seeds} alone)",
+        },
+    ),
+    (
+        "`default_25m6_upi1`: `python -m experiments.e2 --seed K --total-steps 25600000 "
+        "--updates-per-iteration 1` for K = 0, 1, 2 (at 37dd5ed)",
+        "as `default_12m8_upi2`, with twice the env steps at 1 update per iteration: the "
+        "same 400 000 gradient updates over twice the data (2 samples per env step "
+        "instead of 4)",
+        {
+            "levers/default_25m6_upi1_seed0": "{s} s (seed {seeds} alone)",
+            "levers/default_25m6_upi1_seed1": "{s} s (seed {seeds}; a CI check beside it)",
+            "levers/default_25m6_upi1_seed2": "{s} s (seed {seeds} alone)",
         },
     ),
     (
@@ -357,18 +370,31 @@ def _percent(share: float) -> str:
     return f"{100 * share:.1f} %" if share < 0.1 else f"{100 * share:.0f} %"
 
 
-# The same table over today's default (the stop action, 2 updates per iteration): the
-# tracking layer alone, the setting the table above chose.
-SAFETY_DEFAULT_RUNS = ("levers/default_12m8_upi2", "levers/default_12m8_upi2_seed3")
-SAFETY_DEFAULT_ROWS = (SAFETY_ROWS[0], SAFETY_ROWS[-1])
+# The same table over the 25.6M-step runs (`default_25m6_upi1`, the stop action): the
+# tracking layer alone, the setting the table above chose. Today's default's own runs
+# have no checkpoints left to evaluate.
+SAFETY_SCALE_RUNS = (
+    "levers/default_25m6_upi1_seed0",
+    "levers/default_25m6_upi1_seed1",
+    "levers/default_25m6_upi1_seed2",
+)
+SAFETY_SCALE_ROWS = (SAFETY_ROWS[0], SAFETY_ROWS[-1])
 
 
 def safety_table(out: Path, opts: Options) -> list[str]:
     return safety_lines(out, SAFETY_RUNS, SAFETY_ROWS)
 
 
-def safety_default_table(out: Path, opts: Options) -> list[str]:
-    return safety_lines(out, SAFETY_DEFAULT_RUNS, SAFETY_DEFAULT_ROWS)
+def safety_scale_table(out: Path, opts: Options) -> list[str]:
+    return safety_lines(out, SAFETY_SCALE_RUNS, SAFETY_SCALE_ROWS)
+
+
+def arm_name(runs: Sequence[str]) -> str:
+    """The name of an arm whose runs are its folders (`levers/x`, `levers/x_seed3`) or
+    one folder per seed (`levers/x_seed0`, `levers/x_seed1`, ...): `x`."""
+    names = [Path(key).name for key in runs]
+    stems = {re.sub(r"_seed\d+$", "", name) for name in names}
+    return stems.pop() if len(stems) == 1 else names[0]
 
 
 def safety_lines(out: Path, runs: Sequence[str], rows) -> list[str]:
@@ -376,7 +402,7 @@ def safety_lines(out: Path, runs: Sequence[str], rows) -> list[str]:
     shields = [json.loads(files.find(out, key, "shield.json").read_text()) for key in runs]
     seeds = [len(files.read_json(out, key)["seeds"]) for key in runs]
     lines = [
-        f"| `{Path(runs[0]).name}`, {sum(seeds)} seeds | tour [95 %] | per leg "
+        f"| `{arm_name(runs)}`, {sum(seeds)} seeds | tour [95 %] | per leg "
         "| 7 random goals [95 %] | per leg | tour collisions static / mover seen "
         "| steps overridden (mean over seeds) |",
         "|---|---|---|---|---|---|---|",
@@ -419,8 +445,8 @@ E2_SAFETY = _tabulated(
     "E2's five-action default under the sensor-only safety layer (committed runs)",
     safety_table,
 )
-E2_SAFETY_DEFAULT = _tabulated(
-    "e2-safety-default",
-    "E2's default under the tracking safety layer (committed runs)",
-    safety_default_table,
+E2_SAFETY_SCALE = _tabulated(
+    "e2-safety-scale",
+    "E2 at 25.6M steps under the tracking safety layer (committed runs)",
+    safety_scale_table,
 )
