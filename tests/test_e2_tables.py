@@ -130,7 +130,7 @@ def test_the_failures_step_tables_give_their_summary_lines(md, run):
     assert shares["turned_toward_mover_last_3"] == recomputed["turned_toward_mover_last_3"]
 
 
-@pytest.mark.parametrize("table", ["e2-levers", "e2-failures", "e2-safety"])
+@pytest.mark.parametrize("table", ["e2-levers", "e2-failures", "e2-safety", "e2-safety-scale"])
 def test_each_table_regenerates_from_results(table, capsys, monkeypatch):
     monkeypatch.chdir(REPO)
     assert command.main([table, "--out", "results/e2", "--tables-only"]) == 0
